@@ -1,0 +1,329 @@
+"""Find, analyse and verify one periodic gait: the library's main entry point.
+
+>>> from hexopt import Params, Design, solve_gait
+>>> gait = solve_gait(Params(), Design(V_des=0.25, f_hz=10.0))
+>>> gait.stable, gait.mean_speed                                      # doctest: +SKIP
+(True, 0.26...)
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hexopt.analysis.stability import Spectrum, spectrum, stride_map_function
+from hexopt.analysis.verify import verify_gait
+from hexopt.model.dynamics import Model, model
+from hexopt.model.params import Design, Params, parameter_vector
+from hexopt.simulation import Simulator, design_touchdown_state, section_to_state, state_to_section
+from hexopt.transcription.periodic import GaitNLP, NLPResult
+from hexopt.transcription.shooting import StanceGrid, propagate_function
+
+#: Hind leg of each tripod (index within the tripod): the usual first to lift off.
+HIND = 2
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Numerical settings of a gait solve.
+
+    Attributes
+    ----------
+    intervals : int
+        Shooting intervals per stance before pi/Omega (>= 4).
+    substeps : int
+        RK4 steps per interval (F_i >= 0 is enforced after each).
+    formulation : {"symmetric", "full"}
+        Half-stride with reflection (straight gaits) or full stride (any gait).
+    tol : float
+        Ipopt tolerance.
+    max_iter : int
+    verify : bool
+        Run the independent simulation check.
+    fd_jacobian : bool
+        Include the finite-difference Jacobian in the verification.
+    max_attempts : int
+        Re-solves allowed when the simulation finds another liftoff leg or a kink.
+    """
+
+    intervals: int = 40
+    substeps: int = 1
+    formulation: str = "symmetric"
+    tol: float = 1e-12
+    max_iter: int = 200
+    verify: bool = True
+    fd_jacobian: bool = True
+    max_attempts: int = 4
+
+    def __post_init__(self):
+        if int(self.intervals) != self.intervals or self.intervals < 4:
+            raise ValueError(f"intervals = {self.intervals!r}: need a whole number >= 4")
+        if self.formulation not in ("symmetric", "full"):
+            raise ValueError(f"formulation = {self.formulation!r}: 'symmetric' or 'full'")
+
+
+@dataclass
+class Gait:
+    """A periodic gait and its analysis.  ``success`` False means no gait was found.
+
+    Attributes
+    ----------
+    params, design : Params, Design
+    symmetric : bool
+        Found with the symmetric half-stride formulation (a straight gait).
+    fixed_point : ndarray, shape (4,)
+        (v [m/s], delta [rad], theta [rad], omega [rad/s]) at left touchdown.
+    stance_durations : ndarray, shape (2,)
+        Left and right stance durations [s].
+    liftoff_legs : list of 2 int
+        Leg (1-6) whose force reaches zero first in each stance.
+    mean_speed : float
+        Stride length / stride period [m/s].
+    delta_theta : float
+        Heading change per stride [rad].
+    spectrum : Spectrum or None
+    residual : float
+        max |P(x) - x| over (v, delta, omega) from the exact stride map.
+    verification : dict or None
+    solver : dict
+        ``status``, ``iterations``, ``time_s`` (NLP wall time), ``total_time_s``,
+        ``attempts`` (what was tried).
+    """
+
+    params: Params
+    design: Design
+    symmetric: bool
+    success: bool
+    message: str
+    fixed_point: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    stance_durations: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    liftoff_legs: list = field(default_factory=list)
+    mean_speed: float = float("nan")
+    delta_theta: float = float("nan")
+    spectrum: Spectrum | None = None
+    residual: float = float("nan")
+    verification: dict | None = None
+    solver: dict = field(default_factory=dict)
+    grids: tuple = ()
+    nlp_result: NLPResult | None = None
+    s_end: np.ndarray | None = None
+
+    @property
+    def stride_period(self) -> float:
+        return float(np.sum(self.stance_durations))
+
+    @property
+    def stable(self) -> bool:
+        return bool(self.spectrum is not None and self.spectrum.stable)
+
+    @property
+    def spectral_radius(self) -> float:
+        return self.spectrum.spectral_radius if self.spectrum is not None else float("nan")
+
+    @property
+    def turning_radius(self) -> float:
+        """Radius [m] of the circle the COM follows (inf for a straight gait)."""
+        if not self.success or abs(self.delta_theta) < 1e-9:
+            return float("inf")
+        chord = self.mean_speed * self.stride_period
+        return chord / (2 * abs(math.sin(self.delta_theta / 2)))
+
+    def touchdown_state(self) -> np.ndarray:
+        return section_to_state(self.fixed_point)
+
+    def to_dict(self) -> dict:
+        """The gait entry of ``solution.json`` (DESIGN.md section 4), SI units."""
+        fp = self.fixed_point
+        eig = self.spectrum.eigenvalues if self.spectrum is not None else np.full(4, np.nan)
+        out = {
+            "V_des": self.design.V_des, "f_hz": self.design.f_hz, "symmetric": self.symmetric,
+            "success": self.success, "message": self.message,
+            "fixed_point": dict(zip(("v", "delta", "theta", "omega"), map(float, fp))),
+            "mean_speed": self.mean_speed, "stride_period": self.stride_period,
+            "stance_durations": [float(t) for t in self.stance_durations],
+            "liftoff_legs": list(self.liftoff_legs),
+            "delta_theta_per_stride": self.delta_theta,
+            "turning_radius_m": self.turning_radius,
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
+            "trivial_eigenvalue_index": None if self.spectrum is None else self.spectrum.trivial,
+            "spectral_radius": self.spectral_radius,
+            "stability_margin": 1.0 - self.spectral_radius,
+            "stable": self.stable, "residual": self.residual,
+            "verification": self.verification, "solver": self.solver,
+            "feet_body_m": [list(b) for b in self.design.feet_of(self.params)],
+            "units": {"V_des": "m/s", "f_hz": "Hz", "v": "m/s", "delta": "rad", "theta": "rad",
+                      "omega": "rad/s", "mean_speed": "m/s", "stride_period": "s",
+                      "stance_durations": "s", "delta_theta_per_stride": "rad"},
+        }
+        return out
+
+
+# --- NLP cache ---------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=64)
+def gait_nlp(mdl: Model, formulation: str, grids: tuple, tol: float, max_iter: int) -> GaitNLP:
+    """One NLP per model structure, formulation and grid, reused across speeds."""
+    return GaitNLP(mdl, formulation, grids, ipopt={"tol": tol, "max_iter": max_iter})
+
+
+def _grids(opts: SolverOptions, kinks):
+    return tuple(StanceGrid(opts.intervals, bool(k), opts.substeps) for k in kinks)
+
+
+def _guess(nlp: GaitNLP, mdl, s0, durations, p):
+    """Decision vector from touchdown state ``s0`` and stance durations by propagation."""
+    stances, s, sigma = [], np.asarray(s0, float), 1.0
+    for grid, T in zip(nlp.grids, durations):
+        nodes = np.asarray(propagate_function(mdl, grid)(s, T, sigma, p))
+        stances.append((nodes, T))
+        s, sigma = nodes[:, -1], -sigma
+    return nlp.pack(s0, stances)
+
+
+def solve_gait(params: Params, design: Design, options: SolverOptions | None = None,
+               guess: Gait | None = None, formulation: str | None = None,
+               initial_state=None) -> Gait:
+    """Find the periodic gait at ``design``, its Poincare eigenvalues, and verify it.
+
+    Parameters
+    ----------
+    params : Params
+    design : Design
+    options : SolverOptions, optional
+    guess : Gait, optional
+        A neighbouring solution to warm-start from (continuation).
+    formulation : {"symmetric", "full"}, optional
+        Overrides ``options.formulation``.
+    initial_state : array_like, shape (6,), optional
+        Touchdown state to start from when there is no ``guess`` (default: the design
+        touchdown state of eq. (9)).
+
+    Returns
+    -------
+    Gait
+        ``success`` is False (with ``message``) when no verified gait was found; the
+        object is then still returned, never raised.
+    """
+    opts = options or SolverOptions()
+    form = formulation or opts.formulation
+    t_start = time.perf_counter()
+    mdl, p = model(params), parameter_vector(params, design)
+    half = math.pi / design.omega
+    n_st = 1 if form == "symmetric" else 2
+    if guess is not None and guess.success:
+        s0 = guess.touchdown_state()
+        durations = list(guess.stance_durations[:n_st])
+        kinks = [g.kink for g in guess.grids[:n_st]] if guess.grids else [d > half for d in durations]
+        lift = [(leg - 1) % 3 for leg in guess.liftoff_legs[:n_st]]
+        if form == "full" and guess.symmetric:
+            kinks, durations, lift = kinks * 2, durations * 2, lift * 2
+            kinks, durations, lift = kinks[:2], durations[:2], lift[:2]
+    else:
+        s0 = np.asarray(initial_state, float) if initial_state is not None \
+            else design_touchdown_state(params, design)
+        durations, kinks, lift = [0.95 * half] * n_st, [False] * n_st, [HIND] * n_st
+    sim = Simulator(params, design)
+    attempts, res, tried = [], None, set()
+    for _ in range(opts.max_attempts):
+        key = (tuple(kinks), tuple(lift))
+        tried.add(key)
+        nlp = gait_nlp(mdl, form, _grids(opts, kinks), opts.tol, opts.max_iter)
+        w0 = _guess(nlp, mdl, s0, [min(max(T, 0.2 * half), 2 * half) for T in durations], p)
+        warm = guess is not None and guess.nlp_result is not None and guess.grids == nlp.grids \
+            and guess.symmetric == (form == "symmetric") and not attempts
+        res = nlp.solve(p, lift, guess.nlp_result.w if warm else w0,
+                        guess.nlp_result.lam_g if warm else None,
+                        guess.nlp_result.lam_x if warm else None)
+        attempts.append({"lift_legs": _legs(lift), "kinks": list(map(bool, kinks)),
+                         "status": res.status, "iterations": res.iterations})
+        if not res.success:
+            # try another lifting leg from the same guess
+            alt = _next_lift(lift, tried, kinks)
+            if alt is None:
+                break
+            lift = alt
+            continue
+        s0_sol, stances, _ = nlp.unpack(res.w)
+        x = state_to_section(s0_sol)
+        T = [st[1] for st in stances] * (2 if form == "symmetric" else 1)
+        try:
+            sim_stances = sim.run(section_to_state(x), strides=1)
+        except RuntimeError as exc:  # no liftoff: keep the NLP answer, report below
+            sim_stances = None
+            attempts[-1]["simulation"] = str(exc)
+        if sim_stances is None:
+            break
+        sim_lift = [(st.liftoff_leg - 1) % 3 for st in sim_stances][:n_st]
+        sim_T = [st.duration for st in sim_stances][:n_st]
+        sim_kinks = [t > half * (1 + 1e-9) for t in sim_T]
+        full_lift = lift * 2 if form == "symmetric" else lift
+        if [(st.liftoff_leg - 1) % 3 for st in sim_stances] == list(full_lift) and \
+                list(sim_kinks) == list(kinks):
+            break
+        # The simulation found an earlier crossing of another leg (or the kink): switch.
+        attempts[-1]["simulation_lift_legs"] = [st.liftoff_leg for st in sim_stances]
+        new = (tuple(sim_kinks), tuple(sim_lift))
+        if new in tried:
+            break
+        s0, durations, kinks, lift = section_to_state(x), sim_T, sim_kinks, sim_lift
+    return _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_start)
+
+
+def _legs(lift):
+    """Tripod indices -> leg numbers (1-3 left, 4-6 right)."""
+    lift = list(lift) * (2 if len(lift) == 1 else 1)
+    return [lift[0] + 1, lift[1] + 4]
+
+
+def _next_lift(lift, tried, kinks):
+    for j in (HIND, 0, 1):
+        cand = tuple([j] * len(lift))
+        if (tuple(kinks), cand) not in tried:
+            return list(cand)
+    return None
+
+
+def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_start):
+    symmetric = form == "symmetric"
+    solver = {"status": res.status if res else "not run", "iterations": res.iterations if res else 0,
+              "time_s": res.time_s if res else 0.0, "attempts": attempts}
+    gait = Gait(params, design, symmetric, False, "", solver=solver, grids=nlp.grids, nlp_result=res)
+    if res is None or not res.success:
+        gait.message = f"NLP failed: {solver['status']}"
+        solver["total_time_s"] = time.perf_counter() - t_start
+        return gait
+    s0, stances, _ = nlp.unpack(res.w)
+    x = state_to_section(s0)
+    T = [st[1] for st in stances]
+    grids = nlp.grids
+    if symmetric:
+        T, grids = T * 2, grids * 2
+    legs = _legs(lift)
+    e = np.eye(3)
+    fn = stride_map_function(nlp.mdl, grids[0], grids[1])
+    x_next, DP, guards, _, _, s_end = (np.asarray(v) for v in
+                                       fn(x, T[0], T[1], p, e[legs[0] - 1], e[legs[1] - 4]))
+    x_next = x_next.ravel()
+    gait.fixed_point, gait.stance_durations, gait.liftoff_legs = x, np.asarray(T), legs
+    gait.s_end = s_end.ravel()
+    gait.delta_theta = float(x_next[2] - x[2])
+    d = np.abs(x_next - x)
+    d[2] = 0.0
+    gait.residual = float(max(d.max(), np.abs(guards).max() / max(np.abs(params.amplitudes).max(), 1e-30)))
+    chord = math.hypot(gait.s_end[0], gait.s_end[1])
+    gait.mean_speed = chord / sum(T)
+    gait.spectrum = spectrum(DP)
+    gait.grids = grids
+    gait.success = True
+    gait.message = "gait found"
+    if opts.verify:
+        gait.verification = verify_gait(sim, x, T, legs, DP, fd=opts.fd_jacobian)
+        if not gait.verification["passed"]:
+            gait.success = False
+            gait.message = "verification failed: " + gait.verification["message"]
+    solver["total_time_s"] = time.perf_counter() - t_start
+    return gait

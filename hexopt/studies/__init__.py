@@ -1,0 +1,1 @@
+"""The paper's experiments and the speed protocols built on the analysis layer."""

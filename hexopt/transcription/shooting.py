@@ -1,0 +1,141 @@
+"""Multiple shooting of one stance with classic RK4.
+
+A stance of duration T (a decision variable) is split into shooting intervals; each
+interval takes ``substeps`` RK4 steps.  If the stance passes tau = pi/Omega, where l_i has
+its kink (eq. 11), the stance is split there into two segments so that every RK4 step
+sees a smooth right-hand side:
+
+=========  ===========================  ==============================
+segment    stance time                   intervals
+=========  ===========================  ==============================
+1          [0, min(T, pi/Omega)]         ``n``
+2          [pi/Omega, T] (kink only)     ``n_after`` = max(4, n // 2)
+=========  ===========================  ==============================
+
+The node states of a stance form a (6, n_nodes) matrix; node 0 is the touchdown state.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+
+from hexopt.model.dynamics import Model
+from hexopt.model.params import N_PARAM
+
+
+@functools.lru_cache(maxsize=None)
+def interval_function(mdl: Model, substeps: int) -> ca.Function:
+    """``(s[6], tau0, h, td[3], sigma, p) -> (s_next[6], F[3, substeps])``.
+
+    ``substeps`` RK4 steps of size h / substeps from stance time ``tau0``; ``F`` holds the
+    axial leg forces [N] at the end of every step, for the constraint F_i >= 0.
+    """
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
+    f = lambda x, t: mdl.rhs(x, t, td, sigma, p)
+    dt, x, forces = h / substeps, s, []
+    for j in range(substeps):
+        t = tau0 + j * dt
+        k1 = f(x, t)
+        k2 = f(x + dt / 2 * k1, t + dt / 2)
+        k3 = f(x + dt / 2 * k2, t + dt / 2)
+        k4 = f(x + dt * k3, t + dt)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        forces.append(mdl.forces(x, t + dt, td, sigma, p))
+    return ca.Function("interval", [s, tau0, h, td, sigma, p], [x, ca.horzcat(*forces)],
+                       ["s", "tau0", "h", "td", "sigma", "p"], ["s_next", "F"])
+
+
+@dataclass(frozen=True)
+class StanceGrid:
+    """Interval layout of one stance.
+
+    Attributes
+    ----------
+    n : int
+        Intervals on [0, min(T, pi/Omega)].
+    kink : bool
+        Whether the stance lasts past pi/Omega (then a node sits exactly there).
+    substeps : int
+        RK4 steps per interval.
+    """
+
+    n: int
+    kink: bool
+    substeps: int = 1
+
+    @property
+    def n_after(self) -> int:
+        return max(4, self.n // 2) if self.kink else 0
+
+    @property
+    def n_intervals(self) -> int:
+        return self.n + self.n_after
+
+    def taus_and_steps(self, T, Om):
+        """Start times and lengths [s] of all intervals (CasADi or float expressions)."""
+        half = ca.pi / Om if not isinstance(Om, float) else math.pi / Om
+        end1 = half if self.kink else T
+        h1 = end1 / self.n
+        taus = [k * h1 for k in range(self.n)]
+        hs = [h1] * self.n
+        if self.kink:
+            h2 = (T - half) / self.n_after
+            taus += [half + k * h2 for k in range(self.n_after)]
+            hs += [h2] * self.n_after
+        return taus, hs
+
+
+def shoot_stance(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p):
+    """Shooting residuals and forces of one stance.
+
+    Parameters
+    ----------
+    s0 : casadi expression, shape (6,)
+        Touchdown state (also anchors the feet).
+    nodes : casadi expression, shape (6, grid.n_intervals)
+        States at the end of each interval; the last column is the liftoff state.
+    T : casadi expression
+        Stance duration [s].
+
+    Returns
+    -------
+    residual : shape (6 * n_intervals,)
+        ``nodes[:, k] - Phi(node k-1)``, zero on a solution.
+    forces : shape (3, n_intervals * substeps)
+        Axial forces at every RK4 step end; the last column is at liftoff.
+    """
+    step = interval_function(mdl, grid.substeps).map(grid.n_intervals)
+    taus, hs = grid.taus_and_steps(T, P_omega(p))
+    starts = ca.horzcat(s0, nodes[:, :-1])
+    nxt, forces = step(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p)
+    return ca.vec(nodes - nxt), forces
+
+
+def P_omega(p):
+    """Omega [rad/s] from the parameter vector."""
+    return p[1]
+
+
+def propagate_stance(mdl: Model, grid: StanceGrid, s0, T, sigma, p):
+    """Nodes (6, n_intervals) of the discrete scheme from ``s0`` over a stance of length T."""
+    step = interval_function(mdl, grid.substeps)
+    taus, hs = grid.taus_and_steps(T, P_omega(p))
+    s, cols = s0, []
+    for tau, h in zip(taus, hs):
+        s = step(s, tau, h, s0[:3], sigma, p)[0]
+        cols.append(s)
+    return ca.horzcat(*cols)
+
+
+@functools.lru_cache(maxsize=None)
+def propagate_function(mdl: Model, grid: StanceGrid) -> ca.Function:
+    """Numeric ``(s0[6], T, sigma, p) -> nodes[6, n_intervals]`` of the discrete scheme."""
+    s0, p = ca.MX.sym("s0", 6), ca.MX.sym("p", N_PARAM)
+    T, sigma = ca.MX.sym("T"), ca.MX.sym("sigma")
+    return ca.Function("propagate", [s0, T, sigma, p],
+                       [propagate_stance(mdl, grid, s0, T, sigma, p)])
