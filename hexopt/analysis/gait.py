@@ -186,7 +186,7 @@ def _guess(nlp: GaitNLP, mdl, s0, durations, p):
 
 def solve_gait(params: Params, design: Design, options: SolverOptions | None = None,
                guess: Gait | None = None, formulation: str | None = None,
-               initial_state=None) -> Gait:
+               initial_state=None, initial_durations=None) -> Gait:
     """Find the periodic gait at ``design``, its Poincare eigenvalues, and verify it.
 
     Parameters
@@ -201,6 +201,8 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     initial_state : array_like, shape (6,), optional
         Touchdown state to start from when there is no ``guess`` (default: the design
         touchdown state of eq. (9)).
+    initial_durations : sequence of float, optional
+        Stance durations [s] to start from with ``initial_state`` (default 0.95 pi/Omega).
 
     Returns
     -------
@@ -225,7 +227,8 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     else:
         s0 = np.asarray(initial_state, float) if initial_state is not None \
             else design_touchdown_state(params, design)
-        durations, kinks, lift = [0.95 * half] * n_st, [False] * n_st, [HIND] * n_st
+        durations = list(initial_durations or [0.95 * half] * n_st)[:n_st]
+        kinks, lift = [d > half for d in durations], [HIND] * n_st
     sim = Simulator(params, design)
     attempts, res, tried = [], None, set()
     for _ in range(opts.max_attempts):

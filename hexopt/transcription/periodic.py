@@ -208,8 +208,14 @@ class GaitNLP:
         ubg.append(np.asarray(self._ubg_extra, float))
         return lbx, ubx, np.concatenate(lbg), np.concatenate(ubg)
 
-    def solve(self, p, lift, w0, lam_g0=None, lam_x0=None, q_bounds=None):
-        """Solve for a periodic gait at parameter vector ``p`` from guess ``w0``."""
+    def solve(self, p, lift, w0, lam_g0=None, lam_x0=None, q_bounds=None, extra_bounds=None):
+        """Solve for a periodic gait at parameter vector ``p`` from guess ``w0``.
+
+        ``extra_bounds`` = (lbg, ubg) of the ``extra`` constraints replaces the bounds given
+        at build time (continuation in a constrained quantity without a rebuild).
+        """
+        if extra_bounds is not None:
+            self._lbg_extra, self._ubg_extra = map(list, extra_bounds)
         omega = float(p[1]) if not self.free or 1 not in self.free else float(w0[self.index["q"]][self.free.index(1)])
         lbx, ubx, lbg, ubg = self.bounds(omega, lift, q_bounds)
         w0 = np.clip(np.asarray(w0, float), lbx, ubx)

@@ -1,0 +1,205 @@
+"""Bifurcations along a branch: located by root finding, classified, and branch switching.
+
+A straight gait is a fixed point of R = S o H (half-stride map H then the reflection S),
+and the full-stride map is P = R^2, so DP = DR^2 at a symmetric gait.  A multiplier mu of
+DR crossing -1 gives lambda = +1 for P with an antisymmetric eigenvector: the symmetry-
+breaking pitchfork in which the circling gaits of Fig. 12 are born.  mu crossing +1 is a
+fold of straight gaits; lambda = -1 (mu = +-i) a flip; a complex pair a Neimark-Sacker
+(the map's Hopf) bifurcation.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import brentq
+
+from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
+from hexopt.analysis.stability import section_to_state_sym, state_to_section_sym
+from hexopt.model.dynamics import Model
+from hexopt.model.params import N_PARAM
+from hexopt.simulation import section_to_state
+from hexopt.transcription.periodic import GaitNLP
+from hexopt.transcription.shooting import StanceGrid, propagate_stance
+
+#: Tolerance in V_des [m/s] to which crossings are located.
+XTOL = 1e-7
+REFLECT = np.diag([1.0, -1.0, -1.0, -1.0])  # S in section coordinates
+
+
+@functools.lru_cache(maxsize=None)
+def half_map_function(mdl: Model, grid: StanceGrid) -> ca.Function:
+    """``(x[4], T, p, e[3]) -> DR[4,4]``: exact Jacobian of R = S o H at x."""
+    x, p, T, e = ca.MX.sym("x", 4), ca.MX.sym("p", N_PARAM), ca.MX.sym("T"), ca.MX.sym("e", 3)
+    s0 = section_to_state_sym(x)
+    s1 = propagate_stance(mdl, grid, s0, T, 1.0, p)[:, -1]
+    g = ca.dot(e, mdl.forces(s1, T, s0[:3], 1.0, p))
+    x1 = state_to_section_sym(s1)
+    dT = -ca.jacobian(g, x) / ca.jacobian(g, T)
+    DH = ca.jacobian(x1, x) + ca.jacobian(x1, T) @ dT
+    return ca.Function("half_map", [x, T, p, e], [ca.mtimes(ca.DM(REFLECT), DH)])
+
+
+def half_multipliers(gait: Gait) -> np.ndarray:
+    """Multipliers mu of DR (heading one, mu = -1, removed), sorted by modulus."""
+    from hexopt.model.dynamics import model
+    from hexopt.model.params import parameter_vector
+    fn = half_map_function(model(gait.params), gait.grids[0])
+    e = np.eye(3)[gait.liftoff_legs[0] - 1]
+    DR = np.asarray(fn(gait.fixed_point, gait.stance_durations[0],
+                       parameter_vector(gait.params, gait.design), e))
+    mu = np.linalg.eigvals(DR)
+    mu = np.delete(mu, np.argmin(np.abs(mu + 1.0)))
+    return mu[np.argsort(-np.abs(mu))]
+
+
+def critical_eigenvalue(gait: Gait) -> complex:
+    """The nontrivial eigenvalue of DP closest to the unit circle."""
+    lam = gait.spectrum.nontrivial
+    return complex(lam[np.argmin(np.abs(np.abs(lam) - 1.0))])
+
+
+def classify(gait: Gait) -> str:
+    """Type of the crossing at ``gait`` (assumed to sit on the unit circle)."""
+    lam = critical_eigenvalue(gait)
+    if abs(lam.imag) > 1e-4:
+        return "neimark-sacker"
+    if lam.real < 0:
+        return "flip"
+    if gait.symmetric:
+        mu = half_multipliers(gait)
+        crit = mu[np.argmin(np.abs(np.abs(mu) - 1.0))]
+        return "pitchfork" if crit.real < 0 else "fold"
+    return "fold"
+
+
+def locate_crossings(params, design_at, gaits, options: SolverOptions, xtol=XTOL):
+    """Locate every unit-circle crossing of the spectral radius between neighbours.
+
+    Parameters
+    ----------
+    gaits : list of Gait
+        A branch in order of V_des (failed points are skipped).
+    design_at : callable
+        V_des -> Design.
+
+    Returns
+    -------
+    list of dict
+        ``type``, ``V_des``, ``mean_speed`` [m/s], ``f_hz``, ``eigenvalue`` [re, im],
+        ``symmetric``, ``gait`` (the Gait at the crossing), ``message``.
+    """
+    ok = [g for g in gaits if g.success]
+    found = []
+    fast = SolverOptions(**{**options.__dict__, "verify": False})
+    for a, b in zip(ok, ok[1:]):
+        fa, fb = a.spectral_radius - 1.0, b.spectral_radius - 1.0
+        if fa * fb > 0:
+            continue
+        state = {"guess": a}
+
+        def rho_minus_1(V):
+            g = solve_gait(params, design_at(V), fast, guess=state["guess"],
+                           formulation="symmetric" if a.symmetric else "full")
+            if not g.success:
+                raise RuntimeError(f"no gait at V_des = {V:.6g}: {g.message}")
+            state["guess"], state["gait"] = g, g
+            return g.spectral_radius - 1.0
+
+        try:
+            V = brentq(rho_minus_1, a.design.V_des, b.design.V_des, xtol=xtol, rtol=1e-12)
+            g = solve_gait(params, design_at(V), options, guess=state["guess"],
+                           formulation="symmetric" if a.symmetric else "full")
+            lam = critical_eigenvalue(g)
+            found.append({"type": classify(g), "V_des": V, "mean_speed": g.mean_speed,
+                          "f_hz": g.design.f_hz, "eigenvalue": [lam.real, lam.imag],
+                          "symmetric": g.symmetric, "verified": bool(g.success),
+                          "gait": g, "message": "located to %.0e m/s" % xtol})
+        except (RuntimeError, ValueError) as exc:
+            found.append({"type": "unknown", "V_des": 0.5 * (a.design.V_des + b.design.V_des),
+                          "mean_speed": 0.5 * (a.mean_speed + b.mean_speed), "f_hz": a.design.f_hz,
+                          "eigenvalue": None, "symmetric": a.symmetric, "verified": False,
+                          "gait": None, "message": f"bracketed only: {exc}"})
+    return found
+
+
+@functools.lru_cache(maxsize=None)
+def _asymmetry_nlp(mdl: Model, grids: tuple):
+    """Full-stride NLP with V_des free and the asymmetry A = omega_R + omega_L fixed.
+
+    For a straight gait the right touchdown state mirrors the left one, so A = 0; fixing
+    A = a != 0 excludes the straight gait and traces the circling family born at a
+    pitchfork, parameterised by its amplitude a [rad/s] (V_des follows).
+    """
+    def asymmetry(nlp):
+        st = nlp.sym["stances"]
+        return st[0]["nodes"][5, -1] + nlp.sym["s0"][5], [0.0], [0.0]
+    return GaitNLP(mdl, "full", grids, free=(0,), extra=asymmetry)
+
+
+def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
+    """Trace the circling gaits from a pitchfork point in both directions of amplitude.
+
+    Parameters
+    ----------
+    pitchfork : Gait
+        The straight gait at (or next to) the pitchfork.
+    v_range : (float, float)
+        V_des interval [m/s] to stay in.
+    da : float
+        Amplitude step [rad/s].
+
+    Returns
+    -------
+    family : list of (a, V_des, z, durations, lift)
+        Members ordered by |a| (da < 0 gives the mirror-image family); z = (xdot0, ydot0,
+        thetadot0) at left touchdown with theta0 = 0.
+    stop : str
+        Why the continuation in a ended.
+    """
+    from hexopt.analysis.gait import _guess
+    from hexopt.model.dynamics import model
+    from hexopt.model.params import parameter_vector
+    mdl = model(pitchfork.params)
+    grids = pitchfork.grids[:1] * 2
+    nlp = _asymmetry_nlp(mdl, grids)
+    p = parameter_vector(pitchfork.params, pitchfork.design)
+    x = pitchfork.fixed_point.copy()
+    x[2] = 0.0
+    lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
+    w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p), p[0]]
+    family, a = [], 0.0
+    stop = "max_points reached"
+    while len(family) < max_points:
+        a += da
+        res = nlp.solve(p, lift, w, extra_bounds=([a], [a]),
+                        q_bounds=(np.array([v_range[0]]), np.array([v_range[1]])))
+        if not res.success:
+            stop = f"no solution at amplitude a = {a:.3g} rad/s ({res.status})"
+            break
+        s0, stances, q = nlp.unpack(res.w)
+        V = float(q[0])
+        if family and (V <= v_range[0] + 1e-9 or V >= v_range[1] - 1e-9):
+            stop = "left the speed range"
+            break
+        family.append((a, V, np.r_[s0[3:6]], [T for _, T in stances], lift))
+        w = res.w
+    return family, stop
+
+
+def circling_at(family, params, design_at, speeds, options: SolverOptions):
+    """Verified circling gaits at requested speeds, warm-started from the family."""
+    out = []
+    if len(family) < 2:
+        return out
+    for V in speeds:
+        # the family member nearest in V_des is the warm start
+        a, Vf, z, T, lift = min(family, key=lambda m: abs(m[1] - V))
+        g = solve_gait(params, design_at(V), options, formulation="full",
+                       initial_state=np.r_[0.0, 0.0, 0.0, z], initial_durations=T)
+        if g.success and abs(g.delta_theta) > 1e-6:
+            out.append(g)
+    return out

@@ -1,0 +1,279 @@
+"""The ``hexopt`` command line: a thin layer over the library.
+
+Exit status: 0 success, 1 a solve that failed, 2 bad input (message on stderr, no
+traceback).  The heavy modules are imported inside each command, so ``hexopt validate`` and
+``--help`` stay fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from hexopt import __version__
+from hexopt.errors import ParameterError, ProblemError, SolveError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+# ---------------------------------------------------------------------------------------
+# Commands
+def _load(args):
+    from hexopt.problem import load_problem
+    return load_problem(args.file, args.set)
+
+
+def _out_dir(args, problem, sub=None) -> Path:
+    if args.out is not None:
+        return Path(args.out)
+    out = problem.default_out_dir()
+    return out / sub if sub else out
+
+
+def _prepare(out, args, markers=None):
+    from hexopt.io import SOLVE_MARKERS, prepare_out_dir
+    try:
+        return prepare_out_dir(out, resume=getattr(args, "resume", False),
+                               overwrite=getattr(args, "overwrite", False),
+                               markers=markers or SOLVE_MARKERS)
+    except OSError as err:
+        raise ProblemError(f"--out {out}: cannot use it as the output directory: {err}") from None
+
+
+def cmd_validate(args) -> int:
+    problem = _load(args)
+    print(f"{args.file}: valid")
+    if not args.quiet:
+        print(problem.summary())
+    return EXIT_OK
+
+
+def cmd_solve(args) -> int:
+    problem = _load(args)
+    out = _out_dir(args, problem)
+    _prepare(out, args)
+    from hexopt.studies.runner import run_solve
+    doc = run_solve(problem, out, workers=args.workers, scheduler=args.scheduler,
+                    resume=args.resume, progress=not args.quiet, verbose=args.verbose)
+    # With --json, stdout carries only the document; the table goes to stderr.
+    if args.json:
+        print(json.dumps(_jsonable(doc), indent=2, allow_nan=False))
+    if not args.quiet:
+        print_gait_table(doc, sys.stderr if args.json else sys.stdout)
+        print(f"results in {out}/", file=sys.stderr if args.json else sys.stdout)
+    return _failures(doc)
+
+
+def cmd_simulate(args) -> int:
+    overrides = list(args.set) + ([f"simulate.strides={args.strides}"] if args.strides else [])
+    from hexopt.problem import load_problem
+    problem = load_problem(args.file, overrides)
+    out = _out_dir(args, problem, "simulate")
+    _prepare(out, args, markers=("simulation.json",))
+    from hexopt.studies.runner import run_simulate
+    run_simulate(problem, out, strides=problem.simulate.strides, progress=not args.quiet)
+    if not args.quiet:
+        print(f"simulation of {problem.simulate.strides} strides in {out}/")
+    return EXIT_OK
+
+
+def cmd_export(args) -> int:
+    problem = _load(args)
+    out = _out_dir(args, problem, "export")
+    _prepare(out, args, markers=("schedules.csv",))
+    from hexopt.studies.runner import run_export
+    doc = run_export(problem, out)
+    if not args.quiet:
+        print(f"schedules in {out}/ (schedules.csv, schedules.json, schedules.mat)")
+    return _failures(doc)
+
+
+def cmd_reproduce(args) -> int:
+    from hexopt.studies.reproduce import run_reproduce
+    doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers,
+                        progress=not args.quiet)
+    if not args.quiet:
+        print(f"figures and tables in {args.out}/")
+    return _failures(doc)
+
+
+# ---------------------------------------------------------------------------------------
+# Output helpers
+def _jsonable(doc):
+    from hexopt.io import to_jsonable
+    return to_jsonable(doc)
+
+
+def _failures(doc) -> int:
+    """Exit status from a result document's ``summary`` (``n_points``, ``n_failed`` and
+    ``failed_points``: ``[{V_des, f_hz?, message}]``, listed on stderr)."""
+    summary = (doc or {}).get("summary", {}) if isinstance(doc, dict) else {}
+    n_failed = int(summary.get("n_failed", 0) or 0)
+    if n_failed == 0:
+        return EXIT_OK
+    n_points = summary.get("n_points", "?")
+    print(f"hexopt: error: {n_failed} of {n_points} points failed", file=sys.stderr)
+    for point in summary.get("failed_points", doc.get("failed", [])):
+        where = ", ".join(f"{k} = {point[k]:g}" for k in ("V_des", "f_hz")
+                          if isinstance(point.get(k), (int, float)))
+        print(f"  {where or point.get('key', '?')}: {point.get('message', 'no message')}",
+              file=sys.stderr)
+    return EXIT_FAILED
+
+
+def _fmt(value, spec):
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)):
+        return format(value, spec)
+    return "-" if value is None else str(value)
+
+
+def print_gait_table(doc, stream=None):
+    """Print one row per gait: V_des, f, <v>, spectral radius, stable, solver status."""
+    stream = stream or sys.stdout
+    columns = (("V_des [m/s]", "V_des", ".4f"), ("f [Hz]", "f_hz", ".3f"),
+               ("<v> [m/s]", "mean_speed", ".4f"), ("spectral radius", "spectral_radius", ".4f"),
+               ("stable", "stable", ""), ("status", "status", ""))
+    rows = [[_fmt(g.get("solver", {}).get("status") if key == "status" else g.get(key), spec)
+             for _, key, spec in columns] for g in doc.get("gaits", [])]
+    widths = [max([len(title)] + [len(r[j]) for r in rows]) for j, (title, _, _) in enumerate(columns)]
+    print("  ".join(t.rjust(w) for (t, _, _), w in zip(columns, widths)), file=stream)
+    for row in rows:
+        print("  ".join(c.rjust(w) for c, w in zip(row, widths)), file=stream)
+    summary = doc.get("summary", {})
+    if summary:
+        print(f"{summary.get('n_points', len(rows))} points, {summary.get('n_failed', 0)} failed",
+              file=stream)
+
+
+# ---------------------------------------------------------------------------------------
+# Parser
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not >= 1")
+    return value
+
+
+def _command(sub, name, func, help, example, *, parents):
+    parser = sub.add_parser(name, help=help, description=f"{help}.", parents=parents,
+                            epilog=f"example:\n  {example}",
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.set_defaults(func=func)
+    return parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hexopt`` (exposed for documentation and tests)."""
+    common = argparse.ArgumentParser(add_help=False)
+    talk = common.add_mutually_exclusive_group()
+    talk.add_argument("-q", "--quiet", action="store_true",
+                      help="no progress bars or summaries (errors are still shown)")
+    talk.add_argument("-v", "--verbose", action="store_true", help="log debugging detail")
+
+    problem = argparse.ArgumentParser(add_help=False)
+    problem.add_argument("file", metavar="FILE", help="YAML problem file")
+    problem.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                         help="override one entry of FILE by its dotted path; VALUE is YAML "
+                              "(repeatable), e.g. --set protocol.speeds=[0.2,0.3]")
+
+    out = argparse.ArgumentParser(add_help=False)
+    out.add_argument("--out", metavar="DIR", default=None,
+                     help="output directory (default: results/<problem name>/...)")
+    rerun = out.add_mutually_exclusive_group()
+    rerun.add_argument("--resume", action="store_true",
+                       help="continue an interrupted run in DIR, keeping its finished points")
+    rerun.add_argument("--overwrite", action="store_true",
+                       help="reuse DIR in place (default: earlier results move to DIR/previous/)")
+
+    parser = argparse.ArgumentParser(
+        prog="hexopt", description="Periodic gaits, stability and optimal designs of the "
+        "hexapedal lateral-leg-spring model (Seipel, Holmes & Full 2004).",
+        epilog="example:\n  hexopt solve problems/preferred.yaml\n"
+               "run 'hexopt COMMAND --help' for the options of a command",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"hexopt {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = _command(sub, "solve", cmd_solve, "find the gaits, their stability and bifurcations, "
+                 "and the optimum if the problem asks for one",
+                 "hexopt solve problems/protocol4.yaml --set protocol.speeds=[0.2,0.3] --workers 4",
+                 parents=[problem, out, common])
+    p.add_argument("--json", action="store_true",
+                   help="also print the solution document (solution.json) to stdout")
+    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                   help="parallel processes for the sweep (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run the sweep on this dask.distributed scheduler, e.g. tcp://host:8786")
+
+    p = _command(sub, "simulate", cmd_simulate, "simulate strides from the gait found, with "
+                 "the perturbation of the problem file if any",
+                 "hexopt simulate problems/preferred.yaml --strides 20",
+                 parents=[problem, out, common])
+    p.add_argument("--strides", type=_positive_int, default=None, metavar="N",
+                   help="number of strides (same as --set simulate.strides=N)")
+
+    _command(sub, "validate", cmd_validate, "check a problem file and summarise it, without "
+             "solving", "hexopt validate problems/protocol1.yaml --set solver.intervals=60",
+             parents=[problem, common])
+
+    _command(sub, "export", cmd_export, "write the l_i(t), d_i(t) schedules only (CSV, JSON "
+             "metadata, MAT)", "hexopt export problems/preferred.yaml --out schedules/",
+             parents=[problem, out, common])
+
+    p = _command(sub, "reproduce", cmd_reproduce, "regenerate every figure and table of the "
+                 "paper in results/", "hexopt reproduce --only fig11 --workers 8",
+                 parents=[common])
+    p.add_argument("--out", metavar="DIR", default="results", help="output root (default results)")
+    p.add_argument("--only", metavar="NAME", nargs="+", default=None,
+                   help="regenerate only these figures/tables")
+    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                   help="parallel processes (default 1)")
+    return parser
+
+
+def _configure_logging(args):
+    # Only hexopt's own logger: dask and friends stay at their defaults.
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    logger = logging.getLogger("hexopt")
+    logger.setLevel(level)
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        logger.addHandler(handler)
+
+
+def main(argv=None) -> int:
+    """Run ``hexopt`` with ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # --help, --version, or a usage error (status 2)
+        return EXIT_OK if stop.code is None else stop.code if isinstance(stop.code, int) else EXIT_BAD_INPUT
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_BAD_INPUT
+    _configure_logging(args)
+    try:
+        return args.func(args)
+    except (ProblemError, ParameterError) as err:
+        print(f"hexopt: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except SolveError as err:
+        print(f"hexopt: solve failed: {err}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        hint = " (rerun with --resume to keep the finished points)" if args.command == "solve" else ""
+        print(f"hexopt: interrupted{hint}", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

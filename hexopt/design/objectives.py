@@ -1,0 +1,227 @@
+"""Symbolic design objectives built on the node variables of a symmetric gait NLP.
+
+Everything here takes the symbolic pieces ``nlp.sym`` of a
+:class:`~hexopt.transcription.periodic.GaitNLP` (``formulation="symmetric"``: one left
+stance whose reflected liftoff state is the touchdown state) and returns CasADi MX
+expressions of its decision variables, so that Ipopt sees exact derivatives.
+
+Half-stride Jacobian
+    With the reflection S = diag(-1, 1, -1, -1, 1, -1) and H the left-stance map
+    (touchdown state -> liftoff state), the right stance is S H S, so the full stride is
+    P = (S H)(S H) = G o G with G = S H.  At a symmetric fixed point DP = DG^2 and the
+    nontrivial eigenvalues of the full-stride map are the squares of those of the reduced
+    3x3 block of DG in section coordinates (v, delta, omega) (the theta column of DG is
+    -e_theta by rotation invariance, so the block decouples).  DG is built by forward
+    sensitivity recursion over the shooting nodes -- the multiple-shooting form of the
+    implicit function theorem used in :mod:`hexopt.analysis.stability`:
+
+        Y_0 = [I_6 | 0],   Y_{k+1} = A_k Y_k + B_k E_td + c_k e_T^T,
+
+    with ``Y_k = d node_k / d(s0, T)`` (6 x 7), ``A_k, B_k`` the derivatives of the
+    interval map with respect to its start state and the touchdown anchor ``td = s0[:3]``,
+    and ``c_k`` its derivative with respect to the stance duration through the interval
+    start times and lengths.  The guard F_j(s_end, T) = 0 then gives
+    dT/ds0 = -g_s0 / g_T, which carries the event-time (saltation) correction.
+
+Jury conditions
+    All roots of the monic cubic lambda^3 + a2 lambda^2 + a1 lambda + a0 lie in
+    |lambda| <= rho iff the polynomial of lambda / rho is Schur stable.  Multiplied through
+    by powers of rho the Jury conditions become six smooth polynomial inequalities in
+    (rho, a2, a1, a0), each >= 0 (:func:`jury_conditions`).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import casadi as ca
+import numpy as np
+
+from hexopt.analysis.stability import section_to_state_sym, state_to_section_sym
+from hexopt.model.dynamics import Model
+from hexopt.model.params import N_PARAM
+from hexopt.transcription.shooting import interval_function
+
+#: Reflection about the inertial y axis, the symmetry of a straight gait.
+S_REFLECT = np.diag([-1.0, 1.0, -1.0, -1.0, 1.0, -1.0])
+#: Section coordinates kept in the reduced map: (v, delta, omega).
+REDUCED = (0, 1, 3)
+
+
+@functools.lru_cache(maxsize=None)
+def interval_sensitivity(mdl: Model, substeps: int) -> ca.Function:
+    """``(s, tau0, h, td, sigma, p) -> (A 6x6, B 6x3, d_tau0 6x1, d_h 6x1)``.
+
+    Exact derivatives of one shooting interval (:func:`interval_function`) with respect to
+    its start state, the touchdown anchor, its start time and its length.
+    """
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
+    nxt = interval_function(mdl, substeps)(s, tau0, h, td, sigma, p)[0]
+    return ca.Function("interval_sens", [s, tau0, h, td, sigma, p],
+                       [ca.jacobian(nxt, s), ca.jacobian(nxt, td), ca.jacobian(nxt, tau0),
+                        ca.jacobian(nxt, h)])
+
+
+@functools.lru_cache(maxsize=None)
+def guard_gradient(mdl: Model) -> ca.Function:
+    """``(s, tau, td, sigma, p) -> (dF/ds 3x6, dF/dtd 3x3, dF/dtau 3x1)`` of the leg forces."""
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
+    F = mdl.forces(s, tau, td, sigma, p)
+    return ca.Function("guard_grad", [s, tau, td, sigma, p],
+                       [ca.jacobian(F, s), ca.jacobian(F, td), ca.jacobian(F, tau)])
+
+
+@functools.lru_cache(maxsize=None)
+def _section_jacobians():
+    x, s = ca.SX.sym("x", 4), ca.SX.sym("s", 6)
+    to_state = ca.Function("dstate_dx", [x], [ca.jacobian(section_to_state_sym(x), x)])
+    to_section = ca.Function("dx_dstate", [s], [ca.jacobian(state_to_section_sym(s), s)])
+    return to_state, to_section
+
+
+def stance_times(nlp, k=0):
+    """Interval start times, lengths and their T-derivatives of stance ``k`` (MX lists)."""
+    st, grid = nlp.sym["stances"][k], nlp.grids[k]
+    taus, hs = grid.taus_and_steps(st["T"], nlp.sym["p"][1])
+    return taus, hs
+
+
+def half_stride_jacobian(nlp, lift: int, mdl: Model | None = None):
+    """Reduced 3x3 Jacobian of G = S H at the NLP's current point (MX, exact).
+
+    Parameters
+    ----------
+    nlp : GaitNLP
+        A ``"symmetric"`` NLP (one left stance).
+    lift : int
+        Index 0-2 (within the tripod) of the leg whose force defines liftoff.
+    mdl : Model, optional
+        Defaults to ``nlp.mdl``.
+
+    Returns
+    -------
+    DG : MX, shape (3, 3)
+        d(v', delta', omega') / d(v, delta, omega) of the half-stride map with reflection.
+    DG4 : MX, shape (4, 4)
+        The same in all four section coordinates (v, delta, theta, omega).
+    """
+    if nlp.formulation != "symmetric":
+        raise ValueError("half_stride_jacobian needs the 'symmetric' formulation")
+    mdl = mdl or nlp.mdl
+    st, grid = nlp.sym["stances"][0], nlp.grids[0]
+    p, s0, nodes, T, sigma = nlp.sym["p"], st["s0"], st["nodes"], st["T"], st["sigma"]
+    n = grid.n_intervals
+    taus, hs = stance_times(nlp)
+    dtau = ca.jacobian(ca.vertcat(*taus), T)
+    dh = ca.jacobian(ca.vertcat(*hs), T)
+    sens = interval_sensitivity(mdl, grid.substeps).map(n)
+    starts = ca.horzcat(s0, nodes[:, :-1])
+    A, B, ct, ch = sens(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p)
+    E_td = ca.horzcat(ca.DM.eye(3), ca.DM.zeros(3, 4))
+    e_T = ca.DM.zeros(1, 7)
+    e_T[0, 6] = 1.0
+    Y = ca.horzcat(ca.DM.eye(6), ca.DM.zeros(6, 1))
+    for k in range(n):
+        dT = ct[:, k] * dtau[k] + ch[:, k] * dh[k]
+        Y = A[:, 6 * k:6 * k + 6] @ Y + B[:, 3 * k:3 * k + 3] @ E_td + dT @ e_T
+    s_end = nodes[:, -1]
+    Fs, Ftd, Ftau = guard_gradient(mdl)(s_end, T, s0[:3], sigma, p)
+    g = Fs[lift, :] @ Y + Ftd[lift, :] @ E_td + Ftau[lift] * e_T   # (1, 7)
+    dT_ds0 = -g[0, :6] / g[0, 6]
+    M = Y[:, :6] + Y[:, 6] @ dT_ds0                                  # d s_end / d s0
+    to_state, to_section = _section_jacobians()
+    x0 = state_to_section_sym(s0)
+    S = ca.DM(S_REFLECT)
+    DG4 = to_section(S @ s_end) @ S @ M @ to_state(x0)
+    idx = list(REDUCED)
+    return DG4[idx, idx], DG4
+
+
+def charpoly3(A):
+    """Coefficients (a2, a1, a0) of det(lambda I - A) = lambda^3 + a2 lambda^2 + a1 lambda + a0."""
+    tr = A[0, 0] + A[1, 1] + A[2, 2]
+    minors = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0] + A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+              + A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+    return -tr, minors, -ca.det(A)
+
+
+def jury_conditions(rho, a2, a1, a0):
+    """Six expressions, all >= 0 iff every root of the cubic lies in |lambda| <= rho.
+
+    For the scaled cubic mu^3 + c2 mu^2 + c1 mu + c0 (mu = lambda / rho, c2 = a2/rho,
+    c1 = a1/rho^2, c0 = a0/rho^3) the Jury conditions are P(1) > 0, -P(-1) > 0,
+    |c0| < 1 and 1 - c0^2 > |c0 c2 - c1|; here each is multiplied by rho^3 or rho^6.
+    """
+    r2, r3 = rho * rho, rho * rho * rho
+    r4, r6 = r2 * r2, r3 * r3
+    e = a0 * a2 * r2 - a1 * r4
+    return ca.vertcat(r3 + a2 * r2 + a1 * rho + a0,
+                      r3 - a2 * r2 + a1 * rho - a0,
+                      r3 - a0,
+                      r3 + a0,
+                      r6 - a0 * a0 - e,
+                      r6 - a0 * a0 + e)
+
+
+def node_times(nlp, k=0):
+    """Stance times [s] of node 0 (touchdown) and of every node of stance ``k`` (MX list)."""
+    taus, hs = stance_times(nlp, k)
+    return [ca.MX(0)] + [t + h for t, h in zip(taus, hs)]
+
+
+def node_joint_moments(nlp, joints, k=0, mdl: Model | None = None):
+    """Coxa-femur moments [N m] of the stance tripod at touchdown and every node.
+
+    Returns an MX of shape (3, n_intervals + 1): legs along rows, nodes along columns.
+    ``joints`` are the joint points of legs 1-3 in body coordinates, shape (3, 2) [m].
+    """
+    mdl = mdl or nlp.mdl
+    st = nlp.sym["stances"][k]
+    times = node_times(nlp, k)
+    states = ca.horzcat(st["s0"], st["nodes"])
+    out = mdl.outputs.map(len(times))(states, ca.horzcat(*times), st["s0"][:3], st["sigma"],
+                                      nlp.sym["p"], ca.DM(np.asarray(joints, float).ravel()))
+    return out[4]
+
+
+def quadrature_weights(nlp, k=0):
+    """Weights (MX list) of the composite Simpson rule on the nodes of stance ``k``.
+
+    Each segment of equal intervals (before and after the kink node) uses Simpson's rule
+    when its number of intervals is even, the trapezoidal rule otherwise.
+    """
+    grid = nlp.grids[k]
+    _, hs = stance_times(nlp, k)
+    segments = [(0, grid.n)] + ([(grid.n, grid.n_after)] if grid.kink else [])
+    w = [ca.MX(0)] * (grid.n_intervals + 1)
+    for start, m in segments:
+        h = hs[start]
+        if m % 2 == 0:
+            coef = [1.0] + [4.0 if j % 2 else 2.0 for j in range(1, m)] + [1.0]
+            scale = h / 3.0
+        else:
+            coef = [1.0] + [2.0] * (m - 1) + [1.0]
+            scale = h / 2.0
+        for j, c in enumerate(coef):
+            w[start + j] = w[start + j] + c * scale
+    return w
+
+
+def stride_moment_cost(nlp, joints, k=0):
+    """Stride integral of the summed squared coxa-femur moments [N^2 m^2 s] (MX).
+
+    Simpson quadrature over the shooting nodes of the left stance, doubled: in a symmetric
+    gait the right stance is its mirror image with equal squared moments.
+    """
+    Mj = node_joint_moments(nlp, joints, k)
+    sq = ca.sum1(Mj * Mj)
+    w = quadrature_weights(nlp, k)
+    return 2.0 * sum(wi * sq[i] for i, wi in enumerate(w))
+
+
+def mean_speed(nlp):
+    """True forward speed <v> [m/s] of the symmetric gait: the half stride advances y_end."""
+    st = nlp.sym["stances"][0]
+    return st["nodes"][1, -1] / st["T"]

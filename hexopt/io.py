@@ -1,0 +1,286 @@
+"""Results on disk: atomic JSON/text writes, output directories, sweep points, schedules.
+
+Every file is written to a temporary file in the same directory, flushed to disk and moved
+into place with :func:`os.replace`, so a crash or a full disk never leaves a half-written
+result, and readers see either the old file or the new one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime as _dt
+import json
+import math
+import os
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["to_jsonable", "write_json_atomic", "read_json", "write_text_atomic",
+           "prepare_out_dir", "PointStore", "point_key", "write_schedules", "read_schedules",
+           "SCHEDULE_COLUMNS", "SOLVE_MARKERS"]
+
+#: Entries whose presence marks a directory as holding results of ``hexopt solve``.
+SOLVE_MARKERS = ("solution.json", "points")
+#: Column names of schedules.csv, with units: time since the left-tripod touchdown, then
+#: unstressed leg lengths l_i and hip positions d_i of legs 1-6.
+SCHEDULE_COLUMNS = (("t_s",) + tuple(f"l{i}_m" for i in range(1, 7))
+                    + tuple(f"d{i}_m" for i in range(1, 7)))
+
+
+# ---------------------------------------------------------------------------------------
+def to_jsonable(obj):
+    """Plain JSON data from ``obj``.
+
+    numpy scalars and arrays become Python numbers and (nested) lists, complex numbers become
+    ``[re, im]``, NaN and infinities become ``None`` (JSON has neither), paths become strings,
+    dataclasses and pydantic models become dicts.  Anything else raises ``TypeError``.
+    """
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, (int, float)):
+        return obj if isinstance(obj, int) or math.isfinite(obj) else None
+    if isinstance(obj, complex):
+        return [to_jsonable(obj.real), to_jsonable(obj.imag)]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, (set, frozenset)):
+        return [to_jsonable(v) for v in sorted(obj)]
+    if isinstance(obj, Path):
+        return str(obj)
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return to_jsonable(dataclasses.asdict(obj))
+    if hasattr(obj, "model_dump"):
+        return to_jsonable(obj.model_dump(mode="json"))
+    raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r:.80}")
+
+
+def _fsync_dir(directory: Path):
+    # Make the rename itself durable (POSIX); harmless to skip where unsupported.
+    with contextlib.suppress(OSError, AttributeError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def _atomic_open(path, mode="w"):
+    """Open a temporary file next to ``path``; on success move it onto ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
+
+
+def write_json_atomic(path, obj, *, indent=2) -> Path:
+    """Write ``obj`` (see :func:`to_jsonable`) as JSON to ``path`` atomically."""
+    data = to_jsonable(obj)
+    with _atomic_open(path) as fh:
+        json.dump(data, fh, indent=indent, allow_nan=False)
+        fh.write("\n")
+    return Path(path)
+
+
+def read_json(path):
+    """Read a JSON file."""
+    with open(path, encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically."""
+    with _atomic_open(path) as fh:
+        fh.write(text)
+    return Path(path)
+
+
+# ---------------------------------------------------------------------------------------
+def prepare_out_dir(path, *, resume: bool, overwrite: bool, markers=SOLVE_MARKERS,
+                    stream=None):
+    """Create the output directory without ever discarding earlier results silently.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output directory; created if missing.
+    resume : bool
+        Keep everything (an interrupted sweep continues from its saved points).
+    overwrite : bool
+        Keep the files (they are overwritten as the new run writes them) but delete the
+        saved sweep points ``points/``, so none of the old run leaks into the new one.
+    markers : tuple of str
+        Entries that mark earlier results.  If one exists and neither flag is set, every
+        entry except ``previous/`` moves to ``previous/<timestamp>/`` and a one-line note
+        on ``stream`` (default stderr) says where.
+
+    Returns
+    -------
+    Path or None
+        Where the earlier results went, or None if nothing moved.
+    """
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"{path} exists and is not a directory")
+    path.mkdir(parents=True, exist_ok=True)
+    if resume or not any((path / m).exists() for m in markers):
+        return None
+    if overwrite:
+        shutil.rmtree(path / "points", ignore_errors=True)
+        return None
+    stamp = _dt.datetime.now().strftime("%Y%m%dT%H%M%S")
+    dest = path / "previous" / stamp
+    n = 1
+    while dest.exists():
+        dest, n = path / "previous" / f"{stamp}-{n}", n + 1
+    dest.mkdir(parents=True)
+    for entry in sorted(path.iterdir()):
+        if entry.name != "previous":
+            os.replace(entry, dest / entry.name)
+    print(f"note: earlier results in {path} moved to {dest}", file=stream or sys.stderr)
+    return dest
+
+
+# ---------------------------------------------------------------------------------------
+_KEY = re.compile(r"[A-Za-z0-9_.+=-]+")
+
+
+def point_key(**values) -> str:
+    """A file-safe key from named numbers, e.g. ``point_key(V=0.25, f=10)`` -> ``"V=0.25_f=10"``.
+
+    Numbers are written with 12 significant digits, enough to tell sweep points apart.
+    """
+    return "_".join(f"{k}={v:.12g}" if isinstance(v, (int, float, np.number)) else f"{k}={v}"
+                    for k, v in values.items())
+
+
+class PointStore:
+    """One JSON file per finished sweep point, under ``DIR/points/<key>.json``.
+
+    Each file is written atomically, so after an interruption every file present is a
+    complete point and a resumed sweep skips :meth:`done_keys`.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The output directory (the points go to its ``points/`` subdirectory).
+    """
+
+    def __init__(self, directory):
+        self.root = Path(directory) / "points"
+
+    def _file(self, key: str) -> Path:
+        if not isinstance(key, str) or not _KEY.fullmatch(key) or key.startswith("."):
+            raise ValueError(f"point key {key!r}: use letters, digits and _ . + = - "
+                             "(see point_key)")
+        return self.root / f"{key}.json"
+
+    def save(self, key: str, point: dict) -> Path:
+        """Store one finished point (any :func:`to_jsonable` data)."""
+        return write_json_atomic(self._file(key), point)
+
+    def load(self, key: str) -> dict:
+        """A stored point; ``KeyError`` if it was never saved."""
+        try:
+            return read_json(self._file(key))
+        except FileNotFoundError:
+            raise KeyError(key) from None
+
+    def done_keys(self) -> set[str]:
+        """Keys of every stored point (temporary files of unfinished writes are ignored)."""
+        if not self.root.is_dir():
+            return set()
+        return {p.stem for p in self.root.glob("*.json") if not p.name.startswith(".")}
+
+    def __contains__(self, key) -> bool:
+        return self._file(key).is_file()
+
+    def __len__(self) -> int:
+        return len(self.done_keys())
+
+
+# ---------------------------------------------------------------------------------------
+def _schedule_columns(table) -> list[str]:
+    missing = [c for c in SCHEDULE_COLUMNS if c not in table]
+    if missing:
+        raise ValueError(f"schedule table lacks columns {missing}; needs {list(SCHEDULE_COLUMNS)}")
+    extra = [c for c in table if c not in SCHEDULE_COLUMNS]
+    columns = list(SCHEDULE_COLUMNS) + extra
+    shapes = {c: np.shape(table[c]) for c in columns}
+    if len(set(shapes.values())) != 1 or len(shapes["t_s"]) != 1:
+        raise ValueError(f"schedule columns must be 1-D of one length, got shapes {shapes}")
+    return columns
+
+
+def _cell(x) -> str:
+    # repr round-trips doubles exactly; NaN (leg in swing) is an empty cell.
+    return "" if not math.isfinite(x) else repr(float(x))
+
+
+def write_schedules(directory, table: dict, metadata: dict | None = None) -> dict:
+    """Write the l_i(t), d_i(t) schedules of one stride.
+
+    Parameters
+    ----------
+    directory : str or Path
+        Output directory.
+    table : dict of 1-D arrays
+        Columns :data:`SCHEDULE_COLUMNS` (``t_s``, ``l1_m`` .. ``l6_m``, ``d1_m`` .. ``d6_m``)
+        of equal length, NaN where a leg swings; further columns are appended as given.
+    metadata : dict, optional
+        What a simulator needs to replay the gait (stride period, touchdown times, feet, k,
+        m, I, ...); written to ``schedules.json`` with the list of columns.
+
+    Returns
+    -------
+    dict
+        Paths written, keys ``"csv"``, ``"json"``, ``"mat"``.
+    """
+    from scipy.io import savemat
+
+    directory = Path(directory)
+    columns = _schedule_columns(table)
+    data = np.column_stack([np.asarray(table[c], float) for c in columns])
+    lines = [",".join(columns)] + [",".join(_cell(x) for x in row) for row in data]
+    paths = {"csv": write_text_atomic(directory / "schedules.csv", "\n".join(lines) + "\n")}
+    meta = {"columns": columns, **(metadata or {})}
+    paths["json"] = write_json_atomic(directory / "schedules.json", meta)
+    with _atomic_open(directory / "schedules.mat", "wb") as fh:
+        savemat(fh, {**{c: data[:, j] for j, c in enumerate(columns)},
+                     "metadata_json": json.dumps(to_jsonable(meta), allow_nan=False)})
+    paths["mat"] = directory / "schedules.mat"
+    return paths
+
+
+def read_schedules(directory) -> tuple[dict, dict]:
+    """Read ``schedules.csv`` and ``schedules.json`` back: ``(table, metadata)``."""
+    directory = Path(directory)
+    text = (directory / "schedules.csv").read_text(encoding="utf-8").splitlines()
+    columns = text[0].split(",")
+    rows = [[float(c) if c else math.nan for c in line.split(",")] for line in text[1:] if line]
+    data = np.array(rows, float).reshape(len(rows), len(columns))
+    return {c: data[:, j] for j, c in enumerate(columns)}, read_json(directory / "schedules.json")

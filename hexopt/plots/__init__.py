@@ -1,0 +1,1 @@
+"""Figures: plotting functions that take computed data and return matplotlib Figures."""

@@ -1,0 +1,88 @@
+"""Branch figures (the paper's Figs. 11 and 13) from solution documents.
+
+Data in, figure out: every function takes ``solution.json``-style dicts.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+MARK = {"pitchfork": "o", "fold": "s", "flip": "v", "neimark-sacker": "D", "unknown": "x"}
+
+
+def _straight(doc):
+    return [g for g in doc["gaits"] if g.get("success") and g.get("symmetric", True)]
+
+
+def _column(axes, doc, law, title):
+    """Frequency law; delta vs <v>; eigenvalue moduli vs <v> (one column of Fig. 11)."""
+    gaits = _straight(doc)
+    vd = np.array([g["V_des"] for g in doc["gaits"] if g.get("symmetric", True)])
+    v = np.array([g["mean_speed"] for g in gaits])
+    delta = np.array([g["fixed_point"]["delta"] for g in gaits])
+    mods = np.array([sorted(np.hypot(*np.array(g["eigenvalues"]).T))[::-1] for g in gaits])
+    stable = np.array([g["stable"] for g in gaits])
+    ax = axes[0]
+    grid = np.linspace(vd.min(), vd.max(), 200) if vd.size else np.linspace(0.1, 0.6, 200)
+    ax.plot(grid, law(grid), "k-")
+    ax.set(xlabel="$V_{des}$ [m/s]", ylabel="f [Hz]", title=title)
+    ax = axes[1]
+    ax.plot(v[stable], delta[stable], "b.", label="stable")
+    ax.plot(v[~stable], delta[~stable], "r.", label="unstable")
+    circ = [g for g in doc.get("circling", []) if g.get("success")]
+    if circ:
+        ax.plot([g["mean_speed"] for g in circ], [g["fixed_point"]["delta"] for g in circ],
+                "g+", label="circling")
+    for b in doc.get("bifurcations", []):
+        ax.plot(b["mean_speed"], np.interp(b["mean_speed"], v, delta) if v.size else 0,
+                MARK.get(b["type"], "x"), mfc="none", mec="k", ms=8)
+    ax.set(xlabel="<v> [m/s]", ylabel=r"$\delta$ [rad]")
+    ax.legend(fontsize=7)
+    ax = axes[2]
+    for j in range(mods.shape[1] if mods.size else 0):
+        ax.plot(v, mods[:, j], ".-", ms=3, lw=0.8)
+    ax.axhline(1.0, color="k", lw=0.5, ls="--")
+    for b in doc.get("bifurcations", []):
+        ax.axvline(b["mean_speed"], color="0.6", lw=0.6)
+    ax.set(xlabel="<v> [m/s]", ylabel=r"$|\lambda|$", ylim=(0, 1.3))
+
+
+def protocol_figure(doc, law, path, title=None):
+    """Three-panel figure of one branch (one column of Fig. 11) saved to ``path``."""
+    fig, axes = plt.subplots(3, 1, figsize=(4, 8), constrained_layout=True)
+    _column(axes, doc, law, title or doc.get("problem", ""))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig11(docs, laws, titles, path):
+    """The paper's Fig. 11: one column per protocol."""
+    fig, axes = plt.subplots(3, len(docs), figsize=(3.2 * len(docs), 8), constrained_layout=True,
+                             squeeze=False)
+    for k, (doc, law, title) in enumerate(zip(docs, laws, titles)):
+        _column(axes[:, k], doc, law, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig12(circling_gaits, straight, path):
+    """Circling gaits (Fig. 12): COM paths over many strides and (theta, omega) drift.
+
+    ``circling_gaits`` are ``(label, t, states)`` tuples of simulated trajectories.
+    """
+    fig, axes = plt.subplots(2, max(1, len(circling_gaits)), figsize=(4 * max(1, len(circling_gaits)), 7),
+                             constrained_layout=True, squeeze=False)
+    for k, (label, t, s) in enumerate(circling_gaits):
+        axes[0, k].plot(s[:, 0], s[:, 1], lw=0.8)
+        axes[0, k].set(xlabel="x [m]", ylabel="y [m]", title=label, aspect="equal")
+        axes[1, k].plot(s[:, 2], s[:, 5], lw=0.5)
+        axes[1, k].set(xlabel=r"$\theta$ [rad]", ylabel=r"$\omega$ [rad/s]")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

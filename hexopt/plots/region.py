@@ -1,0 +1,127 @@
+"""Fig. 14: the stability region in the (V_des, f) plane with the protocols' frequency laws.
+
+Data in, figure out: the functions take :class:`~hexopt.studies.region.RegionResult` objects
+or their ``to_dict()`` records (as stored in ``region.json``).
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from hexopt.studies.protocols import PROTOCOL_FREQUENCY  # noqa: E402
+
+#: Marker of a boundary point by the kind of eigenvalue crossing.
+CROSSING_MARK = {"real +1": "o", "real -1": "s", "complex pair": "^", "jump": "x"}
+#: Line style of a boundary by touchdown law (Fig. 14: solid nominal, dash-dotted Appendix).
+LAW_STYLE = {"nominal": dict(color="k", ls="-"), "appendix": dict(color="tab:blue", ls="-."),
+             "outward": dict(color="tab:green", ls=":")}
+PROTOCOL_STYLE = {1: dict(color="tab:red", ls="--", label="protocol I (10 Hz)"),
+                  2: dict(color="tab:orange", ls=":", label="protocol II (line)"),
+                  3: dict(color="tab:red", ls="-", label="protocols III, IV")}
+
+
+def _doc(region):
+    return region.to_dict() if hasattr(region, "to_dict") else region
+
+
+def rho_field(doc, f_fine):
+    """Spectral radius on a fine frequency grid per column, shape (len(f_fine), n_V).
+
+    Each column interpolates its grid values together with its located boundary points
+    (rho = 1 there), so the level-1 contour passes through the located boundary, not the
+    grid's linear guess.  NaN within half a grid step of a point where no gait was found.
+    """
+    freqs = np.asarray(doc["freqs"], float)
+    step = float(np.min(np.diff(freqs))) if freqs.size > 1 else 1.0
+    out = np.full((len(f_fine), len(doc["columns"])), np.nan)
+    for j, col in enumerate(doc["columns"]):
+        if col.get("status") != "ok":
+            continue
+        pts = [(p["f_hz"], p["spectral_radius"]) for p in col["points"] if p["success"]]
+        pts += [(b["f_hz"], 1.0) for b in col["boundary"] if b["status"] == "ok"]
+        if len(pts) < 2:
+            continue
+        f, r = np.array(sorted(pts)).T
+        out[:, j] = np.interp(f_fine, f, r, left=np.nan, right=np.nan)
+        for p in col["points"]:
+            if not p["success"]:
+                out[np.abs(f_fine - p["f_hz"]) < 0.5 * step + 1e-12, j] = np.nan
+    return out
+
+
+def plot_region(regions, ax=None, protocols=True, shade="nominal"):
+    """Draw the regions' boundaries, the shaded unstable set of ``shade`` and the protocols.
+
+    Parameters
+    ----------
+    regions : list of RegionResult or dict
+    ax : matplotlib Axes, optional
+    protocols : bool
+        Draw the frequency laws of protocols I-IV.
+    shade : str
+        Touchdown law whose unstable region is shaded.
+
+    Returns
+    -------
+    matplotlib Axes
+    """
+    docs = [_doc(r) for r in regions]
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.4, 4.8), constrained_layout=True)
+    handles = []
+    vmin = min(min(d["speeds"]) for d in docs)
+    vmax = max(max(d["speeds"]) for d in docs)
+    fmin = min(min(d["freqs"]) for d in docs)
+    fmax = max(max(d["freqs"]) for d in docs)
+    for d in docs:
+        if d["touchdown"] != shade:
+            continue
+        f_fine = np.linspace(fmin, fmax, 1501)
+        z = np.ma.masked_invalid(rho_field(d, f_fine))
+        if len(d["speeds"]) > 1:
+            ax.contourf(d["speeds"], f_fine, z, levels=[1.0, np.inf], colors=["0.8"])
+        handles.append(Patch(color="0.8", label=f"unstable ({shade} touchdown)"))
+        bad = [(c["V_des"], p["f_hz"]) for c in d["columns"] if c.get("status") == "ok"
+               for p in c["points"] if not p["success"]]
+        if bad:
+            ax.plot(*np.array(bad).T, "+", color="0.4", ms=4)
+            handles.append(Line2D([], [], marker="+", color="0.4", ls="", label="no gait found"))
+    kinds = set()
+    for d in docs:
+        style = LAW_STYLE.get(d["touchdown"], dict(color="tab:purple", ls="--"))
+        for c in d["curves"]:
+            ax.plot(c["V_des"], c["f_hz"], lw=1.6, **style)
+        handles.append(Line2D([], [], lw=1.6, label=f"rho = 1, {d['touchdown']} touchdown", **style))
+        for b in d["boundary"]:
+            if b["status"] == "ok":
+                kinds.add(b["crossing"])
+                ax.plot(b["V_des"], b["f_hz"], CROSSING_MARK.get(b["crossing"], "x"),
+                        color=style["color"], mfc="none", ms=4, mew=0.8)
+    for k in sorted(kinds):
+        handles.append(Line2D([], [], marker=CROSSING_MARK.get(k, "x"), color="k", mfc="none",
+                              ls="", label=f"crossing: {k}"))
+    if protocols:
+        v = np.linspace(vmin, vmax, 200)
+        for n, style in PROTOCOL_STYLE.items():
+            ax.plot(v, PROTOCOL_FREQUENCY[n](v), lw=1.2, **style)
+            handles.append(Line2D([], [], lw=1.2, **style))
+    ax.set(xlim=(vmin, vmax), ylim=(fmin, fmax), xlabel=r"$V_{des}$ [m/s]",
+           ylabel="leg cycle frequency f [Hz]")
+    ax.legend(handles=handles, fontsize=7, loc="upper left")
+    return ax
+
+
+def region_figure(regions, path, title="Stability region of straight gaits (cf. Fig. 14)"):
+    """Save the Fig. 14 plot of ``regions`` to ``path``."""
+    fig, ax = plt.subplots(figsize=(7, 5.2), constrained_layout=True)
+    plot_region(regions, ax=ax)
+    ax.set_title(title, fontsize=10)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

@@ -1,0 +1,189 @@
+"""Run a sweep point by point: serially, on a local process pool, or on dask.distributed.
+
+>>> from hexopt.studies.parallel import map_points
+>>> map_points(abs_point, [-1, 2], workers=1, progress=False)           # doctest: +SKIP
+[{'status': 'ok', 'value': 1}, {'status': 'ok', 'value': 2}]
+
+One machine uses a :class:`concurrent.futures.ProcessPoolExecutor` (``spawn`` context, which
+CasADi tolerates where ``fork`` of a process holding compiled functions may not); beyond one
+machine the same sweep goes to any dask.distributed scheduler (for example one started by
+dask-jobqueue) -- never a scheduler of our own (DESIGN.md section 3).
+
+A point is ``fn(item) -> dict``.  ``fn`` should catch its own errors and return
+``{"status": "failed", "message": ...}``; an exception that escapes it anyway (or a worker
+that dies) is recorded the same way, and the rest of the sweep goes on.  With a ``store``
+every finished point is saved as soon as it arrives, and points whose keys are already in
+the store are loaded instead of recomputed, so an interrupted sweep resumes where it
+stopped.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import traceback
+import uuid
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+
+from hexopt.progress import PointProgress
+
+FAILED = "failed"
+
+
+def failed_point(message: str, **extra) -> dict:
+    """The record of a point that produced no result."""
+    return {"status": FAILED, "message": str(message), **extra}
+
+
+def _exception_point(exc: BaseException, tb: str | None = None) -> dict:
+    text = tb or "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    return failed_point(f"{type(exc).__name__}: {exc}", traceback=text)
+
+
+def _call(fn, item):
+    """Run one point, turning an escaped exception into a failed record."""
+    try:
+        out = fn(item)
+    except Exception as exc:  # the contract says fn must not raise: record, don't stop
+        return _exception_point(exc)
+    if not isinstance(out, dict):
+        return failed_point(f"point function returned {type(out).__name__}, expected dict")
+    return out
+
+
+def _init_worker(warm):
+    if warm is not None:
+        warm()
+
+
+def map_points(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence | None = None,
+               workers: int = 1, scheduler=None, store=None, progress: bool = True,
+               desc: str = "", warm: Callable[[], None] | None = None) -> list[dict]:
+    """Evaluate ``fn`` on every item and return the results in input order.
+
+    Parameters
+    ----------
+    fn : callable
+        Picklable top-level function of one item returning a JSON-able dict.
+    items : iterable
+        The points (picklable).
+    keys : sequence of str, optional
+        One unique key per item naming it in ``store`` (default ``repr(item)``).
+    workers : int
+        1: run in this process; > 1: that many spawned worker processes.
+    scheduler : str or distributed.Client, optional
+        Address of a dask.distributed scheduler (``"tcp://host:8786"``) or a client;
+        overrides ``workers``.
+    store : object, optional
+        Has ``done_keys() -> set``, ``load(key) -> dict`` and ``save(key, dict)``
+        (:class:`hexopt.io.PointStore`).  Finished points are saved as they arrive and
+        keys already there are loaded, not recomputed.
+    progress : bool
+        Show a progress bar on stderr.
+    desc : str
+        Label of the progress bar.
+    warm : callable, optional
+        Run once in each worker process before its first point (e.g. to build the
+        CasADi functions the points share).
+
+    Returns
+    -------
+    list of dict
+        ``results[i]`` belongs to ``items[i]``.  A point whose ``fn`` raised, or whose
+        worker died, is ``{"status": "failed", "message": ...}``.
+    """
+    items = list(items)
+    keys = [repr(x) for x in items] if keys is None else [str(k) for k in keys]
+    if len(keys) != len(items):
+        raise ValueError(f"keys has {len(keys)} entries for {len(items)} items: need one per item")
+    if len(set(keys)) != len(keys):
+        raise ValueError("keys must be unique (they name the points in the store)")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers = {workers!r}: need a whole number >= 1")
+    results: list = [None] * len(items)
+    done = set(store.done_keys()) if store is not None else set()
+    todo = []
+    for i, k in enumerate(keys):
+        if k in done:
+            results[i] = store.load(k)
+        else:
+            todo.append(i)
+    bar = PointProgress(total=len(items), desc=desc or "points", enabled=progress)
+    resumed = [r for r in results if r is not None]
+    n_failed = sum(r.get("status") == FAILED for r in resumed)
+    if len(resumed) > n_failed:
+        bar.advance(ok=True, n=len(resumed) - n_failed)
+    if n_failed:
+        bar.advance(ok=False, n=n_failed)
+
+    def record(i, result, save=True):
+        results[i] = result
+        if store is not None and save:
+            store.save(keys[i], result)
+        bar.advance(ok=result.get("status") != FAILED)
+
+    try:
+        if not todo:
+            pass
+        elif scheduler is not None:
+            _run_dask(fn, items, keys, todo, scheduler, record, warm)
+        elif workers > 1 and len(todo) > 1:
+            _run_pool(fn, items, todo, min(int(workers), len(todo)), record, warm)
+        else:
+            _init_worker(warm)
+            for i in todo:
+                record(i, _call(fn, items[i]))
+    finally:
+        bar.close()
+    return results
+
+
+def _run_pool(fn, items, todo, workers, record, warm):
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(warm,)) as pool:
+        pending = {pool.submit(_call, fn, items[i]): i for i in todo}
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i = pending.pop(fut)
+                try:
+                    record(i, fut.result())
+                except BrokenProcessPool as exc:
+                    # a dead worker says nothing about the point: don't store it, so that
+                    # a resumed sweep tries it again
+                    record(i, failed_point(f"worker process died: {exc}"), save=False)
+                except Exception as exc:  # e.g. the result could not be unpickled
+                    record(i, _exception_point(exc))
+
+
+def _run_dask(fn, items, keys, todo, scheduler, record, warm):
+    try:
+        from distributed import Client, as_completed
+    except ImportError as exc:  # pragma: no cover - dask is a dependency
+        raise ImportError('scheduler given but dask.distributed is missing: '
+                          'pip install "dask[distributed]"') from exc
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    try:
+        if warm is not None:
+            client.run(_init_worker, warm)
+        run = uuid.uuid4().hex[:12]  # dask keys must not collide with an earlier sweep's
+        futures = {client.submit(_call, fn, items[i], pure=False,
+                                 key=f"hexopt-point-{run}-{n}"): i for n, i in enumerate(todo)}
+        for fut in as_completed(list(futures)):
+            i = futures[fut]
+            if fut.status == "finished":
+                record(i, fut.result())
+            else:
+                try:
+                    exc, tb = fut.exception(), fut.traceback()
+                    text = "".join(traceback.format_tb(tb)) if tb is not None else None
+                    record(i, _exception_point(exc, text), save=False)
+                except Exception as err:  # cancelled / lost worker
+                    record(i, failed_point(f"dask task {fut.status}: {err}"), save=False)
+            fut.release()
+    finally:
+        if own:
+            client.close()

@@ -1,0 +1,449 @@
+"""The stability region of straight gaits in the (V_des, f) plane: Fig. 14 of the paper.
+
+For every desired speed (a *column*) the symmetric straight gait is solved on a grid of
+stride frequencies, warm-starting each solve from its neighbour in f; every sign change of
+rho - 1 (rho the spectral radius of the three nontrivial Poincare eigenvalues) between two
+neighbours is then located by Brent's method on warm-started solves, to ``xtol`` Hz, and the
+gait at the root is solved again with the full verification.  The grid alone is only the
+bracket: the boundary is the located roots.  Columns are independent and run in parallel
+through :func:`hexopt.studies.parallel.map_points`.
+
+>>> res = stability_region(Params(), [0.25, 0.35], np.arange(6, 14.5, 0.5))   # doctest: +SKIP
+>>> res.stable_intervals(0.25)                                             # doctest: +SKIP
+[(5.6..., 10.6...)]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import brentq
+
+from hexopt.analysis.bifurcation import classify, critical_eigenvalue
+from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
+from hexopt.errors import ParameterError
+from hexopt.model.params import Design, Params
+from hexopt.studies.parallel import failed_point, map_points
+from hexopt.studies.protocols import PROTOCOL_FREQUENCY, PROTOCOL_TOUCHDOWN, TOUCHDOWN_LAWS, \
+    touchdown_feet
+
+#: Default tolerance [Hz] of a located boundary frequency.
+XTOL = 1e-8
+#: |rho - 1| above which a located sign change is reported as a jump of rho (e.g. where the
+#: liftoff leg switches and DP is discontinuous), not as an eigenvalue crossing.
+JUMP_TOL = 1e-6
+#: Imaginary part below which the critical eigenvalue counts as real.
+IMAG_TOL = 1e-6
+
+
+def region_design(params: Params, V_des: float, f_hz: float, touchdown: str = "nominal") -> Design:
+    """The design at (V_des [m/s], f_hz [Hz]) with the foot placements of ``touchdown``."""
+    feet = None if touchdown == "nominal" else touchdown_feet(V_des, params.feet, touchdown)
+    return Design(V_des, f_hz, feet=feet)
+
+
+@dataclass(frozen=True)
+class ColumnTask:
+    """One column of the region: a speed and the frequency grid to scan (picklable).
+
+    Attributes
+    ----------
+    params : Params
+    V_des : float
+        Desired speed [m/s].
+    freqs : tuple of float
+        Increasing grid of stride frequencies [Hz].
+    touchdown : str
+        Touchdown law of :func:`~hexopt.studies.protocols.touchdown_feet`.
+    grid_options, boundary_options : SolverOptions
+        Settings of the grid and root-finding solves, and of the final solve at each
+        boundary point (which must verify).
+    xtol : float
+        Tolerance [Hz] of the boundary frequencies.
+    """
+
+    params: Params
+    V_des: float
+    freqs: tuple
+    touchdown: str = "nominal"
+    grid_options: SolverOptions = SolverOptions(verify=False)
+    boundary_options: SolverOptions = SolverOptions()
+    xtol: float = XTOL
+
+
+def crossing_kind(lam: complex) -> str:
+    """``"real +1"``, ``"real -1"`` or ``"complex pair"`` for a critical eigenvalue."""
+    if abs(lam.imag) > IMAG_TOL:
+        return "complex pair"
+    return "real +1" if lam.real > 0 else "real -1"
+
+
+class _Column:
+    """Solves along one column, each warm-started from the nearest solved frequency."""
+
+    def __init__(self, task: ColumnTask):
+        self.task, self.solved, self.n_solves = task, [], 0
+
+    def solve(self, f, options=None) -> Gait:
+        t = self.task
+        opts = options or t.grid_options
+        design = region_design(t.params, t.V_des, f, t.touchdown)
+        guess = min(self.solved, key=lambda g: abs(g.design.f_hz - f), default=None)
+        g = solve_gait(t.params, design, opts, guess=guess)
+        self.n_solves += 1
+        if not g.success and guess is not None:  # the neighbour may mislead: start afresh
+            g = solve_gait(t.params, design, opts)
+            self.n_solves += 1
+        if g.success:
+            self.solved.append(g)
+        return g
+
+    def rho_minus_1(self, f):
+        g = self.solve(f)
+        if not g.success:
+            raise RuntimeError(f"no gait at f = {f:.9g} Hz: {g.message}")
+        return g.spectral_radius - 1.0
+
+    def locate(self, lo: dict, hi: dict) -> dict:
+        """The boundary between grid points ``lo`` and ``hi`` (rho - 1 of opposite signs)."""
+        t, n0 = self.task, self.n_solves
+        a, b = lo["f_hz"], hi["f_hz"]
+        fa, fb = lo["spectral_radius"] - 1.0, hi["spectral_radius"] - 1.0
+        out = {"V_des": t.V_des, "touchdown": t.touchdown, "bracket": [a, b],
+               "direction": "unstable above" if fb > 0 else "unstable below"}
+        memo = {a: fa, b: fb}  # the bracket ends are solved already
+        try:
+            f = brentq(lambda x: memo[x] if x in memo else self.rho_minus_1(x), a, b,
+                       xtol=t.xtol, rtol=4 * np.finfo(float).eps, maxiter=100)
+        except (RuntimeError, ValueError) as exc:
+            return {**out, "status": "failed", "f_hz": 0.5 * (a + b), "crossing": "unresolved",
+                    "message": f"bracketed only: {exc}", "solves": self.n_solves - n0}
+        g = self.solve(f, t.boundary_options)
+        if not g.success:
+            return {**out, "status": "failed", "f_hz": f, "crossing": "unresolved",
+                    "message": f"root not verified: {g.message}", "solves": self.n_solves - n0}
+        near = sorted(self.solved, key=lambda h: abs(h.design.f_hz - f))
+        sides = [min((h for h in near if (h.design.f_hz - f) * s > 0),
+                     key=lambda h: abs(h.design.f_hz - f), default=None) for s in (-1, 1)]
+        lam = critical_eigenvalue(g)
+        rho = g.spectral_radius
+        jump = abs(rho - 1.0) > JUMP_TOL
+        return {**out, "status": "ok", "f_hz": float(f), "spectral_radius": rho,
+                "crossing": "jump" if jump else crossing_kind(lam),
+                "type": "jump" if jump else classify(g),
+                "eigenvalue": [lam.real, lam.imag], "angle_rad": math.atan2(lam.imag, lam.real),
+                "eigenvalues": [[z.real, z.imag] for z in g.spectrum.eigenvalues],
+                "liftoff_legs": list(g.liftoff_legs),
+                "liftoff_legs_sides": [None if h is None else list(h.liftoff_legs) for h in sides],
+                "rho_sides": [None if h is None else h.spectral_radius for h in sides],
+                "mean_speed": g.mean_speed, "residual": g.residual,
+                "verified": bool(g.verification and g.verification.get("passed")),
+                "message": f"located to {t.xtol:.0e} Hz", "solves": self.n_solves - n0}
+
+
+def _point(g: Gait) -> dict:
+    lam = g.spectrum.nontrivial if g.spectrum is not None else np.full(3, np.nan)
+    return {"f_hz": g.design.f_hz, "success": bool(g.success), "message": g.message,
+            "spectral_radius": g.spectral_radius if g.success else float("nan"),
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
+            "liftoff_legs": list(g.liftoff_legs), "mean_speed": g.mean_speed}
+
+
+def region_column(task: ColumnTask) -> dict:
+    """Grid scan and boundary location of one column; JSON-able, never raises.
+
+    Returns
+    -------
+    dict
+        ``status``, ``V_des`` [m/s], ``touchdown``, ``points`` (grid: ``f_hz``,
+        ``success``, ``spectral_radius``, nontrivial ``eigenvalues``, ...), ``boundary``
+        (one dict per located crossing: ``f_hz``, ``spectral_radius``, ``crossing`` in
+        {"real +1", "real -1", "complex pair", "jump", "unresolved"}, ``type`` of
+        bifurcation, ``direction``, ``eigenvalue``, ``verified``, ``solves``),
+        ``unresolved`` (sign changes across failed grid points), ``n_solves``, ``time_s``.
+    """
+    t0 = time.perf_counter()
+    try:
+        col = _Column(task)
+        points = [_point(col.solve(f)) for f in task.freqs]
+        n_grid = col.n_solves
+        boundary, unresolved = [], []
+        ok = [p for p in points if p["success"]]
+        for lo, hi in zip(ok, ok[1:]):
+            if (lo["spectral_radius"] - 1.0) * (hi["spectral_radius"] - 1.0) >= 0:
+                continue
+            between = [p for p in points if lo["f_hz"] < p["f_hz"] < hi["f_hz"]]
+            if between:  # failed grid points in between: the branch may not be continuous
+                unresolved.append({"bracket": [lo["f_hz"], hi["f_hz"]],
+                                   "message": "failed grid points inside the bracket"})
+                continue
+            boundary.append(col.locate(lo, hi))
+        return {"status": "ok", "message": "", "V_des": task.V_des, "touchdown": task.touchdown,
+                "feet": [list(b) for b in region_design(task.params, task.V_des, 1.0,
+                                                        task.touchdown).feet_of(task.params)],
+                "points": points, "boundary": boundary, "unresolved": unresolved,
+                "n_solves": col.n_solves, "n_grid_solves": n_grid,
+                "time_s": time.perf_counter() - t0, "pid": os.getpid()}
+    except Exception as exc:  # a column must come back as a record, never raise
+        return failed_point(f"{type(exc).__name__}: {exc}", V_des=task.V_des,
+                            touchdown=task.touchdown, time_s=time.perf_counter() - t0)
+
+
+def stable_intervals(column: dict) -> list[tuple[float, float]]:
+    """Frequency intervals [Hz] of stable gaits in one column.
+
+    Runs of stable grid points, each end extended to the located boundary next to it (or
+    kept at the last stable grid point where the neighbour failed or the grid ends).
+    """
+    if column.get("status") != "ok":
+        return []
+    pts = column["points"]
+    roots = {tuple(b["bracket"]): b["f_hz"] for b in column["boundary"] if b["status"] == "ok"}
+    out, start = [], None
+    for i, p in enumerate(pts):
+        stable = p["success"] and p["spectral_radius"] < 1.0
+        if stable and start is None:
+            prev = pts[i - 1]["f_hz"] if i > 0 else None
+            start = roots.get((prev, p["f_hz"]), p["f_hz"])
+        if start is not None and (not stable or i == len(pts) - 1):
+            if stable:
+                end = p["f_hz"]
+            else:
+                end = roots.get((pts[i - 1]["f_hz"], p["f_hz"]), pts[i - 1]["f_hz"])
+            out.append((float(start), float(end)))
+            start = None
+    return out
+
+
+@dataclass
+class RegionResult:
+    """Stability region of one touchdown law.
+
+    Attributes
+    ----------
+    touchdown : str
+    speeds : ndarray, shape (n_V,)
+        Column speeds V_des [m/s].
+    freqs : ndarray, shape (n_f,)
+        Grid frequencies [Hz].
+    columns : list of dict
+        :func:`region_column` records, one per speed.
+    wall_time_s : float
+        Wall time of the whole region [s].
+    workers : int or str
+        Worker processes, or the dask scheduler used.
+    """
+
+    touchdown: str
+    speeds: np.ndarray
+    freqs: np.ndarray
+    columns: list
+    wall_time_s: float = float("nan")
+    workers: object = 1
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def rho(self) -> np.ndarray:
+        """Grid spectral radii, shape (n_f, n_V); NaN where no gait was found."""
+        out = np.full((len(self.freqs), len(self.speeds)), np.nan)
+        for j, col in enumerate(self.columns):
+            for i, p in enumerate(col.get("points", [])):
+                out[i, j] = p["spectral_radius"] if p["success"] else np.nan
+        return out
+
+    @property
+    def boundary(self) -> list[dict]:
+        """Every located boundary point, in order of V_des then f."""
+        return [b for col in self.columns for b in col.get("boundary", [])]
+
+    @property
+    def n_solves(self) -> int:
+        return int(sum(col.get("n_solves", 0) for col in self.columns))
+
+    @property
+    def n_failed_points(self) -> int:
+        return int(sum(not p["success"] for col in self.columns for p in col.get("points", [])))
+
+    def column(self, V_des: float) -> dict:
+        j = int(np.argmin(np.abs(self.speeds - V_des)))
+        if abs(self.speeds[j] - V_des) > 1e-9:
+            raise ParameterError("V_des", V_des, f"one of the column speeds {self.speeds.tolist()}")
+        return self.columns[j]
+
+    def stable_intervals(self, V_des: float) -> list[tuple[float, float]]:
+        """Stable frequency intervals [Hz] at a column speed."""
+        return stable_intervals(self.column(V_des))
+
+    def curves(self, max_gap_hz: float | None = None) -> list[dict]:
+        """Boundary points chained across neighbouring columns into curves.
+
+        A point joins the curve whose last point lies in the previous column, has the same
+        ``direction`` and the nearest frequency within ``max_gap_hz`` (default 4 grid
+        steps); otherwise it starts a curve.  Returns dicts with ``V_des``, ``f_hz``
+        arrays, ``direction`` and the ``crossing`` kinds along it.
+        """
+        gap = max_gap_hz or 4 * float(np.median(np.diff(self.freqs)) if len(self.freqs) > 1 else 1)
+        curves, active = [], []
+        for col in self.columns:
+            pts = [b for b in col.get("boundary", []) if b["status"] == "ok"]
+            nxt = []
+            for b in sorted(pts, key=lambda b: b["f_hz"]):
+                cands = [c for c in active if c["direction"] == b["direction"]
+                         and abs(c["f_hz"][-1] - b["f_hz"]) <= gap
+                         and all(c is not n for n in nxt)]
+                c = min(cands, key=lambda c: abs(c["f_hz"][-1] - b["f_hz"]), default=None)
+                if c is None:
+                    c = {"direction": b["direction"], "V_des": [], "f_hz": [], "crossing": []}
+                    curves.append(c)
+                c["V_des"].append(b["V_des"])
+                c["f_hz"].append(b["f_hz"])
+                c["crossing"].append(b["crossing"])
+                nxt.append(c)
+            active = nxt
+        return curves
+
+    def to_dict(self) -> dict:
+        """JSON-able record (NaN as None when written by hexopt.io)."""
+        return {"touchdown": self.touchdown, "speeds": self.speeds.tolist(),
+                "freqs": self.freqs.tolist(), "units": {"V_des": "m/s", "f_hz": "Hz"},
+                "spectral_radius_grid": self.rho.tolist(),
+                "boundary": self.boundary,
+                "stable_intervals": {f"{V:.6g}": self.stable_intervals(V) for V in self.speeds},
+                "curves": self.curves(), "columns": self.columns,
+                "n_solves": self.n_solves, "n_failed_grid_points": self.n_failed_points,
+                "wall_time_s": self.wall_time_s, "workers": self.workers, **self.meta}
+
+    def plot(self, ax=None, **kwargs):
+        """Draw this region (see :func:`hexopt.plots.region.plot_region`)."""
+        from hexopt.plots.region import plot_region
+        return plot_region([self], ax=ax, **kwargs)
+
+
+def _task_keys(tasks) -> list[str]:
+    """Store keys naming a column by its law and speed, plus a digest of everything else."""
+    keys = []
+    for t in tasks:
+        digest = hashlib.sha1(repr((t.params, t.freqs, t.grid_options, t.boundary_options,
+                                    t.xtol)).encode()).hexdigest()[:10]
+        keys.append(f"region_{t.touchdown}_V={t.V_des:.12g}_{digest}")
+    return keys
+
+
+def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", workers: int = 1,
+                     scheduler=None, store=None, progress: bool = True, *,
+                     options: SolverOptions | None = None, xtol: float = XTOL) -> RegionResult:
+    """Spectral radii on a (V_des, f) grid and the located boundaries rho = 1.
+
+    Parameters
+    ----------
+    params : Params
+    speeds : array_like
+        Desired speeds V_des [m/s] (the columns).
+    freqs : array_like
+        Increasing stride frequencies [Hz] of the scan in each column.
+    touchdown : {"nominal", "appendix", "outward"}
+        Foot placement law (:func:`~hexopt.studies.protocols.touchdown_feet`).
+    workers, scheduler, store, progress
+        As in :func:`~hexopt.studies.parallel.map_points` (one point = one column).
+    options : SolverOptions, optional
+        Settings of the verified boundary solves (default ``SolverOptions()``); the grid
+        and root-finding solves use the same without verification.
+    xtol : float
+        Tolerance [Hz] of the boundary frequencies.
+
+    Returns
+    -------
+    RegionResult
+    """
+    if touchdown not in TOUCHDOWN_LAWS:
+        raise ParameterError("touchdown", touchdown, f"one of {TOUCHDOWN_LAWS}")
+    speeds = np.atleast_1d(np.asarray(speeds, float))
+    freqs = np.atleast_1d(np.asarray(freqs, float))
+    if freqs.ndim != 1 or len(freqs) < 2 or np.any(np.diff(freqs) <= 0) or freqs[0] <= 0:
+        raise ParameterError("freqs", freqs.tolist(), "at least 2 increasing frequencies > 0 Hz")
+    if speeds.ndim != 1 or speeds.size == 0 or not np.all(np.isfinite(speeds)):
+        raise ParameterError("speeds", speeds.tolist(), "a non-empty list of finite speeds [m/s]")
+    if not xtol > 0:
+        raise ParameterError("xtol", xtol, "a tolerance > 0 Hz")
+    opts = options or SolverOptions()
+    grid_opts = SolverOptions(**{**opts.__dict__, "verify": False})
+    tasks = [ColumnTask(params, float(V), tuple(map(float, freqs)), touchdown, grid_opts, opts, xtol)
+             for V in speeds]
+    t0 = time.perf_counter()
+    cols = map_points(region_column, tasks, keys=_task_keys(tasks), workers=workers,
+                      scheduler=scheduler, store=store, progress=progress,
+                      desc=f"region ({touchdown})")
+    return RegionResult(touchdown, speeds, freqs, cols, time.perf_counter() - t0,
+                        workers if scheduler is None else str(scheduler))
+
+
+# --- the paper's figure --------------------------------------------------------------------
+
+DEFAULT_SPEEDS = np.round(np.arange(0.10, 0.6001, 0.025), 6)
+DEFAULT_FREQS = np.round(np.arange(5.0, 20.001, 0.5), 6)
+
+
+def protocol_stability(regions: dict, speeds) -> dict:
+    """Whether each protocol's f(V_des) lies in the stable region, column by column.
+
+    Protocol IV uses the Appendix region above V_des = 0.25 when it was computed.
+    """
+    out = {}
+    for n, law in PROTOCOL_FREQUENCY.items():
+        td = PROTOCOL_TOUCHDOWN[n]
+        rows = []
+        for V in speeds:
+            reg = regions.get(td) if td in regions and np.any(np.isclose(regions[td].speeds, V)) \
+                else regions["nominal"]
+            f = float(law(V))
+            ivs = reg.stable_intervals(V)
+            rows.append({"V_des": float(V), "f_hz": f, "touchdown": reg.touchdown,
+                         "stable": any(a <= f <= b for a, b in ivs)})
+        out[str(n)] = rows
+    return out
+
+
+def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *,
+               touchdown_laws=("nominal", "appendix"), workers: int = 2, scheduler=None,
+               store=None, progress: bool = True, options: SolverOptions | None = None,
+               xtol: float = XTOL) -> dict:
+    """Compute Fig. 14 and write ``region.json`` and ``fig14_region.png`` to ``out_dir``.
+
+    The Appendix law equals the nominal one for V_des <= 0.25 m/s, so its region is only
+    computed from 0.25 m/s up (the dash-dotted boundary of Fig. 14).
+
+    Returns
+    -------
+    dict
+        ``{law: RegionResult}``.
+    """
+    from hexopt.io import write_json_atomic
+    from hexopt.plots.region import region_figure
+
+    params = params or Params()
+    speeds = DEFAULT_SPEEDS if speeds is None else np.asarray(speeds, float)
+    freqs = DEFAULT_FREQS if freqs is None else np.asarray(freqs, float)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    regions, t0 = {}, time.perf_counter()
+    for law in touchdown_laws:
+        sp = speeds if law == "nominal" else speeds[speeds >= 0.25 - 1e-12]
+        if sp.size:
+            regions[law] = stability_region(params, sp, freqs, law, workers, scheduler, store,
+                                            progress, options=options, xtol=xtol)
+    doc = {"figure": "Fig. 14", "description": "stability region of symmetric straight gaits "
+           "in the (V_des, f) plane; boundaries located where the spectral radius is 1",
+           "params": params, "regions": {k: r.to_dict() for k, r in regions.items()},
+           "protocols": protocol_stability(regions, speeds) if "nominal" in regions else {},
+           "n_solves": sum(r.n_solves for r in regions.values()),
+           "wall_time_s": time.perf_counter() - t0,
+           "workers": workers if scheduler is None else str(scheduler)}
+    write_json_atomic(out / "region.json", doc)
+    region_figure(list(regions.values()), out / "fig14_region.png")
+    return regions

@@ -1,0 +1,232 @@
+"""``hexopt solve``: a problem file in, ``solution.json``, schedules and figures out.
+
+The sweep over V_des is a natural-parameter continuation started at the speed nearest
+V_pref (where the design-path guess is best) and run outwards in both directions.  Every
+finished point is saved at once (``points/``), so an interrupted run resumes; a failed
+point is reported with its reason and the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hexopt import __version__
+from hexopt.analysis.bifurcation import circling_at, circling_family, locate_crossings
+from hexopt.analysis.continuation import next_point
+from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.io import PointStore, point_key, write_json_atomic
+from hexopt.model.params import V_PREF
+from hexopt.progress import PointProgress
+from hexopt.simulation import section_to_state
+
+log = logging.getLogger(__name__)
+
+
+def solver_options(problem) -> SolverOptions:
+    s = problem.solver
+    return SolverOptions(intervals=s.intervals, formulation=s.formulation, tol=s.tol,
+                         max_iter=s.max_iter, verify=problem.analysis.verify)
+
+
+def _design_at(problem):
+    designs = {round(d.V_des, 12): d for d in problem.designs()}
+    law, params = problem.frequency_law(), problem.params()
+    touchdown, breakpoint = problem.protocol.touchdown_law()
+
+    def design_at(V):
+        key = round(float(V), 12)
+        if key in designs:
+            return designs[key]
+        from hexopt.model.params import Design
+        from hexopt.studies.protocols import touchdown_feet
+        return Design(float(V), float(law(V)), touchdown_feet(float(V), params.feet, touchdown, breakpoint),
+                      tuple(problem.protocol.d_shift_m), problem.protocol.l_follows_shift)
+    return design_at
+
+
+def sweep(problem, *, out_dir=None, resume=False, progress=True):
+    """Solve the straight gaits of every speed of ``problem`` by continuation.
+
+    Returns
+    -------
+    gaits : list of Gait or dict
+        In order of speed; a dict where the point was loaded from an earlier run.
+    """
+    params, opts = problem.params(), solver_options(problem)
+    speeds = list(problem.speeds())
+    design_at = _design_at(problem)
+    store = PointStore(out_dir) if out_dir is not None else None
+    done = store.done_keys() if (store is not None and resume) else set()
+    key = lambda V: point_key(V=V, f=design_at(V).f_hz)
+    start = int(np.argmin(np.abs(np.asarray(speeds) - V_PREF)))
+    results = {}
+    with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
+        def record(g):
+            results[round(g.design.V_des, 12)] = g
+            if store is not None:
+                store.save(key(g.design.V_des), g.to_dict())
+            bar.advance(ok=g.success)
+
+        for part in (speeds[start:], speeds[:start][::-1]):
+            prev, init = None, None
+            for V in part:
+                if key(V) in done:  # finished by an earlier run: reuse, warm-start from it
+                    old = store.load(key(V))
+                    results[round(V, 12)] = old
+                    bar.advance(ok=bool(old.get("success")))
+                    prev, init = None, _state_of(old)
+                    continue
+                g = next_point(params, design_at, V, opts, prev, initial_state=init)
+                record(g)
+                if g.success:
+                    prev, init = g, None
+    return [results[round(V, 12)] for V in speeds]
+
+
+def _state_of(point: dict):
+    """Touchdown state of a stored gait dict (None if it failed)."""
+    if not point.get("success"):
+        return None
+    fp = point["fixed_point"]
+    return section_to_state([fp["v"], fp["delta"], fp["theta"], fp["omega"]])
+
+
+def _as_dict(g):
+    return g if isinstance(g, dict) else g.to_dict()
+
+
+def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, progress=True,
+              verbose=False) -> dict:
+    """Solve a problem and write ``solution.json`` (DESIGN.md section 4) into ``out_dir``.
+
+    Parameters
+    ----------
+    problem : hexopt.problem.Problem
+    out_dir : path
+    workers, scheduler :
+        Used by the stability-region study; the speed sweep is a sequential continuation.
+    resume : bool
+        Reuse points saved by an interrupted earlier run.
+
+    Returns
+    -------
+    dict
+        The solution document; ``summary`` has ``n_points``, ``n_failed``.
+    """
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    params, opts = problem.params(), solver_options(problem)
+    design_at = _design_at(problem)
+    gaits = sweep(problem, out_dir=out, resume=resume, progress=progress)
+    doc = {"problem": problem.name, "description": problem.description,
+           "source": str(problem.source) if problem.source else None,
+           "hexopt_version": __version__, "problem_settings": problem.to_dict(),
+           "gaits": [_as_dict(g) for g in gaits], "bifurcations": [], "circling": []}
+    bifs = []
+    if problem.analysis.bifurcations and len(gaits) > 1:
+        bifs = locate_crossings(params, design_at, _live(problem, gaits), opts)
+    if problem.analysis.circling:
+        doc["circling"], circ = _circling(params, design_at, bifs, problem.speeds(), opts)
+        doc["gaits"] += circ
+    for b in bifs:
+        b.pop("gait", None)
+        doc["bifurcations"].append(b)
+    if problem.design.objective != "none":
+        doc["optimum"] = _optimum(problem, out, progress)
+    ok = [g for g in doc["gaits"] if g.get("success")]
+    doc["summary"] = {"n_points": len(gaits), "n_failed": sum(not _as_dict(g).get("success") for g in gaits),
+                      "n_stable": sum(bool(g.get("stable")) for g in ok),
+                      "n_circling": sum(not g.get("symmetric", True) for g in ok),
+                      "n_bifurcations": len(doc["bifurcations"]),
+                      "time_s": time.perf_counter() - t0}
+    failed = [g for g in map(_as_dict, gaits) if not g.get("success")]
+    doc["summary"]["failed_points"] = [{"V_des": g["V_des"], "message": g["message"]} for g in failed]
+    _export_reference(gaits, out)
+    if problem.output.figures:
+        from hexopt.plots.bifurcation import protocol_figure
+        protocol_figure(doc, problem.frequency_law(), out / "branch.png")
+    doc["summary"]["time_s"] = time.perf_counter() - t0
+    write_json_atomic(out / "solution.json", doc)
+    return doc
+
+
+def _live(problem, gaits):
+    """Gait objects for bracketing; points loaded from disk are re-solved (cheap, no verify)."""
+    params, design_at = problem.params(), _design_at(problem)
+    fast = SolverOptions(**{**solver_options(problem).__dict__, "verify": False})
+    live = []
+    for g in gaits:
+        if isinstance(g, dict):
+            g = solve_gait(params, design_at(g["V_des"]), fast, initial_state=_state_of(g))
+        live.append(g)
+    return live
+
+
+def _circling(params, design_at, bifurcations, speeds, opts):
+    """Circling gaits from every pitchfork: the family in amplitude, then verified gaits.
+
+    Returns the ``circling`` section (one entry per pitchfork) and the verified circling
+    gaits (dicts with ``symmetric: false``) at the requested speeds inside each family and
+    at the family's far end.
+    """
+    section, gaits = [], []
+    lo, hi = float(min(speeds)), float(max(speeds))
+    for b in bifurcations:
+        if b["type"] != "pitchfork" or b.get("gait") is None:
+            continue
+        for da in (0.05, -0.05):  # the two mirror-image branches
+            family, stop = circling_family(b["gait"], (lo, hi), da=da)
+            vs = [m[1] for m in family]
+            entry = {"pitchfork_V_des": b["V_des"], "n_family": len(family), "stopped": stop,
+                     "amplitude_range_rad_s": [family[0][0], family[-1][0]] if family else None,
+                     "V_des_range": [min(vs), max(vs)] if vs else None, "gaits_found": 0}
+            if family:
+                inside = [V for V in speeds if min(vs) <= V <= max(vs)] + [family[-1][1]]
+                found = circling_at(family, params, design_at, inside, opts)
+                entry["gaits_found"] = len(found)
+                gaits += [g.to_dict() for g in found]
+            section.append(entry)
+    return section, gaits
+
+
+def _optimum(problem, out, progress):
+    try:
+        from hexopt.design.optimize import optimize_design, spec_from_problem
+    except ImportError as exc:  # pragma: no cover - design package missing
+        return {"status": "unavailable", "message": str(exc)}
+    res = optimize_design(problem.params(), problem.designs(), spec_from_problem(problem),
+                          solver_options(problem))
+    try:
+        from hexopt.studies.export import export_gait
+        if getattr(res, "gaits", None):
+            export_gait(res.gaits[0], out / "optimum")
+    except ImportError:
+        pass
+    return res.to_dict()
+
+
+def _export_reference(gaits, out):
+    """Schedules of the gait nearest V_pref (one-speed problems: that gait)."""
+    try:
+        from hexopt.studies.export import export_gait
+    except ImportError:
+        return
+    live = [g for g in gaits if not isinstance(g, dict) and g.success]
+    if live:
+        ref = min(live, key=lambda g: abs(g.design.V_des - V_PREF))
+        export_gait(ref, out)
+
+
+def run_export(problem, out_dir) -> dict:
+    from hexopt.studies.export import run_export as _run
+    return _run(problem, out_dir)
+
+
+def run_simulate(problem, out_dir, *, strides=None, progress=True) -> dict:
+    from hexopt.studies.simulate import run_simulate as _run
+    return _run(problem, out_dir, strides=strides, progress=progress)

@@ -1,0 +1,128 @@
+"""The command line without the numerical core: a stand-in runner records the calls."""
+
+import json
+import sys
+import types
+
+import pytest
+
+from hexopt import __version__
+from hexopt.cli import main
+from hexopt.io import read_json, write_json_atomic
+
+
+@pytest.fixture
+def runner(monkeypatch):
+    """Replace hexopt.studies.runner by a stand-in returning ``runner.doc``."""
+    fake = types.ModuleType("hexopt.studies.runner")
+    fake.calls = []
+    fake.doc = {"gaits": [{"V_des": 0.25, "f_hz": 10.0, "mean_speed": 0.2498,
+                           "spectral_radius": 0.63, "stable": True,
+                           "solver": {"status": "Solve_Succeeded"}}],
+                "summary": {"n_points": 1, "n_failed": 0}}
+
+    def run_solve(problem, out_dir, **kw):
+        fake.calls.append(("solve", problem, out_dir, kw))
+        write_json_atomic(out_dir / "solution.json", fake.doc)
+        return fake.doc
+
+    def run_simulate(problem, out_dir, **kw):
+        fake.calls.append(("simulate", problem, out_dir, kw))
+        return {}
+
+    fake.run_solve, fake.run_simulate = run_solve, run_simulate
+    monkeypatch.setitem(sys.modules, "hexopt.studies.runner", fake)
+    return fake
+
+
+@pytest.fixture
+def problem_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "pref.yaml"
+    path.write_text("protocol: {speeds: [0.25]}\n")
+    return path
+
+
+def test_solve_writes_to_results_name_and_prints_table(runner, problem_file, capsys):
+    assert main(["solve", str(problem_file), "--set", "solver.intervals=8", "--workers", "3"]) == 0
+    (kind, problem, out, kw), = runner.calls
+    assert str(out) == "results/pref" and problem.solver.intervals == 8
+    assert kw == {"workers": 3, "scheduler": None, "resume": False, "progress": True,
+                  "verbose": False}
+    out_text = capsys.readouterr().out
+    assert "spectral radius" in out_text and "0.6300" in out_text and "Solve_Succeeded" in out_text
+
+
+def test_solve_json_keeps_stdout_clean(runner, problem_file, capsys):
+    assert main(["solve", str(problem_file), "--json", "--out", "o"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["summary"]["n_points"] == 1
+    assert "spectral radius" in captured.err
+
+
+def test_solve_quiet(runner, problem_file, capsys):
+    assert main(["solve", str(problem_file), "-q"]) == 0
+    assert capsys.readouterr().out == ""
+    assert runner.calls[0][3]["progress"] is False
+
+
+def test_solve_failure_exits_1(runner, problem_file, capsys):
+    runner.doc = {"gaits": [], "summary": {"n_points": 2, "n_failed": 2, "failed_points": [
+        {"V_des": 0.6, "message": "Ipopt: infeasible"}, {"V_des": 0.7, "message": "x"}]}}
+    assert main(["solve", str(problem_file)]) == 1
+    err = capsys.readouterr().err
+    assert "2 of 2 points failed" in err and "V_des = 0.6" in err and "infeasible" in err
+
+
+def test_rerun_moves_earlier_results(runner, problem_file, capsys):
+    assert main(["solve", str(problem_file), "-q"]) == 0
+    assert main(["solve", str(problem_file), "-q"]) == 0
+    assert "previous" in capsys.readouterr().err
+    (old,) = (problem_file.parent / "results" / "pref" / "previous").iterdir()
+    assert read_json(old / "solution.json")["summary"]["n_points"] == 1
+
+
+def test_simulate_strides_is_validated(runner, problem_file, capsys):
+    assert main(["simulate", str(problem_file), "--strides", "4"]) == 0
+    assert runner.calls[0][1].simulate.strides == 4
+    assert str(runner.calls[0][2]) == "results/pref/simulate"
+    assert main(["simulate", str(problem_file), "--strides", "0"]) == 2
+
+
+@pytest.mark.parametrize("argv", [
+    ["solve"],                                   # no FILE
+    ["solve", "x.yaml", "--workers", "0"],
+    ["solve", "x.yaml", "--resume", "--overwrite"],
+    ["solve", "x.yaml", "-q", "-v"],
+    ["frobnicate"],
+    [],
+])
+def test_usage_errors_exit_2(argv, capsys):
+    assert main(argv) == 2
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_bad_problem_exits_2_before_solving(runner, problem_file, capsys):
+    assert main(["solve", str(problem_file), "--set", "model.mass_kg=0"]) == 2
+    assert runner.calls == []
+    assert "model.mass_kg = 0" in capsys.readouterr().err
+
+
+def test_out_is_a_file(runner, problem_file, capsys):
+    (problem_file.parent / "f").write_text("")
+    assert main(["solve", str(problem_file), "--out", "f"]) == 2
+    assert "--out f" in capsys.readouterr().err
+
+
+def test_version_and_help(capsys):
+    assert main(["--version"]) == 0
+    assert __version__ in capsys.readouterr().out
+    for command in ("solve", "simulate", "validate", "export", "reproduce"):
+        assert main([command, "--help"]) == 0
+        assert "example:" in capsys.readouterr().out
+
+
+def test_validate_prints_summary(problem_file, capsys):
+    assert main(["validate", str(problem_file)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{problem_file}: valid") and "V_des = 0.25 m/s" in out

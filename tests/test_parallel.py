@@ -1,0 +1,132 @@
+"""map_points: serial, process-pool and dask.distributed runs agree; failures and resume.
+
+The reference is the serial sweep: the same real gait solves (protocol I, 10 Hz) run in
+other processes must give the same spectral radii to 1e-12.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.model.params import Design, Params
+from hexopt.studies.parallel import map_points
+from hexopt.studies.protocols import PROTOCOL_FREQUENCY
+
+SPEEDS = [0.20, 0.25, 0.30, 0.35]
+
+
+def gait_point(V):
+    """One protocol-I gait solve as a JSON-able record (top level: picklable)."""
+    try:
+        g = solve_gait(Params(), Design(V, float(PROTOCOL_FREQUENCY[1](V))),
+                       SolverOptions(verify=False))
+        return {"status": "ok" if g.success else "failed", "message": g.message,
+                "V_des": V, "spectral_radius": g.spectral_radius, "pid": os.getpid()}
+    except Exception as exc:
+        return {"status": "failed", "message": str(exc)}
+
+
+def raising_point(V):
+    """Breaks the contract for V = 0.25: the sweep must survive it."""
+    if V == 0.25:
+        raise RuntimeError("boom at 0.25")
+    return {"status": "ok", "V_des": V}
+
+
+def dying_point(V):
+    if V == 0.25:
+        os._exit(3)  # a worker that crashes (segfault-like)
+    return {"status": "ok", "V_des": V}
+
+
+class DictStore:
+    """Minimal stand-in for hexopt.io.PointStore: done_keys / load / save."""
+
+    def __init__(self, data=None):
+        self.data, self.saved = dict(data or {}), []
+
+    def done_keys(self):
+        return set(self.data)
+
+    def load(self, key):
+        return self.data[key]
+
+    def save(self, key, result):
+        self.saved.append(key)
+        self.data[key] = result
+
+
+@pytest.fixture(scope="module")
+def serial():
+    out = map_points(gait_point, SPEEDS, workers=1, progress=False)
+    assert all(r["status"] == "ok" for r in out), out
+    return np.array([r["spectral_radius"] for r in out])
+
+
+def test_serial_matches_direct_solves(serial):
+    direct = [solve_gait(Params(), Design(V, 10.0), SolverOptions(verify=False)).spectral_radius
+              for V in SPEEDS[:2]]
+    np.testing.assert_allclose(serial[:2], direct, rtol=0, atol=1e-12)
+
+
+def test_process_pool_matches_serial(serial):
+    out = map_points(gait_point, SPEEDS, workers=2, progress=False)
+    assert [r["V_des"] for r in out] == SPEEDS  # input order kept
+    np.testing.assert_allclose([r["spectral_radius"] for r in out], serial, rtol=0, atol=1e-12)
+    assert all(r["pid"] != os.getpid() for r in out)
+
+
+def test_dask_local_cluster_matches_serial(serial):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        out = map_points(gait_point, SPEEDS, scheduler=cluster.scheduler_address,
+                         progress=False)
+    assert [r["V_des"] for r in out] == SPEEDS
+    np.testing.assert_allclose([r["spectral_radius"] for r in out], serial, rtol=0, atol=1e-12)
+    assert all(r["pid"] != os.getpid() for r in out)
+
+
+def test_resume_skips_finished_keys(serial):
+    keys = [f"V={V:.3f}" for V in SPEEDS]
+    # an interrupted sweep: two points done, with marker values no solve would produce
+    marker = {k: {"status": "ok", "V_des": V, "spectral_radius": -1.0}
+              for k, V in list(zip(keys, SPEEDS))[::2]}
+    store = DictStore(marker)
+    out = map_points(gait_point, SPEEDS, keys=keys, store=store, progress=False)
+    assert sorted(store.saved) == sorted(set(keys) - set(marker))
+    rho = np.array([r["spectral_radius"] for r in out])
+    np.testing.assert_array_equal(rho[::2], -1.0)
+    np.testing.assert_allclose(rho[1::2], serial[1::2], rtol=0, atol=1e-12)
+    # running again computes nothing
+    again = map_points(gait_point, SPEEDS, keys=keys, store=store, progress=False)
+    assert again == out and len(store.saved) == 2
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_raising_point_is_reported_and_rest_completes(workers):
+    store = DictStore()
+    out = map_points(raising_point, SPEEDS, workers=workers, store=store, progress=False,
+                     keys=[str(v) for v in SPEEDS])
+    assert out[1]["status"] == "failed" and "boom at 0.25" in out[1]["message"]
+    assert [r["status"] for i, r in enumerate(out) if i != 1] == ["ok"] * 3
+    assert set(store.saved) == {str(v) for v in SPEEDS}  # failures are results too
+
+
+def test_dead_worker_is_reported_not_stored():
+    store = DictStore()
+    out = map_points(dying_point, SPEEDS, workers=2, store=store, progress=False,
+                     keys=[str(v) for v in SPEEDS])
+    assert out[1]["status"] == "failed" and "died" in out[1]["message"]
+    assert "0.25" not in store.saved  # a resumed sweep will try it again
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="keys"):
+        map_points(raising_point, [1, 2], keys=["a"], progress=False)
+    with pytest.raises(ValueError, match="unique"):
+        map_points(raising_point, [1, 2], keys=["a", "a"], progress=False)
+    with pytest.raises(ValueError, match="workers"):
+        map_points(raising_point, [1, 2], workers=0, progress=False)
