@@ -229,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
              parents=[problem, out, common])
 
     p = _command(sub, "reproduce", cmd_reproduce, "regenerate every figure and table of the "
-                 "paper in results/", "hexopt reproduce --only fig11 --workers 8",
+                 "paper in results/", "hexopt reproduce --only paper --workers 2",
                  parents=[common])
     p.add_argument("--out", metavar="DIR", default="results", help="output root (default results)")
     p.add_argument("--only", metavar="NAME", nargs="+", default=None,

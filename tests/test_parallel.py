@@ -130,3 +130,15 @@ def test_bad_arguments():
         map_points(raising_point, [1, 2], keys=["a", "a"], progress=False)
     with pytest.raises(ValueError, match="workers"):
         map_points(raising_point, [1, 2], workers=0, progress=False)
+
+
+def test_resume_with_point_store_on_disk(tmp_path):
+    io = pytest.importorskip("hexopt.io")
+    store = io.PointStore(tmp_path)
+    keys = [io.point_key(V=V) for V in SPEEDS]
+    store.save(keys[0], {"status": "ok", "V_des": -1.0})  # finished before the interruption
+    out = map_points(raising_point, SPEEDS, keys=keys, store=store, progress=False)
+    assert out[0] == {"status": "ok", "V_des": -1.0}
+    assert out[1]["status"] == "failed" and [r["V_des"] for r in out[2:]] == SPEEDS[2:]
+    assert store.done_keys() == set(keys)
+    assert map_points(raising_point, SPEEDS, keys=keys, store=store, progress=False) == out

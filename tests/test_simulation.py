@@ -18,7 +18,7 @@ from hexopt.errors import ParameterError
 from hexopt.model.dynamics import mirror_state, model
 from hexopt.model.params import Design, Params, parameter_vector
 from hexopt.simulation import Simulator, design_touchdown_state
-from hexopt.studies.simulate import (Perturbation, run_simulate, save_trajectory,
+from hexopt.studies.simulate import (run_simulate, save_trajectory,
                                      simulate_gait, trajectory_columns)
 
 M, V, OMEGA = 0.0025, 0.25, 20 * math.pi

@@ -87,6 +87,64 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
     return [results[round(V, 12)] for V in speeds]
 
 
+def _solve_chunk(task) -> dict:
+    """Worker: continue the straight branch over one chunk of speeds (picklable)."""
+    from hexopt.problem import Problem
+    problem_dict, speeds = task
+    problem = Problem.model_validate(problem_dict)
+    params, opts, design_at = problem.params(), solver_options(problem), _design_at(problem)
+    start = int(np.argmin(np.abs(np.asarray(speeds) - V_PREF)))
+    out = {}
+    for part in (speeds[start:], speeds[:start][::-1]):
+        prev = None
+        for V in part:
+            g = next_point(params, design_at, V, opts, prev)
+            out[V] = g.to_dict()
+            prev = g if g.success else prev
+    return {"status": "ok", "gaits": [out[V] for V in speeds]}
+
+
+def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=False, progress=True):
+    """The sweep split into contiguous chunks, each continued on its own worker.
+
+    Chunks run on a process pool (``workers``) or a dask.distributed cluster
+    (``scheduler``); finished chunks are saved under ``points/`` so a rerun resumes.
+    Returns gait dicts in order of speed.
+    """
+    from hexopt.studies.parallel import map_points
+    speeds = [float(v) for v in problem.speeds()]
+    n = max(1, min(len(speeds), 4 * (workers if scheduler is None else 8)))
+    chunks = [list(c) for c in np.array_split(speeds, n) if len(c)]
+    store = PointStore(out_dir) if out_dir is not None else None
+    if store is not None and not resume:
+        store = _FreshStore(store)
+    keys = [point_key(V0=c[0], V1=c[-1], n=len(c)) for c in chunks]
+    res = map_points(_solve_chunk, [(problem.to_dict(), c) for c in chunks], keys=keys,
+                     workers=workers, scheduler=scheduler, store=store, progress=progress,
+                     desc=problem.name)
+    gaits = []
+    for c, r in zip(chunks, res):
+        gaits += r.get("gaits") or [{"V_des": V, "success": False, "symmetric": True,
+                                     "message": r.get("message", "chunk failed")} for V in c]
+    return gaits
+
+
+class _FreshStore:
+    """A store that saves but reports nothing done (a run without --resume)."""
+
+    def __init__(self, store):
+        self.store = store
+
+    def done_keys(self):
+        return set()
+
+    def save(self, key, obj):
+        return self.store.save(key, obj)
+
+    def load(self, key):
+        return self.store.load(key)
+
+
 def _state_of(point: dict):
     """Touchdown state of a stored gait dict (None if it failed)."""
     if not point.get("success"):
@@ -108,7 +166,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     problem : hexopt.problem.Problem
     out_dir : path
     workers, scheduler :
-        Used by the stability-region study; the speed sweep is a sequential continuation.
+        With ``workers > 1`` or a dask ``scheduler`` address the speed range is split into
+        chunks continued in parallel (:func:`parallel_sweep`); else one continuation.
     resume : bool
         Reuse points saved by an interrupted earlier run.
 
@@ -122,7 +181,11 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     out.mkdir(parents=True, exist_ok=True)
     params, opts = problem.params(), solver_options(problem)
     design_at = _design_at(problem)
-    gaits = sweep(problem, out_dir=out, resume=resume, progress=progress)
+    if (workers > 1 or scheduler is not None) and len(problem.speeds()) > 2:
+        gaits = parallel_sweep(problem, workers=workers, scheduler=scheduler, out_dir=out,
+                               resume=resume, progress=progress)
+    else:
+        gaits = sweep(problem, out_dir=out, resume=resume, progress=progress)
     doc = {"problem": problem.name, "description": problem.description,
            "source": str(problem.source) if problem.source else None,
            "hexopt_version": __version__, "problem_settings": problem.to_dict(),
@@ -146,7 +209,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
                       "time_s": time.perf_counter() - t0}
     failed = [g for g in map(_as_dict, gaits) if not g.get("success")]
     doc["summary"]["failed_points"] = [{"V_des": g["V_des"], "message": g["message"]} for g in failed]
-    _export_reference(gaits, out)
+    _export_reference([g for g in gaits if not isinstance(g, dict)] or _live(problem, gaits[:1] and
+                      [min(gaits, key=lambda g: abs(_as_dict(g)["V_des"] - V_PREF))]), out)
     if problem.output.figures:
         from hexopt.plots.bifurcation import protocol_figure
         protocol_figure(doc, problem.frequency_law(), out / "branch.png")
