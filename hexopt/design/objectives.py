@@ -49,28 +49,34 @@ REDUCED = (0, 1, 3)
 
 
 @functools.lru_cache(maxsize=None)
-def interval_sensitivity(mdl: Model, substeps: int) -> ca.Function:
-    """``(s, tau0, h, td, sigma, p) -> (A 6x6, B 6x3, d_tau0 6x1, d_h 6x1)``.
+def sensitivity_step(mdl: Model, substeps: int) -> ca.Function:
+    """``(s, Y, tau0, h, td, sigma, p, dtau0_dT, dh_dT) -> Y_next`` (6 x 4).
 
-    Exact derivatives of one shooting interval (:func:`interval_function`) with respect to
-    its start state, the touchdown anchor, its start time and its length.
+    One shooting interval of the variational equations: ``Y`` holds the derivatives of the
+    interval's start state with respect to the touchdown velocities (xdot0, ydot0,
+    thetadot0) and the stance duration T; ``Y_next = A Y + c e_T^T`` with ``A`` the exact
+    derivative of :func:`interval_function` with respect to its start state and
+    ``c = dPhi/dtau0 dtau0/dT + dPhi/dh dh/dT``.  The touchdown anchor is not perturbed
+    (only velocities are, see :class:`HalfStrideJacobian`).
     """
     s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
     tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
+    Y, dtau, dh = ca.SX.sym("Y", 6, 4), ca.SX.sym("dtau"), ca.SX.sym("dh")
     nxt = interval_function(mdl, substeps)(s, tau0, h, td, sigma, p)[0]
-    return ca.Function("interval_sens", [s, tau0, h, td, sigma, p],
-                       [ca.jacobian(nxt, s), ca.jacobian(nxt, td), ca.jacobian(nxt, tau0),
-                        ca.jacobian(nxt, h)])
+    c = ca.jacobian(nxt, tau0) * dtau + ca.jacobian(nxt, h) * dh
+    e_T = ca.DM([[0, 0, 0, 1]])
+    Yn = ca.jacobian(nxt, s) @ Y + c @ e_T
+    return ca.Function("sens_step", [s, Y, tau0, h, td, sigma, p, dtau, dh], [Yn],
+                       ["s", "Y", "tau0", "h", "td", "sigma", "p", "dtau0_dT", "dh_dT"], ["Y_next"])
 
 
 @functools.lru_cache(maxsize=None)
 def guard_gradient(mdl: Model) -> ca.Function:
-    """``(s, tau, td, sigma, p) -> (dF/ds 3x6, dF/dtd 3x3, dF/dtau 3x1)`` of the leg forces."""
+    """``(s, tau, td, sigma, p) -> (dF/ds 3x6, dF/dtau 3x1)`` of the stance leg forces."""
     s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
     tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
     F = mdl.forces(s, tau, td, sigma, p)
-    return ca.Function("guard_grad", [s, tau, td, sigma, p],
-                       [ca.jacobian(F, s), ca.jacobian(F, td), ca.jacobian(F, tau)])
+    return ca.Function("guard_grad", [s, tau, td, sigma, p], [ca.jacobian(F, s), ca.jacobian(F, tau)])
 
 
 @functools.lru_cache(maxsize=None)
@@ -82,14 +88,21 @@ def _section_jacobians():
 
 
 def stance_times(nlp, k=0):
-    """Interval start times, lengths and their T-derivatives of stance ``k`` (MX lists)."""
+    """Interval start times and lengths [s] of stance ``k`` (lists of MX)."""
     st, grid = nlp.sym["stances"][k], nlp.grids[k]
-    taus, hs = grid.taus_and_steps(st["T"], nlp.sym["p"][1])
-    return taus, hs
+    return grid.taus_and_steps(st["T"], nlp.sym["p"][1])
 
 
-def half_stride_jacobian(nlp, lift: int, mdl: Model | None = None):
-    """Reduced 3x3 Jacobian of G = S H at the NLP's current point (MX, exact).
+class HalfStrideJacobian:
+    """Reduced 3x3 Jacobian of G = S H, with lifted sensitivities as extra NLP variables.
+
+    The sensitivities Y_k = d node_k / d(xdot0, ydot0, thetadot0, T) of every node are
+    decision variables (``Y``, shape (6, 4 n)) tied to the nodes by the recursion
+    ``residual`` = 0, so that each constraint couples only neighbouring nodes and the
+    Lagrangian Hessian stays sparse (a nested product of 40 interval Jacobians makes it
+    dense and costs seconds per evaluation).  Only velocities need perturbing: the reduced
+    coordinates (v, delta, omega) move the touchdown velocities, never the anchor
+    (x0, y0, theta0).
 
     Parameters
     ----------
@@ -97,46 +110,57 @@ def half_stride_jacobian(nlp, lift: int, mdl: Model | None = None):
         A ``"symmetric"`` NLP (one left stance).
     lift : int
         Index 0-2 (within the tripod) of the leg whose force defines liftoff.
-    mdl : Model, optional
-        Defaults to ``nlp.mdl``.
 
-    Returns
-    -------
+    Attributes
+    ----------
+    Y : MX symbol, shape (6, 4 n)
+    residual : MX, shape (24 n,)
+        Zero when Y holds the sensitivities of the nodes.
     DG : MX, shape (3, 3)
         d(v', delta', omega') / d(v, delta, omega) of the half-stride map with reflection.
-    DG4 : MX, shape (4, 4)
-        The same in all four section coordinates (v, delta, theta, omega).
     """
-    if nlp.formulation != "symmetric":
-        raise ValueError("half_stride_jacobian needs the 'symmetric' formulation")
-    mdl = mdl or nlp.mdl
-    st, grid = nlp.sym["stances"][0], nlp.grids[0]
-    p, s0, nodes, T, sigma = nlp.sym["p"], st["s0"], st["nodes"], st["T"], st["sigma"]
-    n = grid.n_intervals
-    taus, hs = stance_times(nlp)
-    dtau = ca.jacobian(ca.vertcat(*taus), T)
-    dh = ca.jacobian(ca.vertcat(*hs), T)
-    sens = interval_sensitivity(mdl, grid.substeps).map(n)
-    starts = ca.horzcat(s0, nodes[:, :-1])
-    A, B, ct, ch = sens(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p)
-    E_td = ca.horzcat(ca.DM.eye(3), ca.DM.zeros(3, 4))
-    e_T = ca.DM.zeros(1, 7)
-    e_T[0, 6] = 1.0
-    Y = ca.horzcat(ca.DM.eye(6), ca.DM.zeros(6, 1))
-    for k in range(n):
-        dT = ct[:, k] * dtau[k] + ch[:, k] * dh[k]
-        Y = A[:, 6 * k:6 * k + 6] @ Y + B[:, 3 * k:3 * k + 3] @ E_td + dT @ e_T
-    s_end = nodes[:, -1]
-    Fs, Ftd, Ftau = guard_gradient(mdl)(s_end, T, s0[:3], sigma, p)
-    g = Fs[lift, :] @ Y + Ftd[lift, :] @ E_td + Ftau[lift] * e_T   # (1, 7)
-    dT_ds0 = -g[0, :6] / g[0, 6]
-    M = Y[:, :6] + Y[:, 6] @ dT_ds0                                  # d s_end / d s0
-    to_state, to_section = _section_jacobians()
-    x0 = state_to_section_sym(s0)
-    S = ca.DM(S_REFLECT)
-    DG4 = to_section(S @ s_end) @ S @ M @ to_state(x0)
-    idx = list(REDUCED)
-    return DG4[idx, idx], DG4
+
+    def __init__(self, nlp, lift: int):
+        if nlp.formulation != "symmetric":
+            raise ValueError("HalfStrideJacobian needs the 'symmetric' formulation")
+        mdl = nlp.mdl
+        st, grid = nlp.sym["stances"][0], nlp.grids[0]
+        p, s0, nodes, T, sigma = nlp.sym["p"], st["s0"], st["nodes"], st["T"], st["sigma"]
+        n = grid.n_intervals
+        taus, hs = stance_times(nlp)
+        dtau = ca.jacobian(ca.vertcat(*taus), T).T
+        dh = ca.jacobian(ca.vertcat(*hs), T).T
+        Y0 = ca.DM.zeros(6, 4)
+        Y0[3, 0] = Y0[4, 1] = Y0[5, 2] = 1.0
+        self.Y = ca.MX.sym("Y", 6, 4 * n)
+        step = sensitivity_step(mdl, grid.substeps)
+        starts = ca.horzcat(s0, nodes[:, :-1])
+        Y_in = ca.horzcat(Y0, self.Y[:, :-4])
+        nxt = step.map(n)(starts, Y_in, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p,
+                          dtau, dh)
+        self.residual = ca.vec(self.Y - nxt)
+        # Sequential recursion (for initial values of Y only; never differentiated).
+        Yk, cols = Y0, []
+        for k in range(n):
+            Yk = step(starts[:, k], Yk, taus[k], hs[k], s0[:3], sigma, p, dtau[k], dh[k])
+            cols.append(Yk)
+        self._Y_sequential = ca.horzcat(*cols)
+        Yn = self.Y[:, -4:]
+        s_end = nodes[:, -1]
+        Fs, Ftau = guard_gradient(mdl)(s_end, T, s0[:3], sigma, p)
+        g = Fs[lift, :] @ Yn + Ftau[lift] * ca.DM([[0, 0, 0, 1]])      # (1, 4)
+        M = Yn[:, :3] - Yn[:, 3] @ (g[0, :3] / g[0, 3])                  # d s_end / d vel0
+        to_state, to_section = _section_jacobians()
+        S = ca.DM(S_REFLECT)
+        idx = list(REDUCED)
+        J_out = to_section(S @ s_end)[idx, :] @ S                       # (3, 6)
+        J_in = to_state(state_to_section_sym(s0))[3:6, idx]            # (3, 3)
+        self.DG = J_out @ M @ J_in
+
+    def initial_Y(self, nlp, p_par, w, p):
+        """Numeric Y for decision vector ``w`` and parameters ``p`` (forward recursion)."""
+        f = ca.Function("Y_seq", [nlp.w, p_par], [self._Y_sequential])
+        return np.asarray(f(w, p))
 
 
 def charpoly3(A):

@@ -342,25 +342,60 @@ class OptimumResult:
 
 # --- the stacked NLP ------------------------------------------------------------------------
 
+class _Block:
+    """Symbolic pieces of one symmetric gait NLP, shared by every speed with its grid.
+
+    ``nlp`` is a GaitNLP with the design entries ``free`` of p as its ``q``; the other
+    attributes are MX expressions of its primitives (``prims``: z0, nodes, T, q, the NLP
+    parameter p) and of the lifted sensitivities ``hsj.Y``.
+    """
+
+    def __init__(self, mdl, grid, free, lift, joints):
+        from hexopt.transcription.periodic import GaitNLP
+        self.nlp = nlp = GaitNLP(mdl, "symmetric", (grid,), free=free)
+        self.grid, self.lift = grid, lift
+        self.p_par = next(s for s in ca.symvar(nlp.sym["p"]) if s.name() == "p")
+        self.w_prims = ca.symvar(nlp.w)            # [z0, nodes0, T0, q] in layout order
+        self.hsj = obj.HalfStrideJacobian(nlp, lift)
+        T = nlp.sym["stances"][0]["T"]
+        self.exprs = dict(g=nlp.g, sens=self.hsj.residual, DG=ca.vec(self.hsj.DG),
+                          cost=obj.stride_moment_cost(nlp, joints),
+                          Mj=ca.vec(obj.node_joint_moments(nlp, joints)),
+                          v=obj.mean_speed(nlp), phase=T * nlp.sym["p"][1] / math.pi)
+        self.n_w = nlp.w.shape[0] - len(free)
+        self.n_Y = self.hsj.Y.numel()
+
+    def instance(self, k, q, p):
+        """Copies of the expressions for block ``k``: fresh gait variables, q = ``q``, p = ``p``."""
+        w = ca.MX.sym(f"w{k}", self.n_w)
+        Y = ca.MX.sym(f"Y{k}", self.n_Y)
+        defs, off = [], 0
+        for prim in self.w_prims[:-1]:
+            m = prim.numel()
+            defs.append(ca.reshape(w[off:off + m], prim.shape[0], prim.shape[1]))
+            off += m
+        keys = list(self.exprs)
+        new = ca.graph_substitute([self.exprs[key] for key in keys],
+                                  self.w_prims + [self.p_par, self.hsj.Y],
+                                  defs + [q, ca.DM(p), ca.reshape(Y, 6, self.n_Y // 6)])
+        return w, Y, dict(zip(keys, new))
+
+    def initial_Y(self, w, q, p):
+        return self.hsj.initial_Y(self.nlp, self.p_par, np.concatenate([w, q]), p).ravel(order="F")
+
+
 @functools.lru_cache(maxsize=32)
 def _block(mdl, grid, free, lift, joints):
-    """A GaitNLP block and its function ``(w, p) -> (g, DG, cost, M_joint, v, T Omega / pi)``."""
-    from hexopt.transcription.periodic import GaitNLP
-    nlp = GaitNLP(mdl, "symmetric", (grid,), free=free)
-    p_par = next(s for s in ca.symvar(nlp.sym["p"]) if s.name() == "p")
-    DG, _ = obj.half_stride_jacobian(nlp, lift)
-    cost = obj.stride_moment_cost(nlp, joints)
-    Mj = obj.node_joint_moments(nlp, joints)
-    T = nlp.sym["stances"][0]["T"]
-    fn = ca.Function("block", [nlp.w, p_par],
-                     [nlp.g, ca.vec(DG), cost, ca.vec(Mj), obj.mean_speed(nlp),
-                      T * nlp.sym["p"][1] / math.pi],
-                     ["w", "p"], ["g", "DG", "cost", "Mj", "v", "phase"])
-    return nlp, fn
+    return _Block(mdl, grid, free, lift, joints)
 
 
 class DesignNLP:
     """Several symmetric gait NLPs (one per speed) sharing design variables.
+
+    Decision vector: ``[w_1, Y_1, ..., w_K, Y_K, theta, y]`` with ``w_k`` the gait variables
+    of block k (GaitNLP layout without q), ``Y_k`` its lifted sensitivities
+    (:class:`~hexopt.design.objectives.HalfStrideJacobian`, only when the margin enters),
+    ``theta`` the design variables and ``y`` the auxiliary rho and/or peak.
 
     Parameters
     ----------
@@ -379,129 +414,94 @@ class DesignNLP:
         ``cost`` [N^2 m^2 s] and ``peak`` [N m]: objective normalisation (the initial
         values), so that Ipopt sees numbers near 1.
     target_speed : float or None
+        <v> [m/s] of every block.
     min_margin : float or None
     ipopt : dict
         Extra Ipopt options.
+    hessian : {"exact", "limited-memory"}
     """
 
     def __init__(self, params, designs, terms, grids, lifts, objective, scales,
                  target_speed=None, min_margin=None, ipopt=None, hessian="exact"):
+        t0 = time.perf_counter()
         self.params, self.designs, self.terms = params, list(designs), list(terms)
-        self.objective = objective
+        self.objective, self.scales, self.min_margin = objective, scales, min_margin
         mdl = model(params)
         K = len(self.designs)
         self.variables = [v for t in self.terms for v in t.variables]
         theta = ca.MX.sym("theta", len(self.variables))
-        parts, off = [], 0
-        for t in self.terms:
-            parts.append(theta[off:off + len(t.variables)])
-            off += len(t.variables)
-        self._parts = parts
-        free = tuple(sorted({i for t, th in zip(self.terms, parts) for k in range(K)
-                             for i in t.entries(th, k)}))
-        self.free = free
-        self.omega_free = 1 in free
-        use_rho = objective == "max_margin" or min_margin is not None
+        self.free = tuple(sorted({i for t, th in zip(self.terms, self._split(theta))
+                                  for k in range(K) for i in t.entries(th, k)}))
+        self.omega_free = 1 in self.free
+        self.use_rho = objective == "max_margin" or min_margin is not None
         use_peak = objective == "min_peak_moment"
         joints = tuple(tuple(j) for j in params.joints)
-        x_parts, g, lbg, ubg = [], [], [], []
-        self.blocks, self.p_base, self.w_index = [], [], []
-        rho = ca.MX.sym("rho") if use_rho else None
-        peak = ca.MX.sym("peak") if use_peak else None
-        costs, start = [], 0
-        self.out_syms = []
+        rho, peak = ca.MX.sym("rho"), ca.MX.sym("peak")
+        x, g, lbg, ubg, costs = [], [], [], [], []
+        self.blocks, self.p_base, self.w_index, self.Y_index, self.out = [], [], [], [], []
+        off = 0
+
+        def add(expr, lo, hi):
+            g.append(expr)
+            n = expr.shape[0]
+            lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)))
+            ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)))
+
         for k, (design, grid, lift) in enumerate(zip(self.designs, grids, lifts)):
-            nlp, fn = _block(mdl, grid, free, int(lift), joints)
-            n_w = nlp.w.shape[0] - len(free)
-            wk = ca.MX.sym(f"w{k}", n_w)
-            qk = self.q_expr(theta, k)
+            blk = _block(mdl, grid, self.free, int(lift), joints)
             pk = parameter_vector(params, design)
-            out = fn(ca.vertcat(wk, qk), pk)
-            gk, DG, cost, Mj, v, phase = out
-            x_parts.append(wk)
-            self.blocks.append((nlp, fn, grid, int(lift)))
+            wk, Yk, e = blk.instance(k, self.q_expr(theta, k), pk)
+            self.blocks.append(blk)
             self.p_base.append(pk)
-            self.w_index.append(slice(start, start + n_w))
-            start += n_w
-            lx, ux, lg, ug = nlp.bounds(design.omega, [int(lift)], None)
-            g.append(gk)
-            lbg.append(lg)
-            ubg.append(ug)
+            x.append(wk)
+            self.w_index.append(slice(off, off + blk.n_w))
+            off += blk.n_w
+            if self.use_rho:
+                x.append(Yk)
+                self.Y_index.append(slice(off, off + blk.n_Y))
+                off += blk.n_Y
+            _, _, lg, ug = blk.nlp.bounds(design.omega, [int(lift)], None)
+            add(e["g"], lg, ug)
             if self.omega_free:
-                # T bounds follow Omega: constrain T Omega / pi instead of T.
-                g.append(phase)
-                lbg.append([1.0 if grid.kink else 0.2])
-                ubg.append([2.0 if grid.kink else 1.0])
-            costs.append(cost)
-            if use_rho:
-                a2, a1, a0 = obj.charpoly3(ca.reshape(DG, 3, 3))
-                jc = obj.jury_conditions(rho, a2, a1, a0)
-                g.append(jc)
-                lbg.append(np.zeros(6))
-                ubg.append(np.full(6, np.inf))
+                # The stance must stay on its side of the kink as Omega moves.
+                add(e["phase"], 1.0 if grid.kink else 0.2, 2.0 if grid.kink else 1.0)
+            if self.use_rho:
+                add(e["sens"], 0.0, 0.0)
+                a2, a1, a0 = obj.charpoly3(ca.reshape(e["DG"], 3, 3))
+                add(obj.jury_conditions(rho, a2, a1, a0), 0.0, np.inf)
             if use_peak:
-                Ms = Mj / scales["peak"]
-                g += [peak - Ms, peak + Ms]
-                n_m = Mj.shape[0]
-                lbg += [np.zeros(n_m), np.zeros(n_m)]
-                ubg += [np.full(n_m, np.inf), np.full(n_m, np.inf)]
+                Ms = e["Mj"] / scales["peak"]
+                add(peak - Ms, 0.0, np.inf)
+                add(peak + Ms, 0.0, np.inf)
             if target_speed is not None:
-                g.append(v)
-                lbg.append([target_speed])
-                ubg.append([target_speed])
-            self.out_syms.append(dict(DG=DG, cost=cost, Mj=Mj, v=v, phase=phase))
-        self.n_w = start
-        x_parts.append(theta)
-        self.theta_index = slice(start, start + len(self.variables))
-        start += len(self.variables)
+                add(e["v"], target_speed, target_speed)
+            costs.append(e["cost"])
+            self.out.append(e)
+        x.append(theta)
+        self.theta_index = slice(off, off + len(self.variables))
+        off += len(self.variables)
         self.rho_index = self.peak_index = None
-        if use_rho:
-            x_parts.append(rho)
-            self.rho_index = start
-            start += 1
+        if self.use_rho:
+            x.append(rho)
+            self.rho_index, off = off, off + 1
         if use_peak:
-            x_parts.append(peak)
-            self.peak_index = start
-            start += 1
-        self.x = ca.vertcat(*x_parts)
-        if objective == "max_margin":
-            f = rho
-        elif objective == "min_moment":
-            f = sum(costs) / scales["cost"]
-        else:
-            f = peak
-        self.scales = scales
+            x.append(peak)
+            self.peak_index, off = off, off + 1
+        self.x = ca.vertcat(*x)
+        f = {"max_margin": rho, "min_moment": sum(costs) / scales["cost"],
+             "min_peak_moment": peak}[objective]
         self.g = ca.vertcat(*g)
-        self.lbg, self.ubg = np.concatenate([np.ravel(a) for a in lbg]), \
-            np.concatenate([np.ravel(a) for a in ubg])
-        self.min_margin = min_margin
+        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9, "ipopt.max_iter": 500, "ipopt.mu_strategy": "adaptive"}
         if hessian != "exact":
             opts["ipopt.hessian_approximation"] = "limited-memory"
         opts.update({f"ipopt.{k}": v for k, v in (ipopt or {}).items()})
-        t = time.perf_counter()
         self.solver = ca.nlpsol("design", "ipopt", {"x": self.x, "f": f, "g": self.g}, opts)
-        self.eval = ca.Function("design_eval", [self.x],
-                                [ca.vertcat(*[ca.vertcat(o["DG"], o["cost"], o["v"])
-                                              for o in self.out_syms])])
-        self.build_s = time.perf_counter() - t
-
-    def q_expr(self, theta_or_values, k):
-        """Free entries of block k's ``p`` (in ``self.free`` order) from the design vector."""
-        parts = self._split(theta_or_values)
-        ent = {}
-        for t, th in zip(self.terms, parts):
-            ent.update(t.entries(th, k))
-        vals = [ent.get(i, None) for i in self.free]
-        if any(v is None for v in vals):
-            missing = [i for i, v in zip(self.free, vals) if v is None]
-            base = parameter_vector(self.params, self.designs[k])
-            vals = [base[i] if v is None else v for i, v in zip(self.free, vals)]
-            del missing
-        if isinstance(theta_or_values, ca.MX):
-            return ca.vertcat(*vals)
-        return np.array([float(v) for v in vals])
+        self.eval = ca.Function("design_eval", [self.x], [ca.vertcat(*[
+            ca.vertcat(e["DG"] if self.use_rho else ca.DM.zeros(9), e["cost"], e["v"])
+            for e in self.out])] + [e["Mj"] for e in self.out])
+        self.build_s = time.perf_counter() - t0
 
     def _split(self, theta):
         out, off = [], 0
@@ -509,6 +509,17 @@ class DesignNLP:
             out.append(theta[off:off + len(t.variables)])
             off += len(t.variables)
         return out
+
+    def q_expr(self, theta, k):
+        """Free entries of block k's ``p`` (in ``self.free`` order) from the design vector."""
+        ent = {}
+        for t, th in zip(self.terms, self._split(theta)):
+            ent.update(t.entries(th, k))
+        base = parameter_vector(self.params, self.designs[k])
+        vals = [ent.get(i, base[i]) for i in self.free]
+        if isinstance(theta, ca.MX):
+            return ca.vertcat(*vals)
+        return np.array([float(v) for v in vals])
 
     def p_of(self, theta, k):
         """Full numeric parameter vector of block k at design values ``theta``."""
@@ -525,26 +536,31 @@ class DesignNLP:
                       feet=tuple((float(p[5 + 2 * i]), float(p[6 + 2 * i])) for i in range(3)),
                       d_shift=tuple(float(v) for v in p[17:20]), l_follows_shift=follows)
 
-    def initial_guess(self, gaits, rho0=None, peak0=None):
-        parts = []
-        for gait in gaits:
-            parts.append(np.asarray(gait.nlp_result.w, float))
-        theta = np.array([np.clip(v.value, v.lower, v.upper) for v in self.variables])
-        parts.append(theta)
+    def initial_guess(self, ws, rho0=1.0, peak0=1.0, theta=None):
+        """Decision vector from each block's gait variables ``ws`` (GaitNLP layout, no q)."""
+        if theta is None:
+            theta = np.array([np.clip(v.value, v.lower, v.upper) for v in self.variables])
+        x = np.zeros(self.x.shape[0])
+        for k, blk in enumerate(self.blocks):
+            w = np.asarray(ws[k], float)[:blk.n_w]
+            x[self.w_index[k]] = w
+            if self.use_rho:
+                x[self.Y_index[k]] = blk.initial_Y(w, self.q_expr(theta, k), self.p_base[k])
+        x[self.theta_index] = theta
         if self.rho_index is not None:
-            parts.append([rho0])
+            x[self.rho_index] = rho0
         if self.peak_index is not None:
-            parts.append([peak0])
-        return np.concatenate([np.ravel(p) for p in parts])
+            x[self.peak_index] = peak0
+        return x
 
-    def bounds(self, gaits):
+    def bounds(self):
+        """``(lbx, ubx)`` of the stacked decision vector."""
         lbx, ubx = np.full(self.x.shape[0], -np.inf), np.full(self.x.shape[0], np.inf)
-        for k, (nlp, _, grid, lift) in enumerate(self.blocks):
-            lx, ux, _, _ = nlp.bounds(self.designs[k].omega, [lift], None)
-            n_w = self.w_index[k].stop - self.w_index[k].start
-            lx, ux = lx[:n_w], ux[:n_w]
+        for k, blk in enumerate(self.blocks):
+            lx, ux, _, _ = blk.nlp.bounds(self.designs[k].omega, [blk.lift], None)
+            lx, ux = lx[:blk.n_w], ux[:blk.n_w]
             if self.omega_free:
-                iT = nlp.index["T0"]
+                iT = blk.nlp.index["T0"]
                 lx[iT], ux[iT] = 1e-4, np.inf
             lbx[self.w_index[k]], ubx[self.w_index[k]] = lx, ux
         lbx[self.theta_index] = [v.lower for v in self.variables]
@@ -557,34 +573,33 @@ class DesignNLP:
             lbx[self.peak_index] = 0.0
         return lbx, ubx
 
-    def solve(self, x0, lbx, ubx):
+    def solve(self, x0):
+        """Run Ipopt from ``x0``: ``(x, f, success, status, iterations, time_s)``."""
+        lbx, ubx = self.bounds()
         t = time.perf_counter()
-        sol = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
+        sol = self.solver(x0=np.clip(x0, lbx, ubx), lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
         st = self.solver.stats()
         return (np.asarray(sol["x"]).ravel(), float(sol["f"]), bool(st["success"]),
                 st["return_status"], int(st.get("iter_count", -1)), time.perf_counter() - t)
 
     def measures(self, x):
-        """Per-block NLP measures at decision vector ``x``."""
-        vals = np.asarray(self.eval(x)).ravel()
+        """Per-block measures from the NLP at decision vector ``x``."""
+        res = self.eval(x)
+        vals = np.asarray(res[0]).ravel()
         out = []
         for k in range(len(self.blocks)):
             row = vals[11 * k:11 * k + 11]
-            lam = np.linalg.eigvals(row[:9].reshape(3, 3, order="F"))
-            mods = np.sort(np.abs(lam) ** 2)[::-1]
-            Mj = self._node_moments(x, k)
-            out.append({"V_des": self.designs[k].V_des, "spectral_radius": float(mods[0]),
-                        "margin": float(1 - mods[0]), "eigenvalue_moduli": [float(m) for m in mods],
-                        "half_stride_eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
-                        "moment_cost_N2m2s": float(row[9]), "mean_speed": float(row[10]),
-                        "peak_joint_N_m": float(np.max(np.abs(Mj)))})
+            m = {"V_des": self.designs[k].V_des, "moment_cost_N2m2s": float(row[9]),
+                 "mean_speed": float(row[10]),
+                 "peak_joint_N_m": float(np.max(np.abs(np.asarray(res[1 + k]))))}
+            if self.use_rho:
+                lam = np.linalg.eigvals(row[:9].reshape(3, 3, order="F"))
+                mods = np.sort(np.abs(lam) ** 2)[::-1]
+                m.update(spectral_radius=float(mods[0]), margin=float(1 - mods[0]),
+                         eigenvalue_moduli=[float(v) for v in mods],
+                         half_stride_eigenvalues=[[float(z.real), float(z.imag)] for z in lam])
+            out.append(m)
         return out
-
-    def _node_moments(self, x, k):
-        nlp, fn, _, _ = self.blocks[k]
-        theta = x[self.theta_index]
-        w = np.concatenate([x[self.w_index[k]], self.q_expr(theta, k)])
-        return np.asarray(fn(w, self.p_base[k])[3]).ravel()
 
 
 # --- entry point ----------------------------------------------------------------------------
@@ -703,16 +718,16 @@ def optimize_design(params: Params, designs, spec: DesignSpec, options: SolverOp
     rho0 = math.sqrt(max(max(g.spectral_radius for g in gaits0), 1e-4)) * 1.02
     if spec.min_margin is not None:
         rho0 = min(rho0, math.sqrt(1 - spec.min_margin))
-    guess = dn.initial_guess(gaits0, rho0, 1.02) if x0 is None else np.asarray(x0, float)
-    lbx, ubx = dn.bounds(gaits0)
-    x, f, ok, status, iters, t_nlp = dn.solve(np.clip(guess, lbx, ubx), lbx, ubx)
+    guess = dn.initial_guess([g.nlp_result.w for g in gaits0], rho0, 1.02) if x0 is None \
+        else np.asarray(x0, float)
+    x, f, ok, status, iters, t_nlp = dn.solve(guess)
     theta = x[dn.theta_index]
     nlp_meas = dn.measures(x)
     opt_designs = [dn.design_of(theta, k) for k in range(len(designs))]
     gaits = []
     for k, d in enumerate(opt_designs):
-        nlp, _, _, lift = dn.blocks[k]
-        near = _guess_gait(params, d, nlp, x[dn.w_index[k]], lift)
+        blk = dn.blocks[k]
+        near = _guess_gait(params, d, blk.nlp, x[dn.w_index[k]], blk.lift)
         gaits.append(recheck(params, d, opts, near))
     checks = [gait_measures(g) for g in gaits]
     if spec.objective == "max_margin":

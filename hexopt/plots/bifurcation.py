@@ -27,13 +27,14 @@ def _column(axes, doc, law, title):
     mods = np.array([sorted(np.hypot(*np.array(g["eigenvalues"]).T))[::-1] for g in gaits])
     stable = np.array([g["stable"] for g in gaits])
     ax = axes[0]
-    grid = np.linspace(vd.min(), vd.max(), 200) if vd.size else np.linspace(0.1, 0.6, 200)
-    ax.plot(grid, law(grid), "k-")
-    ax.set(xlabel="$V_{des}$ [m/s]", ylabel="f [Hz]", title=title)
+    if ax is not None:  # the frequency law (not drawn in Fig. 13)
+        grid = np.linspace(vd.min(), vd.max(), 200) if vd.size else np.linspace(0.1, 0.6, 200)
+        ax.plot(grid, law(grid), "k-")
+        ax.set(xlabel="$V_{des}$ [m/s]", ylabel="f [Hz]", title=title)
     ax = axes[1]
     ax.plot(v[stable], delta[stable], "b.", label="stable")
     ax.plot(v[~stable], delta[~stable], "r.", label="unstable")
-    circ = [g for g in doc.get("circling", []) if g.get("success")]
+    circ = [g for g in doc["gaits"] if g.get("success") and not g.get("symmetric", True)]
     if circ:
         ax.plot([g["mean_speed"] for g in circ], [g["fixed_point"]["delta"] for g in circ],
                 "g+", label="circling")
@@ -66,6 +67,26 @@ def fig11(docs, laws, titles, path):
                              squeeze=False)
     for k, (doc, law, title) in enumerate(zip(docs, laws, titles)):
         _column(axes[:, k], doc, law, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig13(doc, sim, path):
+    """Upright posture (Fig. 13): delta and |lambda| vs <v>; COM moment and yaw over a stride.
+
+    ``sim`` is a :class:`hexopt.studies.simulate.SimulationResult` of one full stride at
+    V_des = 0.25 m/s from the fixed point (or None).
+    """
+    fig, axes = plt.subplots(2, 2, figsize=(8, 6), constrained_layout=True)
+    _column([None, axes[0, 0], axes[0, 1]], doc, None, "")
+    if sim is not None:
+        t = sim.t - sim.t[0]
+        axes[1, 0].plot(t, sim.M * 1e6, "k-")
+        axes[1, 0].set(xlabel="t [s]", ylabel=r"COM moment [$\mu$N m]")
+        axes[1, 1].plot(t, np.degrees(sim.state[:, 2]), "k-")
+        axes[1, 1].set(xlabel="t [s]", ylabel=r"yaw $\theta$ [deg]")
+    fig.suptitle("upright-posture fore-aft forces (Sect. 4.1)")
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from hexopt.io import read_json, write_text_atomic
-from hexopt.plots.bifurcation import fig11, fig12, protocol_figure
+from hexopt.plots.bifurcation import fig11, fig12, fig13
 from hexopt.problem import load_problem
 from hexopt.studies.runner import run_solve
 
@@ -55,12 +55,25 @@ def figures(docs, out_root="results"):
         paths.append(fig11([docs[n] for n in names], laws, [n.replace("protocol", "protocol ") for n in names],
                            out / "fig11_protocols.png"))
     if "upright" in docs:
-        law = load_problem(PROBLEMS / "upright.yaml").frequency_law()
-        paths.append(protocol_figure(docs["upright"], law, out / "fig13_upright.png",
-                                     "upright posture (Sect. 4.1)"))
+        paths.append(_fig13(docs["upright"], out / "fig13_upright.png"))
     if "protocol1" in docs:
         paths.append(_fig12(docs["protocol1"], out / "fig12_circling.png"))
     return paths
+
+
+def _fig13(doc, path):
+    """Upright posture: branch panels and one simulated stride at V_des = 0.25 m/s."""
+    from hexopt.model.params import Design
+    from hexopt.simulation import section_to_state
+    from hexopt.studies.simulate import simulate_gait
+    g = _at(doc, 0.25)
+    sim = None
+    if g is not None:
+        params = load_problem(PROBLEMS / "upright.yaml").params()
+        fp = g["fixed_point"]
+        s0 = section_to_state([fp["v"], fp["delta"], fp["theta"], fp["omega"]])
+        sim = simulate_gait(params, Design(g["V_des"], g["f_hz"]), s0=s0, strides=1, samples=200)
+    return fig13(doc, sim, path)
 
 
 def _fig12(doc, path, strides=30):
@@ -70,7 +83,8 @@ def _fig12(doc, path, strides=30):
     problem = load_problem(PROBLEMS / "protocol1.yaml")
     params = problem.params()
     circ = [g for g in doc["gaits"] if g.get("success") and not g.get("symmetric", True)]
-    circ = sorted(circ, key=lambda g: g["V_des"])[:2] if circ else []
+    # the mirror pair that turns most strongly
+    circ = sorted(circ, key=lambda g: -abs(g["delta_theta_per_stride"]))[:2]
     panels = []
     for g in circ:
         fp = g["fixed_point"]
@@ -168,19 +182,23 @@ def claims(docs) -> list[dict]:
             f"worst margin 0.2-0.4: III {m3:.4f}, IV (Appendix) {m4:.4f}"
             + (f", IV outward {_margin_range(docs['protocol4_outward'], 0.2, 0.4):.4f}"
                if "protocol4_outward" in docs else ""), m4 > m3)
-    ns = {n: _bifs(d, "neimark-sacker") for n, d in docs.items() if n.startswith("protocol")}
-    cx = {}
+    trend = []
     for n, d in docs.items():
         if not n.startswith("protocol"):
             continue
-        top = max(_straight(d), key=lambda g: g["V_des"])
-        ev = [complex(*e) for e in top["eigenvalues"]]
-        cplx = [abs(z) for z in ev if abs(z.imag) > 1e-9]
-        cx[n] = max(cplx) if cplx else float("nan")
-    row("a complex pair approaches the unit circle at high speed (all protocols)",
-        "incipient Hopf at the high-speed end",
-        "; ".join(f"{n}: |complex pair| at 0.6 = {cx[n]:.3f}" + (f", crosses at V_des={ns[n][0]['V_des']:.4f}" if ns[n] else "")
-                  for n in cx), all(v > 0.8 for v in cx.values() if v == v))
+        ns = _bifs(d, "neimark-sacker")
+        top = [g for g in _straight(d) if g["V_des"] >= 0.45]
+        cplx = [max((abs(complex(*e)) for e in g["eigenvalues"] if abs(e[1]) > 1e-9), default=np.nan)
+                for g in top]
+        have = [c for c in cplx if c == c]
+        txt = (f"{n}: complex pair at {len(have)}/{len(top)} speeds >= 0.45"
+               + (f", modulus {have[0]:.3f} -> {have[-1]:.3f}" if have else "")
+               + (f", Neimark-Sacker at V_des = {ns[0]['V_des']:.4f}" if ns else ""))
+        trend.append((txt, len(have) >= 2 and have[-1] > have[0]))
+    row("a complex pair approaches the unit circle at high speed (all four protocols)",
+        "incipient Hopf at the high-speed end", "; ".join(t for t, _ in trend),
+        "yes" if all(ok for _, ok in trend) else
+        f"only in {sum(ok for _, ok in trend)} of {len(trend)} runs")
     up = docs.get("upright")
     if up:
         st = _straight(up)

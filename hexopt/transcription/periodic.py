@@ -21,10 +21,21 @@ Constraints ``g`` (same order for both): shooting residuals, periodicity, then a
 forces at every RK4 step (>= 0), the liftoff-state forces last in each stance.  The
 lifting leg j of each stance is chosen at solve time by the bounds: its liftoff force has
 lbg = ubg = 0 (the guard F_j(T) = 0), the others 0 <= F.
+
+Without design variables, objective or extra constraints the NLP is square (as many
+equations as unknowns) and its objective is zero, so a solution with every force
+inequality inactive is just a root of the equations.  :meth:`GaitNLP.solve` then first
+tries Newton's method on the condensed equations (single shooting over the stances: the
+nodes follow from the touchdown state and the durations, leaving the periodicity and the
+guards, 5 equations in 5 unknowns) with a compiled residual and exact Jacobian; the root is
+accepted only if every other force is >= 0 and the durations are within their bounds, so
+it is the solution Ipopt would find (to its tolerance), with zero multipliers.  Otherwise,
+or with ``newton=False``, Ipopt solves the full NLP.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,9 +43,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
 from hexopt.model.params import N_PARAM
-from hexopt.transcription.shooting import StanceGrid, shoot_stance
+from hexopt.transcription.shooting import StanceGrid, shoot_forward, shoot_stance
 
 INF = float("inf")
 
@@ -57,6 +69,10 @@ class NLPResult:
         Wall time of the solver call [s].
     f : float
         Objective value.
+    g : ndarray
+        Constraint values.
+    method : {"ipopt", "newton"}
+        Which solver produced ``w`` (see the module docstring).
     """
 
     w: np.ndarray
@@ -68,6 +84,56 @@ class NLPResult:
     time_s: float
     f: float = 0.0
     g: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    method: str = "ipopt"
+
+
+def periodicity(formulation, s0, end):
+    """Periodicity residual of the touchdown state ``s0`` and the stride's last state ``end``.
+
+    ``symmetric``: the reflected liftoff state equals ``s0`` in (theta, xdot, ydot,
+    thetadot); ``full``: body-frame velocity and yaw rate repeat after the stride.
+    """
+    if formulation == "symmetric":
+        return ca.vertcat(-end[2] - s0[2], -end[3] - s0[3], end[4] - s0[4], -end[5] - s0[5])
+    c, s = ca.cos(end[2]), ca.sin(end[2])
+    return ca.vertcat(c * end[3] + s * end[4] - s0[3], -s * end[3] + c * end[4] - s0[4],
+                      end[5] - s0[5])
+
+
+def _touchdown(formulation, z0):
+    return ca.vertcat(0, 0, z0) if formulation == "symmetric" else ca.vertcat(0, 0, 0, z0)
+
+
+@functools.lru_cache(maxsize=None)
+def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Function:
+    """The gait equations with the nodes eliminated by single shooting.
+
+    ``(z, p, e) -> (r, J, nodes, F)`` with ``z = [z0, T_0, ..., T_{n-1}]`` (the touchdown
+    unknowns of the formulation, then the stance durations [s]), ``e`` the one-hot
+    selectors (3 per stance) of the lifting legs, ``r = [periodicity; guards]`` (a square
+    system), ``J = dr/dz`` exact, ``nodes`` (6, total intervals) and ``F`` (3, total RK4
+    steps) of all stances side by side, laid out as in :func:`shoot_stance`.
+    """
+    nz = 4 if formulation == "symmetric" else 3
+    ns = len(grids)
+    z, p, e = ca.MX.sym("z", nz + ns), ca.MX.sym("p", N_PARAM), ca.MX.sym("e", 3 * ns)
+    s0 = _touchdown(formulation, z[:nz])
+    s, sigma, nodes, forces, guards = s0, 1.0, [], [], []
+    for k, grid in enumerate(grids):
+        nk, Fk = shoot_forward(mdl, grid, s, z[nz + k], sigma, p)
+        nodes.append(nk)
+        forces.append(Fk)
+        guards.append(ca.dot(e[3 * k:3 * k + 3], Fk[:, -1]))
+        s, sigma = nk[:, -1], -sigma
+    r = ca.vertcat(periodicity(formulation, s0, s), *guards)
+    return ca.Function(f"gait_newton_{formulation}", [z, p, e],
+                       [r, ca.jacobian(r, z), ca.horzcat(*nodes), ca.horzcat(*forces)],
+                       ["z", "p", "e"], ["r", "J", "nodes", "F"])
+
+
+@functools.lru_cache(maxsize=None)
+def _newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
+    return LazyFunction(condensed_function(mdl, formulation, grids))
 
 
 class GaitNLP:
@@ -88,10 +154,14 @@ class GaitNLP:
         ``extra(nlp) -> (g_extra MX, lbg list, ubg list)`` appended to the constraints.
     ipopt : dict
         Ipopt options.
+    hessian : {"exact", "limited-memory"}
+    newton : bool
+        Try Newton's method on the condensed equations first when the NLP is square (no
+        ``free``, ``objective`` or ``extra``); see the module docstring.
     """
 
     def __init__(self, mdl: Model, formulation, grids, free=(), objective=None, extra=None,
-                 ipopt=None, hessian="exact"):
+                 ipopt=None, hessian="exact", newton=True):
         if formulation not in ("symmetric", "full"):
             raise ValueError(f"formulation must be 'symmetric' or 'full', not {formulation!r}")
         self.mdl, self.formulation, self.grids = mdl, formulation, tuple(grids)
@@ -102,10 +172,7 @@ class GaitNLP:
                          for i in range(N_PARAM)])
         nz = 4 if formulation == "symmetric" else 3
         z0 = ca.MX.sym("z0", nz)
-        if formulation == "symmetric":
-            s0 = ca.vertcat(0, 0, z0)
-        else:
-            s0 = ca.vertcat(0, 0, 0, z0)
+        s0 = _touchdown(formulation, z0)
         stances, parts, shoot, forces = [], [z0], [], []
         sigma, s_start = 1.0, s0
         for k, grid in enumerate(self.grids):
@@ -118,13 +185,7 @@ class GaitNLP:
             forces.append(ca.vec(F))
             s_start, sigma = nodes[:, -1], -sigma
         parts.append(q)
-        end = stances[-1]["nodes"][:, -1]
-        if formulation == "symmetric":
-            period = ca.vertcat(-end[2] - s0[2], -end[3] - s0[3], end[4] - s0[4], -end[5] - s0[5])
-        else:
-            c, s = ca.cos(end[2]), ca.sin(end[2])
-            period = ca.vertcat(c * end[3] + s * end[4] - s0[3],
-                                -s * end[3] + c * end[4] - s0[4], end[5] - s0[5])
+        period = periodicity(formulation, s0, stances[-1]["nodes"][:, -1])
         self.w = ca.vertcat(*parts)
         self.sym = dict(s0=s0, stances=stances, p=p, q=q, period=period)
         g = [*shoot, period, *forces]
@@ -144,6 +205,8 @@ class GaitNLP:
             opts["ipopt.hessian_approximation"] = "limited-memory"
         opts.update({f"ipopt.{k}": v for k, v in (ipopt or {}).items()})
         self.solver = ca.nlpsol("gait", "ipopt", {"x": self.w, "p": p_par, "f": f, "g": self.g}, opts)
+        self.square = not self.free and objective is None and extra is None
+        self.newton = bool(newton) and self.square
         self._layout()
 
     # -- layout ---------------------------------------------------------------------------
@@ -219,6 +282,10 @@ class GaitNLP:
         omega = float(p[1]) if not self.free or 1 not in self.free else float(w0[self.index["q"]][self.free.index(1)])
         lbx, ubx, lbg, ubg = self.bounds(omega, lift, q_bounds)
         w0 = np.clip(np.asarray(w0, float), lbx, ubx)
+        if self.newton:
+            res = self._solve_newton(p, lift, w0, lbx, ubx)
+            if res is not None:
+                return res
         args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         if lam_g0 is not None:
             args.update(lam_g0=lam_g0, lam_x0=lam_x0)
@@ -230,3 +297,83 @@ class GaitNLP:
                          np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
                          st["return_status"], int(st.get("iter_count", -1)), elapsed,
                          float(sol["f"]), np.asarray(sol["g"]).ravel())
+
+    # -- Newton on the condensed equations --------------------------------------------------
+    def _z_index(self):
+        idx = list(range(self.index["z0"].stop))
+        return np.array(idx + [self.index[f"T{k}"] for k in range(len(self.grids))])
+
+    def _solve_newton(self, p, lift, w0, lbx, ubx, max_iter=30, xtol=1e-12):
+        """Root of the condensed equations from ``w0``, or None if it is not the NLP's.
+
+        Damped Newton (backtracking on the scaled residual norm, durations kept inside
+        their bounds).  Converged when the Newton correction is below ``xtol`` relative to
+        each unknown, i.e. the error of the returned point is below it.
+        """
+        t0 = time.perf_counter()
+        fn = _newton_function(self.mdl, self.formulation, self.grids)
+        iz = self._z_index()
+        z, lo, hi = w0[iz].copy(), lbx[iz], ubx[iz]
+        ns = len(self.grids)
+        e = np.zeros(3 * ns)
+        for k, j in enumerate(lift):
+            e[3 * k + int(j)] = 1.0
+        f_scale = max(float(np.max(np.abs(np.asarray(p)[11:17]))), 1e-30)
+        row_scale = np.ones(len(z))
+        row_scale[len(z) - ns:] = 1.0 / f_scale  # guards in N, periodicity in m/s, rad/s
+        pz = ca.DM(np.asarray(p, float))
+        ez = ca.DM(e)
+
+        def evaluate(zz):
+            out = fn.call([ca.DM(zz), pz, ez])
+            r = np.asarray(out[0]).ravel()
+            return r, np.asarray(out[1]), out, float(np.linalg.norm(r * row_scale))
+
+        r, J, out, merit = evaluate(z)
+        for it in range(max_iter + 1):
+            if not np.isfinite(merit):
+                return None
+            try:
+                dz = np.linalg.solve(J, -r)
+            except np.linalg.LinAlgError:
+                return None
+            if np.all(np.abs(dz) <= xtol * (1.0 + np.abs(z))):
+                break
+            if it == max_iter:
+                return None
+            # fraction to the bounds of the durations, then backtracking
+            alpha = 1.0
+            for i in range(len(z)):
+                if dz[i] > 0 and z[i] + dz[i] > hi[i]:
+                    alpha = min(alpha, 0.99 * (hi[i] - z[i]) / dz[i])
+                elif dz[i] < 0 and z[i] + dz[i] < lo[i]:
+                    alpha = min(alpha, 0.99 * (lo[i] - z[i]) / dz[i])
+            while True:
+                z_try = z + alpha * dz
+                r_t, J_t, out_t, merit_t = evaluate(z_try)
+                if np.isfinite(merit_t) and merit_t <= (1.0 - 1e-4 * alpha) * merit:
+                    break
+                alpha *= 0.5
+                if alpha < 1e-6:
+                    return None
+            z, r, J, out, merit = z_try, r_t, J_t, out_t, merit_t
+        nodes, F = np.asarray(out[2]), np.asarray(out[3])
+        # Accept only the NLP's own solution: every non-guard force >= 0, durations in bounds.
+        guard = np.zeros(F.shape, bool)
+        col, ncol, stances = 0, 0, []
+        for k, grid in enumerate(self.grids):
+            steps = grid.n_intervals * grid.substeps
+            guard[int(lift[k]), ncol + steps - 1] = True
+            stances.append((nodes[:, col:col + grid.n_intervals], float(z[len(z) - ns + k])))
+            col, ncol = col + grid.n_intervals, ncol + steps
+        if np.any(F[~guard] < 0.0) or np.any(z < lo) or np.any(z > hi):
+            return None
+        nz = len(z) - ns
+        s0 = np.r_[np.zeros(6 - nz), z[:nz]]
+        w = self.pack(s0, stances)
+        widths = [grid.n_intervals * grid.substeps for grid in self.grids]
+        offs = np.cumsum([0] + widths)
+        g = np.concatenate([np.zeros(self._n_eq - len(r) + ns), r[:len(r) - ns]]
+                           + [F[:, offs[k]:offs[k + 1]].T.ravel() for k in range(ns)])
+        return NLPResult(w, np.zeros(self.g.shape[0]), np.zeros(self.w.shape[0]), True,
+                         "Solve_Succeeded", it, time.perf_counter() - t0, 0.0, g, "newton")

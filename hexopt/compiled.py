@@ -1,0 +1,313 @@
+"""Compiled CasADi functions: C code generation, gcc, a disk cache and ``casadi.external``.
+
+CasADi evaluates a ``Function`` in a virtual machine; the same function generated as C and
+compiled with ``gcc -O2`` runs 5-20 times faster.  :func:`compile_function` does that once
+per function and keeps the shared library in a cache directory, keyed by a hash of the
+function's serialization (plus flags, compiler and CasADi version), so later processes
+only load it (a few ms).  Nothing is ever downloaded.
+
+Where the cache lives, and switches:
+
+=========================  =================================================================
+``HEXOPT_CACHE``            cache directory (default ``$XDG_CACHE_HOME/hexopt`` or
+                            ``~/.cache/hexopt``); never inside the repository
+``HEXOPT_COMPILE``          ``auto`` (default): a :class:`LazyFunction` loads its library
+                            if cached, else compiles after ``HEXOPT_COMPILE_AFTER`` calls;
+                            ``eager``: compile at the first call; ``0``: never compile
+``HEXOPT_COMPILE_AFTER``    calls before ``auto`` compiles (default 100: a few gait solves
+                            never pay gcc's seconds, a sweep does once)
+``CC``                      C compiler (default ``gcc``, then ``cc``)
+=========================  =================================================================
+
+If no compiler is found, or compilation fails, the uncompiled function is used (with a
+single warning): results are the same, only slower.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+
+#: Default optimisation flags.  -O2 compiles the gait functions in seconds; -O3 gains ~5 %.
+DEFAULT_FLAGS = ("-O2",)
+
+_lock = threading.Lock()
+_warned = set()
+
+
+@dataclass
+class CompileStats:
+    """Where build time went in this process (for profiles).
+
+    Attributes
+    ----------
+    codegen_s, gcc_s, load_s : float
+        Wall time [s] spent generating C, in the compiler, and loading libraries.
+    hits, misses : int
+        Libraries found in the cache / compiled now.
+    libraries : list of str
+        Paths loaded, in order.
+    """
+
+    codegen_s: float = 0.0
+    gcc_s: float = 0.0
+    load_s: float = 0.0
+    hits: int = 0
+    misses: int = 0
+    libraries: list = field(default_factory=list)
+
+
+#: Running totals for this process.
+STATS = CompileStats()
+
+
+def cache_dir() -> Path:
+    """The directory of compiled libraries (created on demand)."""
+    env = os.environ.get("HEXOPT_CACHE")
+    if env:
+        root = Path(env)
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        root = Path(base) / "hexopt"
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def compiler() -> str | None:
+    """Path of the C compiler, or None if there is none."""
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name:
+            path = shutil.which(name)
+            if path:
+                return path
+    return None
+
+
+_policy = {"mode": None, "after": None}
+
+
+def configure(mode: str | None = None, after: int | None = None):
+    """Override ``HEXOPT_COMPILE`` / ``HEXOPT_COMPILE_AFTER`` for this process.
+
+    Parameters
+    ----------
+    mode : {"auto", "eager", "off"} or None
+        None restores the environment's setting.
+    after : int or None
+        Calls before an ``auto`` :class:`LazyFunction` compiles.
+    """
+    if mode is not None and mode not in ("auto", "eager", "off"):
+        raise ValueError(f"mode = {mode!r}: 'auto', 'eager' or 'off'")
+    if after is not None and (int(after) != after or after < 1):
+        raise ValueError(f"after = {after!r}: a whole number >= 1")
+    _policy.update(mode=mode, after=after)
+
+
+def mode() -> str:
+    """The compile policy in force: ``"auto"``, ``"eager"`` or ``"off"``."""
+    if _policy["mode"] is not None:
+        return _policy["mode"]
+    env = os.environ.get("HEXOPT_COMPILE", "auto").strip().lower()
+    if env in ("0", "no", "false", "off"):
+        return "off"
+    return "eager" if env == "eager" else "auto"
+
+
+def compile_after() -> int:
+    if _policy["after"] is not None:
+        return _policy["after"]
+    try:
+        return max(1, int(os.environ.get("HEXOPT_COMPILE_AFTER", "100")))
+    except ValueError:
+        return 100
+
+
+def enabled() -> bool:
+    """Whether compilation is allowed and possible here."""
+    return mode() != "off" and compiler() is not None
+
+
+def _warn_once(key, message):
+    if key not in _warned:
+        _warned.add(key)
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+
+def _key(*parts) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part.encode() if isinstance(part, str) else part)
+        h.update(b"\0")
+    return h.hexdigest()[:20]
+
+
+def compile_source(source: str | None, name: str, flags=DEFAULT_FLAGS, key: str | None = None,
+                   make_source=None) -> Path | None:
+    """Compile C source into a cached shared library; return its path (None on failure).
+
+    Parameters
+    ----------
+    source : str or None
+        C source; may be None when ``make_source`` is given (then it is only generated if
+        the library is not cached yet).
+    name : str
+        Stem of the library file name (letters, digits, underscores).
+    flags : sequence of str
+        Compiler flags besides ``-shared -fPIC``.
+    key : str, optional
+        Cache key; default: a hash of the source.  Must change whenever the source does.
+    make_source : callable, optional
+        ``make_source() -> str``, called on a cache miss when ``source`` is None.
+    """
+    cc = compiler()
+    if cc is None or not enabled():
+        return None
+    flags = tuple(flags)
+    if key is None:
+        key = _key(source, *flags, cc, ca.__version__)
+    lib = _library_path(name, key)
+    if lib.exists():
+        STATS.hits += 1
+        return lib
+    with _lock:
+        if lib.exists():
+            STATS.hits += 1
+            return lib
+        if source is None:
+            t = time.perf_counter()
+            source = make_source()
+            STATS.codegen_s += time.perf_counter() - t
+        tmpdir = tempfile.mkdtemp(prefix=f"{name}_", dir=cache_dir())
+        try:
+            c_file = Path(tmpdir) / f"{name}.c"
+            c_file.write_text(source)
+            out = Path(tmpdir) / f"{name}.so"
+            t = time.perf_counter()
+            proc = subprocess.run([cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"],
+                                  capture_output=True, text=True)
+            STATS.gcc_s += time.perf_counter() - t
+            if proc.returncode != 0:
+                _warn_once(("cc", name), f"hexopt: compiling {name} failed, using the uncompiled "
+                                         f"function: {proc.stderr.strip()[:500]}")
+                return None
+            os.replace(out, lib)  # atomic: concurrent workers never see half a library
+            STATS.misses += 1
+        finally:
+            shutil.rmtree(tmpdir, ignore_errors=True)
+    return lib
+
+
+def generate_c(functions, prefix="hexopt_gen") -> str:
+    """C source of several CasADi functions in one translation unit.
+
+    ``prefix`` names the unit's internal helper symbols (keep it unique per library).
+    """
+    cg = ca.CodeGenerator(prefix, {"with_header": False})
+    for fn in functions:
+        cg.add(fn)
+    return cg.dump()
+
+
+def function_key(functions, flags=DEFAULT_FLAGS) -> str:
+    """Cache key of a group of functions: hash of their serializations and the toolchain."""
+    return _key(*(fn.serialize() for fn in functions), *flags, compiler() or "", ca.__version__)
+
+
+def _library_path(name, key) -> Path:
+    return cache_dir() / f"{name}_{key}.so"
+
+
+def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = None) -> ca.Function:
+    """The compiled equivalent of ``fn`` (same name, inputs, outputs), or ``fn`` itself.
+
+    Returns ``fn`` unchanged when compilation is disabled, no compiler is found, or the
+    compiler fails (a warning says why).  The result evaluates numerically (also inside
+    other CasADi expressions) but has no derivatives: differentiate ``fn`` instead.
+    """
+    if not enabled():
+        if compiler() is None:
+            _warn_once("nocc", "hexopt: no C compiler found; using uncompiled CasADi functions")
+        return fn
+    key = key or function_key([fn], flags)
+    lib = compile_source(None, fn.name(), flags, key=key, make_source=lambda: generate_c([fn], f"{fn.name()}_gen"))
+    if lib is None:
+        return fn
+    t = time.perf_counter()
+    try:
+        ext = ca.external(fn.name(), str(lib))
+    except RuntimeError as exc:  # e.g. a truncated library from a crashed writer
+        _warn_once(("load", str(lib)), f"hexopt: cannot load {lib}: {exc}")
+        return fn
+    STATS.load_s += time.perf_counter() - t
+    STATS.libraries.append(str(lib))
+    return ext
+
+
+class LazyFunction:
+    """A numeric stand-in for a ``casadi.Function`` that switches to compiled code.
+
+    Calls go to ``fn`` until the compiled library is there: at construction if it is
+    already cached, else after :func:`compile_after` calls (policy ``auto``) or at the first
+    call (``eager``).  Results are those of ``fn`` to rounding.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+    flags : sequence of str
+        Compiler flags.
+    """
+
+    def __init__(self, fn: ca.Function, flags=DEFAULT_FLAGS):
+        self.function, self.flags = fn, tuple(flags)
+        self.calls, self.compiled, self._tried = 0, False, False
+        self._impl, self._key = fn, None
+        if enabled() and mode() == "auto" and _library_path(fn.name(), self.key).exists():
+            self.compile()
+
+    @property
+    def key(self) -> str:
+        if self._key is None:
+            self._key = function_key([self.function], self.flags)
+        return self._key
+
+    def compile(self) -> bool:
+        """Compile (or load) now; return whether compiled code is in use."""
+        self._tried = True
+        if not self.compiled and enabled():
+            impl = compile_function(self.function, self.flags, key=self.key)
+            self.compiled = impl is not self.function
+            self._impl = impl
+        return self.compiled
+
+    def _count(self):
+        self.calls += 1
+        if not self._tried and self.calls >= (1 if mode() == "eager" else compile_after()):
+            self.compile()  # tried once: a failure falls back for good
+
+    def __call__(self, *args):
+        self._count()
+        return self._impl(*args)
+
+    def call(self, args):
+        """``casadi.Function.call`` on a list of inputs (fewer conversions than ``__call__``)."""
+        self._count()
+        return self._impl.call(args)
+
+
+def clear_cache() -> int:
+    """Delete every cached library; return how many files were removed."""
+    n = 0
+    for path in cache_dir().glob("*.so"):
+        path.unlink(missing_ok=True)
+        n += 1
+    return n
