@@ -173,13 +173,27 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p), p[0]]
     family, a = [], 0.0
     stop = "max_points reached"
+    half = math.pi / pitchfork.design.omega
     while len(family) < max_points:
         a += da
         res = nlp.solve(p, lift, w, extra_bounds=([a], [a]),
                         q_bounds=(np.array([v_range[0]]), np.array([v_range[1]])))
         if not res.success:
-            stop = f"no solution at amplitude a = {a:.3g} rad/s ({res.status})"
-            break
+            # A stance that reached pi/Omega continues past the kink: add the kink node.
+            at_kink = [k for k, T in enumerate(family[-1][3]) if family and T > half * (1 - 2e-3)
+                       and not grids[k].kink] if family else []
+            if not at_kink:
+                last = ", ".join(f"{T / half:.4f}" for T in family[-1][3]) if family else "-"
+                stop = (f"no solution at amplitude a = {a:.3g} rad/s ({res.status}); last stance "
+                        f"durations / (pi/Omega) = {last}")
+                break
+            grids = tuple(StanceGrid(g.n, g.kink or k in at_kink, g.substeps) for k, g in enumerate(grids))
+            nlp = _asymmetry_nlp(mdl, grids)
+            _, V, z, T, _ = family[-1]
+            T = [max(t, half * (1 + 1e-3)) if k in at_kink else t for k, t in enumerate(T)]
+            w = np.r_[_guess(nlp, mdl, np.r_[0.0, 0.0, 0.0, z], T, p), V]
+            a -= da
+            continue
         s0, stances, q = nlp.unpack(res.w)
         V = float(q[0])
         if family and (V <= v_range[0] + 1e-9 or V >= v_range[1] - 1e-9):

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
 from hexopt.model.params import N_PARAM
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
@@ -64,6 +65,16 @@ def stride_map_function(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> c
     return ca.Function("stride_map", [x, TL, TR, p, eL, eR], [x_next, DP, g, dT_dx, s_mid, s_end],
                        ["x", "TL", "TR", "p", "eL", "eR"],
                        ["x_next", "DP", "guards", "dT_dx", "s_mid", "s_end"])
+
+
+@functools.lru_cache(maxsize=None)
+def stride_map_numeric(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> LazyFunction:
+    """:func:`stride_map_function` for numeric use, compiled to C when worthwhile.
+
+    Same inputs and outputs (about 0.5 ms per call compiled, 7 ms uncompiled); no
+    derivatives: build symbolic expressions from :func:`stride_map_function`.
+    """
+    return LazyFunction(stride_map_function(mdl, grid_l, grid_r))
 
 
 @dataclass(frozen=True)
