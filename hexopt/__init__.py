@@ -7,3 +7,20 @@ stays fast.
 """
 
 __version__ = "0.1.0"
+
+# The main entry points, imported on first use so ``import hexopt`` stays light.
+_LAZY = {
+    "Params": "hexopt.model.params", "Design": "hexopt.model.params",
+    "solve_gait": "hexopt.analysis.gait", "SolverOptions": "hexopt.analysis.gait",
+    "Gait": "hexopt.analysis.gait", "continue_branch": "hexopt.analysis.continuation",
+    "locate_crossings": "hexopt.analysis.bifurcation", "load_problem": "hexopt.problem",
+    "Simulator": "hexopt.simulation",
+}
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'hexopt' has no attribute {name!r}")

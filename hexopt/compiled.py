@@ -16,6 +16,8 @@ Where the cache lives, and switches:
                             ``eager``: compile at the first call; ``0``: never compile
 ``HEXOPT_COMPILE_AFTER``    calls before ``auto`` compiles (default 100: a few gait solves
                             never pay gcc's seconds, a sweep does once)
+``HEXOPT_COMPILE_NLP_AFTER``  Ipopt iterations of one gait NLP before ``auto`` compiles its
+                            functions (default 3000; ~25 s of gcc per NLP, once)
 ``CC``                      C compiler (default ``gcc``, then ``cc``)
 =========================  =================================================================
 
@@ -41,7 +43,8 @@ import casadi as ca
 #: Default optimisation flags.  -O2 compiles the gait functions in seconds; -O3 gains ~5 %.
 DEFAULT_FLAGS = ("-O2",)
 
-_lock = threading.Lock()
+_locks: dict = {}
+_locks_guard = threading.Lock()
 _warned = set()
 
 
@@ -93,11 +96,11 @@ def compiler() -> str | None:
     return None
 
 
-_policy = {"mode": None, "after": None}
+_policy = {"mode": None, "after": None, "nlp_after": None}
 
 
-def configure(mode: str | None = None, after: int | None = None):
-    """Override ``HEXOPT_COMPILE`` / ``HEXOPT_COMPILE_AFTER`` for this process.
+def configure(mode: str | None = None, after: int | None = None, nlp_after: int | None = None):
+    """Override ``HEXOPT_COMPILE``, ``HEXOPT_COMPILE_AFTER``, ``HEXOPT_COMPILE_NLP_AFTER``.
 
     Parameters
     ----------
@@ -105,12 +108,15 @@ def configure(mode: str | None = None, after: int | None = None):
         None restores the environment's setting.
     after : int or None
         Calls before an ``auto`` :class:`LazyFunction` compiles.
+    nlp_after : int or None
+        Ipopt iterations before an ``auto`` gait NLP compiles.
     """
     if mode is not None and mode not in ("auto", "eager", "off"):
         raise ValueError(f"mode = {mode!r}: 'auto', 'eager' or 'off'")
-    if after is not None and (int(after) != after or after < 1):
-        raise ValueError(f"after = {after!r}: a whole number >= 1")
-    _policy.update(mode=mode, after=after)
+    for name, value in (("after", after), ("nlp_after", nlp_after)):
+        if value is not None and (int(value) != value or value < 1):
+            raise ValueError(f"{name} = {value!r}: a whole number >= 1")
+    _policy.update(mode=mode, after=after, nlp_after=nlp_after)
 
 
 def mode() -> str:
@@ -123,13 +129,23 @@ def mode() -> str:
     return "eager" if env == "eager" else "auto"
 
 
-def compile_after() -> int:
-    if _policy["after"] is not None:
-        return _policy["after"]
+def _threshold(key, env, default) -> int:
+    if _policy[key] is not None:
+        return _policy[key]
     try:
-        return max(1, int(os.environ.get("HEXOPT_COMPILE_AFTER", "100")))
+        return max(1, int(os.environ.get(env, str(default))))
     except ValueError:
-        return 100
+        return default
+
+
+def compile_after() -> int:
+    """Calls of a :class:`LazyFunction` before policy ``auto`` compiles it."""
+    return _threshold("after", "HEXOPT_COMPILE_AFTER", 100)
+
+
+def nlp_compile_after() -> int:
+    """Ipopt iterations of a gait NLP before policy ``auto`` compiles it."""
+    return _threshold("nlp_after", "HEXOPT_COMPILE_NLP_AFTER", 3000)
 
 
 def enabled() -> bool:
@@ -179,7 +195,9 @@ def compile_source(source: str | None, name: str, flags=DEFAULT_FLAGS, key: str 
     if lib.exists():
         STATS.hits += 1
         return lib
-    with _lock:
+    with _locks_guard:
+        lock = _locks.setdefault(lib.name, threading.Lock())
+    with lock:  # one compile per library; different libraries compile in parallel
         if lib.exists():
             STATS.hits += 1
             return lib
@@ -227,6 +245,11 @@ def _library_path(name, key) -> Path:
     return cache_dir() / f"{name}_{key}.so"
 
 
+def is_cached(name: str, key: str) -> bool:
+    """Whether the library ``name`` with cache key ``key`` has been compiled already."""
+    return _library_path(name, key).exists()
+
+
 def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = None) -> ca.Function:
     """The compiled equivalent of ``fn`` (same name, inputs, outputs), or ``fn`` itself.
 
@@ -239,7 +262,8 @@ def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = Non
             _warn_once("nocc", "hexopt: no C compiler found; using uncompiled CasADi functions")
         return fn
     key = key or function_key([fn], flags)
-    lib = compile_source(None, fn.name(), flags, key=key, make_source=lambda: generate_c([fn], f"{fn.name()}_gen"))
+    lib = compile_source(None, fn.name(), flags, key=key,
+                         make_source=lambda: generate_c([fn], f"{fn.name()}_gen"))
     if lib is None:
         return fn
     t = time.perf_counter()
@@ -271,7 +295,7 @@ class LazyFunction:
         self.function, self.flags = fn, tuple(flags)
         self.calls, self.compiled, self._tried = 0, False, False
         self._impl, self._key = fn, None
-        if enabled() and mode() == "auto" and _library_path(fn.name(), self.key).exists():
+        if enabled() and mode() == "auto" and is_cached(fn.name(), self.key):
             self.compile()
 
     @property

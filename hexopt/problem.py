@@ -406,7 +406,7 @@ class AnalysisSection(_Section):
     verify: Bool = Field(True, description="Check every fixed point with an event-detecting simulation and a finite-difference Jacobian; default true.")
     bifurcations: Bool = Field(True, description="Locate bifurcations along the speed range; default true.")
     circling: Bool = Field(True, description="Follow circling (asymmetric) gaits from symmetry-breaking bifurcations; default true.")
-    continuation: Literal["natural", "arclength"] = Field("natural", description="Continuation along the speeds: 'natural' (warm start from the neighbour) or 'arclength' (pseudo-arclength, passes folds); default 'natural'.")
+    continuation: Literal["natural"] = Field("natural", description="Continuation along the speeds: 'natural' (warm start from the neighbour, step halved on failure). Pseudo-arclength is not implemented yet: no branch of the shipped problems folds; default 'natural'.")
     region: Optional[Region] = Field(None, description="Optional (V_des, f) stability map {speeds_mps, frequencies_hz, touchdown}; default null (none).")
 
 

@@ -5,7 +5,9 @@ Values are checked against the paper or against each other (stride period = sum 
 stance durations, ...); the keys and types are the contract of DESIGN.md section 4.
 """
 
+import contextlib
 import importlib.util
+import io
 import json
 import math
 from pathlib import Path
@@ -53,8 +55,6 @@ def check_gait_entry(g):
 @pytest.fixture(scope="module")
 def preferred_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("solve") / "tmp"
-    import contextlib
-    import io
     stdout, stderr = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
         status = main(["solve", str(PREFERRED), "--out", str(out), "--json"])

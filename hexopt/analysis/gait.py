@@ -221,9 +221,6 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         durations = list(guess.stance_durations[:n_st])
         kinks = [g.kink for g in guess.grids[:n_st]] if guess.grids else [d > half for d in durations]
         lift = [(leg - 1) % 3 for leg in guess.liftoff_legs[:n_st]]
-        if form == "full" and guess.symmetric:
-            kinks, durations, lift = kinks * 2, durations * 2, lift * 2
-            kinks, durations, lift = kinks[:2], durations[:2], lift[:2]
     else:
         s0 = np.asarray(initial_state, float) if initial_state is not None \
             else design_touchdown_state(params, design)

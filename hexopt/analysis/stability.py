@@ -77,6 +77,31 @@ def stride_map_numeric(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> La
     return LazyFunction(stride_map_function(mdl, grid_l, grid_r))
 
 
+def precompile(mdl: Model, intervals: int = 40, substeps: int = 1, threads: int = 2) -> dict:
+    """Compile (or load from the cache) every numeric function a gait sweep may call.
+
+    That is the condensed Newton function of both formulations and the stride map, for
+    every combination of stances with and without the kink node.  Compilation runs in
+    ``threads`` parallel gcc processes.  Returns ``{name: compiled?}``; all False without
+    a compiler.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+    from itertools import product
+
+    from hexopt.transcription.periodic import _newton_function
+
+    jobs = {}
+    grid = {k: StanceGrid(intervals, k, substeps) for k in (False, True)}
+    for kl, kr in product((False, True), repeat=2):
+        jobs[f"stride_map{(kl, kr)}"] = stride_map_numeric(mdl, grid[kl], grid[kr])
+        jobs[f"newton_full{(kl, kr)}"] = _newton_function(mdl, "full", (grid[kl], grid[kr]))
+    for k in (False, True):
+        jobs[f"newton_symmetric{(k,)}"] = _newton_function(mdl, "symmetric", (grid[k],))
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        done = dict(zip(jobs, pool.map(lambda f: f.compile(), jobs.values())))
+    return done
+
+
 @dataclass(frozen=True)
 class Spectrum:
     """Eigen-analysis of the 4x4 Poincare-map Jacobian.

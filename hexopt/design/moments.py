@@ -111,3 +111,14 @@ def moment_summary(gait, samples: int = 401) -> dict:
             "rms_joint_per_leg_N_m": [float(v) for v in np.sqrt(per_leg / T)],
             "cost_com_N2m2s": float(cost_com),
             "peak_com_N_m": float(max(np.abs(s.M_com).max() for s in series))}
+
+
+def cancellation(series: MomentSeries) -> float:
+    """How much the legs' COM moments cancel over a stance, in [0, 1].
+
+    1 - int |sum_i M_i| dt / int sum_i |M_i| dt: 0 when all legs turn the body the same way
+    at every instant, near 1 when they oppose each other.
+    """
+    num = simpson(np.abs(series.total_com), x=series.tau)
+    den = simpson(np.sum(np.abs(series.M_com), axis=1), x=series.tau)
+    return float(1.0 - num / den) if den > 0 else 0.0

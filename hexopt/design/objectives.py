@@ -11,23 +11,23 @@ Half-stride Jacobian
     P = (S H)(S H) = G o G with G = S H.  At a symmetric fixed point DP = DG^2 and the
     nontrivial eigenvalues of the full-stride map are the squares of those of the reduced
     3x3 block of DG in section coordinates (v, delta, omega) (the theta column of DG is
-    -e_theta by rotation invariance, so the block decouples).  DG is built by forward
-    sensitivity recursion over the shooting nodes -- the multiple-shooting form of the
-    implicit function theorem used in :mod:`hexopt.analysis.stability`:
+    -e_theta by rotation invariance, so the block decouples).  Only the touchdown
+    velocities move under (v, delta, omega), so DG follows from the sensitivities
+    Y_k = d node_k / d(xdot0, ydot0, thetadot0, T) (6 x 4) of the shooting nodes,
 
-        Y_0 = [I_6 | 0],   Y_{k+1} = A_k Y_k + B_k E_td + c_k e_T^T,
+        Y_0 = [e_4 e_5 e_6 | 0],   Y_{k+1} = A_k Y_k + c_k e_T^T,
 
-    with ``Y_k = d node_k / d(s0, T)`` (6 x 7), ``A_k, B_k`` the derivatives of the
-    interval map with respect to its start state and the touchdown anchor ``td = s0[:3]``,
-    and ``c_k`` its derivative with respect to the stance duration through the interval
-    start times and lengths.  The guard F_j(s_end, T) = 0 then gives
-    dT/ds0 = -g_s0 / g_T, which carries the event-time (saltation) correction.
+    with ``A_k`` the derivative of the interval map with respect to its start state and
+    ``c_k`` its derivative with respect to T through the interval start time and length --
+    the multiple-shooting form of the implicit function theorem of
+    :mod:`hexopt.analysis.stability`.  The Y_k are *lifted*: NLP variables tied by the
+    recursion as equality constraints, which keeps the Hessian sparse.  The guard
+    F_j(s_end, T) = 0 gives dT/dv0 = -g_v / g_T, the event-time (saltation) correction.
 
 Jury conditions
     All roots of the monic cubic lambda^3 + a2 lambda^2 + a1 lambda + a0 lie in
-    |lambda| <= rho iff the polynomial of lambda / rho is Schur stable.  Multiplied through
-    by powers of rho the Jury conditions become six smooth polynomial inequalities in
-    (rho, a2, a1, a0), each >= 0 (:func:`jury_conditions`).
+    |lambda| <= rho iff the polynomial of lambda / rho is Schur stable: six smooth
+    inequalities in (rho, a2, a1, a0), each >= 0 (:func:`jury_conditions`).
 """
 
 from __future__ import annotations
@@ -174,19 +174,21 @@ def charpoly3(A):
 def jury_conditions(rho, a2, a1, a0):
     """Six expressions, all >= 0 iff every root of the cubic lies in |lambda| <= rho.
 
-    For the scaled cubic mu^3 + c2 mu^2 + c1 mu + c0 (mu = lambda / rho, c2 = a2/rho,
-    c1 = a1/rho^2, c0 = a0/rho^3) the Jury conditions are P(1) > 0, -P(-1) > 0,
-    |c0| < 1 and 1 - c0^2 > |c0 c2 - c1|; here each is multiplied by rho^3 or rho^6.
+    They are the Jury conditions of the scaled cubic mu^3 + c2 mu^2 + c1 mu + c0
+    (mu = lambda / rho, c2 = a2/rho, c1 = a1/rho^2, c0 = a0/rho^3): P(1) >= 0,
+    -P(-1) >= 0, 1 -+ c0 >= 0 and 1 - c0^2 -+ (c0 c2 - c1) >= 0.  They are kept in this
+    O(1) form on purpose: multiplied through by rho^3 or rho^6 they become polynomial but
+    vanish with rho, and Ipopt then "satisfies" them within its constraint tolerance at a
+    tiny rho once one root is zero (c0 = 0).  Keep rho bounded away from 0.
     """
-    r2, r3 = rho * rho, rho * rho * rho
-    r4, r6 = r2 * r2, r3 * r3
-    e = a0 * a2 * r2 - a1 * r4
-    return ca.vertcat(r3 + a2 * r2 + a1 * rho + a0,
-                      r3 - a2 * r2 + a1 * rho - a0,
-                      r3 - a0,
-                      r3 + a0,
-                      r6 - a0 * a0 - e,
-                      r6 - a0 * a0 + e)
+    c2, c1, c0 = a2 / rho, a1 / (rho * rho), a0 / (rho * rho * rho)
+    e = c0 * c2 - c1
+    return ca.vertcat(1 + c2 + c1 + c0,
+                      1 - c2 + c1 - c0,
+                      1 - c0,
+                      1 + c0,
+                      1 - c0 * c0 - e,
+                      1 - c0 * c0 + e)
 
 
 def node_times(nlp, k=0):

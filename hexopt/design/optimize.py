@@ -44,6 +44,9 @@ from hexopt.model.dynamics import model
 from hexopt.model.params import N_PARAM, Design, Params, parameter_vector
 
 OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
+#: Lower bound of the half-stride radius rho (full-stride spectral radius 1e-4): the scaled
+#: Jury conditions divide by rho^3.
+RHO_MIN = 0.01
 
 #: What periodic.py would need so that this module could use GaitNLP directly.
 GAITNLP_PATCH = """\
@@ -566,7 +569,7 @@ class DesignNLP:
         lbx[self.theta_index] = [v.lower for v in self.variables]
         ubx[self.theta_index] = [v.upper for v in self.variables]
         if self.rho_index is not None:
-            lbx[self.rho_index] = 1e-3
+            lbx[self.rho_index] = RHO_MIN
             if self.min_margin is not None:
                 ubx[self.rho_index] = math.sqrt(1.0 - self.min_margin)
         if self.peak_index is not None:

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
+from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from hexopt.studies.protocols import PROTOCOL_FREQUENCY  # noqa: E402
 
@@ -35,24 +35,38 @@ def rho_field(doc, f_fine):
 
     Each column interpolates its grid values together with its located boundary points
     (rho = 1 there), so the level-1 contour passes through the located boundary, not the
-    grid's linear guess.  NaN within half a grid step of a point where no gait was found.
+    grid's linear guess.  Grid points without a gait are left out (held constant beyond
+    the first and last gaits); :func:`plot_region` marks them separately.  A column
+    without any gait is NaN.
     """
-    freqs = np.asarray(doc["freqs"], float)
-    step = float(np.min(np.diff(freqs))) if freqs.size > 1 else 1.0
     out = np.full((len(f_fine), len(doc["columns"])), np.nan)
     for j, col in enumerate(doc["columns"]):
         if col.get("status") != "ok":
             continue
         pts = [(p["f_hz"], p["spectral_radius"]) for p in col["points"] if p["success"]]
         pts += [(b["f_hz"], 1.0) for b in col["boundary"] if b["status"] == "ok"]
-        if len(pts) < 2:
+        if not pts:
             continue
         f, r = np.array(sorted(pts)).T
-        out[:, j] = np.interp(f_fine, f, r, left=np.nan, right=np.nan)
-        for p in col["points"]:
-            if not p["success"]:
-                out[np.abs(f_fine - p["f_hz"]) < 0.5 * step + 1e-12, j] = np.nan
+        out[:, j] = np.interp(f_fine, f, r)
     return out
+
+
+def _no_gait_cells(ax, doc):
+    """Hatched cells (one grid step wide) around grid points where no gait was found."""
+    speeds, freqs = np.asarray(doc["speeds"], float), np.asarray(doc["freqs"], float)
+    dv = float(np.min(np.diff(speeds))) if speeds.size > 1 else 0.01
+    df = float(np.min(np.diff(freqs))) if freqs.size > 1 else 0.5
+    n = 0
+    for col in doc["columns"]:
+        pts = col.get("points") or [{"f_hz": f, "success": False} for f in freqs]
+        for p in pts:
+            if not p["success"]:
+                ax.add_patch(Rectangle((col["V_des"] - dv / 2, p["f_hz"] - df / 2), dv, df,
+                                       facecolor="white", edgecolor="0.45", hatch="////",
+                                       lw=0.0, zorder=1.5))
+                n += 1
+    return n
 
 
 def plot_region(regions, ax=None, protocols=True, shade="nominal"):
@@ -87,11 +101,9 @@ def plot_region(regions, ax=None, protocols=True, shade="nominal"):
         if len(d["speeds"]) > 1:
             ax.contourf(d["speeds"], f_fine, z, levels=[1.0, np.inf], colors=["0.8"])
         handles.append(Patch(color="0.8", label=f"unstable ({shade} touchdown)"))
-        bad = [(c["V_des"], p["f_hz"]) for c in d["columns"] if c.get("status") == "ok"
-               for p in c["points"] if not p["success"]]
-        if bad:
-            ax.plot(*np.array(bad).T, "+", color="0.4", ms=4)
-            handles.append(Line2D([], [], marker="+", color="0.4", ls="", label="no gait found"))
+        if _no_gait_cells(ax, d):
+            handles.append(Patch(facecolor="white", edgecolor="0.45", hatch="////",
+                                 label="no gait found (grid cell)"))
     kinds = set()
     for d in docs:
         style = LAW_STYLE.get(d["touchdown"], dict(color="tab:purple", ls="--"))
@@ -113,13 +125,14 @@ def plot_region(regions, ax=None, protocols=True, shade="nominal"):
             handles.append(Line2D([], [], lw=1.2, **style))
     ax.set(xlim=(vmin, vmax), ylim=(fmin, fmax), xlabel=r"$V_{des}$ [m/s]",
            ylabel="leg cycle frequency f [Hz]")
-    ax.legend(handles=handles, fontsize=7, loc="upper left")
+    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+              borderaxespad=0.0)
     return ax
 
 
 def region_figure(regions, path, title="Stability region of straight gaits (cf. Fig. 14)"):
     """Save the Fig. 14 plot of ``regions`` to ``path``."""
-    fig, ax = plt.subplots(figsize=(7, 5.2), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(9, 5.2), constrained_layout=True)
     plot_region(regions, ax=ax)
     ax.set_title(title, fontsize=10)
     fig.savefig(path, dpi=130)

@@ -19,7 +19,7 @@ import hashlib
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -104,31 +104,58 @@ class _Column:
             self.solved.append(g)
         return g
 
-    def rho_minus_1(self, f):
-        g = self.solve(f)
+    def rho_minus_1(self, f, options=None):
+        g = self.solve(f, options)
         if not g.success:
             raise RuntimeError(f"no gait at f = {f:.9g} Hz: {g.message}")
         return g.spectral_radius - 1.0
 
+    def _root(self, a, b, fa, fb, grid_opts, final_opts):
+        """Brent on rho - 1 in [a, b], then the verified solve at the root."""
+        memo = {a: fa, b: fb}
+        f = brentq(lambda x: memo[x] if x in memo else self.rho_minus_1(x, grid_opts), a, b,
+                   xtol=self.task.xtol, rtol=4 * np.finfo(float).eps, maxiter=100)
+        return f, self.solve(f, final_opts)
+
     def locate(self, lo: dict, hi: dict) -> dict:
-        """The boundary between grid points ``lo`` and ``hi`` (rho - 1 of opposite signs)."""
+        """The boundary between grid points ``lo`` and ``hi`` (rho - 1 of opposite signs).
+
+        Where the verification of the root fails (long stances at low f: the transcription
+        error exceeds the return tolerance), the root is located again on a shooting grid
+        twice as fine, and then four times as fine.
+        """
         t, n0 = self.task, self.n_solves
         a, b = lo["f_hz"], hi["f_hz"]
         fa, fb = lo["spectral_radius"] - 1.0, hi["spectral_radius"] - 1.0
         out = {"V_des": t.V_des, "touchdown": t.touchdown, "bracket": [a, b],
                "direction": "unstable above" if fb > 0 else "unstable below"}
-        memo = {a: fa, b: fb}  # the bracket ends are solved already
-        try:
-            f = brentq(lambda x: memo[x] if x in memo else self.rho_minus_1(x), a, b,
-                       xtol=t.xtol, rtol=4 * np.finfo(float).eps, maxiter=100)
-        except (RuntimeError, ValueError) as exc:
+        grid_opts, final_opts, messages, g = t.grid_options, t.boundary_options, [], None
+        for refine in (1, 2, 4):
+            if refine > 1:
+                grid_opts, final_opts = (replace(o, intervals=refine * o.intervals)
+                                         for o in (t.grid_options, t.boundary_options))
+                try:
+                    fa, fb = self.rho_minus_1(a, grid_opts), self.rho_minus_1(b, grid_opts)
+                except RuntimeError as exc:
+                    messages.append(f"{refine}x grid: {exc}")
+                    break
+                if fa * fb >= 0:
+                    messages.append(f"{refine}x grid: no sign change left in the bracket")
+                    break
+            try:
+                f, g = self._root(a, b, fa, fb, grid_opts, final_opts)
+            except (RuntimeError, ValueError) as exc:
+                messages.append(f"bracketed only: {exc}")
+                break
+            if g.success:
+                break
+            messages.append(f"{grid_opts.intervals} intervals: root at {f:.9g} Hz not verified: "
+                            f"{g.message}")
+        if g is None or not g.success:
             return {**out, "status": "failed", "f_hz": 0.5 * (a + b), "crossing": "unresolved",
-                    "message": f"bracketed only: {exc}", "solves": self.n_solves - n0}
-        g = self.solve(f, t.boundary_options)
-        if not g.success:
-            return {**out, "status": "failed", "f_hz": f, "crossing": "unresolved",
-                    "message": f"root not verified: {g.message}", "solves": self.n_solves - n0}
-        near = sorted(self.solved, key=lambda h: abs(h.design.f_hz - f))
+                    "type": "unknown", "verified": False, "message": "; ".join(messages),
+                    "solves": self.n_solves - n0}
+        near = [h for h in self.solved if h.grids == g.grids]
         sides = [min((h for h in near if (h.design.f_hz - f) * s > 0),
                      key=lambda h: abs(h.design.f_hz - f), default=None) for s in (-1, 1)]
         lam = critical_eigenvalue(g)
@@ -143,8 +170,10 @@ class _Column:
                 "liftoff_legs_sides": [None if h is None else list(h.liftoff_legs) for h in sides],
                 "rho_sides": [None if h is None else h.spectral_radius for h in sides],
                 "mean_speed": g.mean_speed, "residual": g.residual,
+                "intervals": grid_opts.intervals,
                 "verified": bool(g.verification and g.verification.get("passed")),
-                "message": f"located to {t.xtol:.0e} Hz", "solves": self.n_solves - n0}
+                "message": "; ".join(messages + [f"located to {t.xtol:.0e} Hz"]),
+                "solves": self.n_solves - n0}
 
 
 def _point(g: Gait) -> dict:
@@ -392,31 +421,35 @@ DEFAULT_FREQS = np.round(np.arange(5.0, 20.001, 0.5), 6)
 def protocol_stability(regions: dict, speeds) -> dict:
     """Whether each protocol's f(V_des) lies in the stable region, column by column.
 
-    Protocol IV uses the Appendix region above V_des = 0.25 when it was computed.
+    Protocol IV takes the region of its touchdown law (the Appendix as printed) where that
+    was computed, else the nominal one; with an ``"outward"`` region there is also
+    ``"4-outward"``, protocol IV with the text's "forward and out" reading.
     """
+    cases = [(str(n), law, PROTOCOL_TOUCHDOWN[n]) for n, law in PROTOCOL_FREQUENCY.items()]
+    if "outward" in regions:
+        cases.append(("4-outward", PROTOCOL_FREQUENCY[4], "outward"))
     out = {}
-    for n, law in PROTOCOL_FREQUENCY.items():
-        td = PROTOCOL_TOUCHDOWN[n]
+    for name, law, td in cases:
         rows = []
         for V in speeds:
-            reg = regions.get(td) if td in regions and np.any(np.isclose(regions[td].speeds, V)) \
+            reg = regions[td] if td in regions and np.any(np.isclose(regions[td].speeds, V)) \
                 else regions["nominal"]
             f = float(law(V))
-            ivs = reg.stable_intervals(V)
             rows.append({"V_des": float(V), "f_hz": f, "touchdown": reg.touchdown,
-                         "stable": any(a <= f <= b for a, b in ivs)})
-        out[str(n)] = rows
+                         "stable": any(a <= f <= b for a, b in reg.stable_intervals(V))})
+        out[name] = rows
     return out
 
 
 def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *,
-               touchdown_laws=("nominal", "appendix"), workers: int = 2, scheduler=None,
+               touchdown_laws=("nominal", "appendix", "outward"), workers: int = 2, scheduler=None,
                store=None, progress: bool = True, options: SolverOptions | None = None,
                xtol: float = XTOL) -> dict:
     """Compute Fig. 14 and write ``region.json`` and ``fig14_region.png`` to ``out_dir``.
 
-    The Appendix law equals the nominal one for V_des <= 0.25 m/s, so its region is only
-    computed from 0.25 m/s up (the dash-dotted boundary of Fig. 14).
+    The shifted touchdown laws equal the nominal one for V_des <= 0.25 m/s, so their regions
+    are only computed from 0.25 m/s up (the dash-dotted boundary of Fig. 14 is the
+    Appendix law; ``"outward"`` is the text's "forward and out" reading, DESIGN.md).
 
     Returns
     -------

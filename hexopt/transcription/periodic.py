@@ -31,6 +31,12 @@ guards, 5 equations in 5 unknowns) with a compiled residual and exact Jacobian; 
 accepted only if every other force is >= 0 and the durations are within their bounds, so
 it is the solution Ipopt would find (to its tolerance), with zero multipliers.  Otherwise,
 or with ``newton=False``, Ipopt solves the full NLP.
+
+Ipopt evaluates the NLP's functions (constraints, their Jacobian, the Hessian of the
+Lagrangian) uncompiled until :meth:`GaitNLP.compile` replaces them by C code compiled with
+gcc (bitwise the same results, 2-4x faster Ipopt iterations); a gait NLP does that itself
+once its functions are in the disk cache, or after ``HEXOPT_COMPILE_NLP_AFTER`` Ipopt
+iterations (:mod:`hexopt.compiled`).
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
 from hexopt.model.params import N_PARAM
@@ -207,6 +214,9 @@ class GaitNLP:
         self.solver = ca.nlpsol("gait", "ipopt", {"x": self.w, "p": p_par, "f": f, "g": self.g}, opts)
         self.square = not self.free and objective is None and extra is None
         self.newton = bool(newton) and self.square
+        self._opts, self._uncompiled = opts, self.solver
+        self.compiled, self._compile_tried, self._nlp_key = False, False, None
+        self.ipopt_iterations = 0
         self._layout()
 
     # -- layout ---------------------------------------------------------------------------
@@ -286,6 +296,7 @@ class GaitNLP:
             res = self._solve_newton(p, lift, w0, lbx, ubx)
             if res is not None:
                 return res
+        self._maybe_compile()
         args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         if lam_g0 is not None:
             args.update(lam_g0=lam_g0, lam_x0=lam_x0)
@@ -293,10 +304,46 @@ class GaitNLP:
         sol = self.solver(**args)
         elapsed = time.perf_counter() - t
         st = self.solver.stats()
+        self.ipopt_iterations += int(st.get("iter_count", 0))
         return NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
                          np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
                          st["return_status"], int(st.get("iter_count", -1)), elapsed,
                          float(sol["f"]), np.asarray(sol["g"]).ravel())
+
+    # -- compiled NLP functions ------------------------------------------------------------
+    def _functions(self):
+        """The oracle ``nlp`` and its derivative functions, as nlpsol loads them from C."""
+        sol = self._uncompiled
+        return [sol.oracle()] + [sol.get_function(n) for n in sol.get_function()]
+
+    def compile(self) -> bool:
+        """Let Ipopt use C code of the NLP's functions (compiled once, then cached).
+
+        Returns whether compiled code is in use; without a compiler nothing changes.
+        """
+        self._compile_tried = True
+        if not self.compiled and compiled.enabled():
+            fns = self._functions()
+            self._nlp_key = self._nlp_key or compiled.function_key(fns)
+            lib = compiled.compile_source(
+                None, "gait_nlp", key=self._nlp_key,
+                make_source=lambda: compiled.generate_c(fns, "gait_nlp_gen"))
+            if lib is not None:
+                self.solver = ca.nlpsol("gait", "ipopt", str(lib), self._opts)
+                self.compiled = True
+        return self.compiled
+
+    def _maybe_compile(self):
+        if self.compiled or self._compile_tried or not compiled.enabled():
+            return
+        if compiled.mode() == "eager" or \
+                (self.square and self.ipopt_iterations >= compiled.nlp_compile_after()):
+            self.compile()
+            return
+        if self._nlp_key is None and compiled.mode() == "auto":
+            self._nlp_key = compiled.function_key(self._functions())
+            if compiled.is_cached("gait_nlp", self._nlp_key):
+                self.compile()
 
     # -- Newton on the condensed equations --------------------------------------------------
     def _z_index(self):
