@@ -6,13 +6,22 @@ What it does, per gait (Sect. 3 of Seipel, Holmes & Full 2004):
    ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-12, atol 1e-14) with terminal events on
    the three axial leg forces (liftoff = first downward zero crossing after touchdown), the
    integration restarted at the kink of l_i at tau = pi/Omega.
-2. The fixed point of the reduced map (v, delta, omega) -> (v', delta', omega') (theta is
-   the trivial direction) by ``scipy.optimize.fsolve`` (MINPACK hybrd: Powell's dogleg,
-   as the paper's Matlab fsolve; its own forward-difference Jacobian), warm-started from a
-   given guess.  Without a guess (the first point of a sweep) it starts after
-   ``PRESIM`` = 5 simulated strides from the design touchdown state (eq. 9), as the paper
-   started from direct simulations: from the design state itself fsolve stalls at 0.25 and
-   0.6 m/s.
+2. The fixed point by ``scipy.optimize.fsolve`` (MINPACK hybrd: Powell's dogleg, as the
+   paper's Matlab fsolve; its own forward-difference Jacobian), warm-started from a given
+   guess, on one of two maps:
+
+   ``map="half"`` (default): the straight gait as the fixed point of R = S o H, the left
+       half stride H followed by the reflection S (v, delta, theta, omega) ->
+       (v, -delta, -theta, -omega); 4 unknowns, one stance per evaluation.  These are the
+       gaits hexopt's symmetric formulation finds, so the two compute the same thing.
+   ``map="full"``: the paper's literal method, the reduced full-stride map
+       (v, delta, omega) -> (v', delta', omega') (theta is the trivial direction).  Where
+       the straight gait is unstable it also has the circling gaits of Fig. 12 as fixed
+       points, and fsolve converges to one of those at some speeds (0.12-0.2 m/s at 10 Hz).
+
+   Without a guess (the first point of a sweep) it starts after ``PRESIM`` = 5 simulated
+   strides from the design touchdown state (eq. 9), as the paper started from direct
+   simulations: from the design state itself fsolve stalls at 0.25 and 0.6 m/s.
 3. The four eigenvalues from a central finite-difference Jacobian of the 4-D map
    (8 more strides), ``numpy.linalg.eigvals``.
 
@@ -198,7 +207,7 @@ class BaselineGait:
     stance_durations: list = field(default_factory=list)
     liftoff_legs: list = field(default_factory=list)
     mean_speed: float = float("nan")
-    strides: int = 0
+    strides: float = 0
     time_s: float = 0.0
 
     @property
@@ -208,10 +217,20 @@ class BaselineGait:
         return float(np.max(np.abs(np.delete(lam, trivial))))
 
 
-def solve(params: Params, design: Design, guess=None, model="port", xtol=1e-12) -> BaselineGait:
+def half_stride(mdl, x):
+    """R(x) = S(H(x)): the left stance from x, then the reflection."""
+    s, _, _ = stance(mdl, to_state(x), 1)
+    v, delta, theta, omega = to_section(s)
+    return np.array([v, -delta, -theta, -omega])
+
+
+def solve(params: Params, design: Design, guess=None, model="port", xtol=1e-12,
+          map="half") -> BaselineGait:
     """Fixed point and eigenvalues at ``design`` from ``guess`` (v, delta, theta, omega).
 
-    ``guess`` None starts from the design touchdown state (eq. 9).
+    ``guess`` None starts from the design touchdown state (eq. 9); ``map`` as in the
+    module docstring.  ``strides`` of the result counts full strides simulated (a half
+    stride counts 1/2).
     """
     t0 = time.perf_counter()
     p = parameter_vector(params, design)
@@ -234,13 +253,21 @@ def solve(params: Params, design: Design, guess=None, model="port", xtol=1e-12) 
         x1, _, _, _ = stride(mdl, np.array([y[0], y[1], 0.0, y[2]]))
         return np.array([x1[0] - y[0], x1[1] - y[1], x1[3] - y[2]])
 
+    def residual_half(y):
+        count[0] += 0.5
+        return half_stride(mdl, y) - y
+
     try:
-        y, info, ier, msg = fsolve(residual, np.asarray(guess, float)[[0, 1, 3]], xtol=xtol,
-                                   full_output=True)
+        guess = np.asarray(guess, float)
+        if map == "half":
+            y, info, ier, msg = fsolve(residual_half, guess, xtol=xtol, full_output=True)
+            x = np.asarray(y, float)
+        else:
+            y, info, ier, msg = fsolve(residual, guess[[0, 1, 3]], xtol=xtol, full_output=True)
+            x = np.array([y[0], y[1], 0.0, y[2]])
         if ier != 1:
             out.message = f"fsolve: {msg.strip()}"
             return _done(out, count, t0)
-        x = np.array([y[0], y[1], 0.0, y[2]])
         x1, T, legs, s_end = stride(mdl, x)
         count[0] += 1
         J = np.empty((4, 4))
@@ -268,11 +295,11 @@ def _done(out, count, t0):
     return out
 
 
-def sweep(params: Params, designs, model="port"):
+def sweep(params: Params, designs, model="port", map="half"):
     """Warm-started sweep: each point from the previous fixed point (design state first)."""
     gaits, guess = [], None
     for d in designs:
-        g = solve(params, d, guess, model)
+        g = solve(params, d, guess, model, map=map)
         gaits.append(g)
         guess = g.fixed_point if g.success else None
     return gaits

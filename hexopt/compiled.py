@@ -16,8 +16,6 @@ Where the cache lives, and switches:
                             ``eager``: compile at the first call; ``0``: never compile
 ``HEXOPT_COMPILE_AFTER``    calls before ``auto`` compiles (default 100: a few gait solves
                             never pay gcc's seconds, a sweep does once)
-``HEXOPT_COMPILE_NLP_AFTER``  Ipopt iterations of one gait NLP before ``auto`` compiles its
-                            functions (default 3000; ~25 s of gcc per NLP, once)
 ``CC``                      C compiler (default ``gcc``, then ``cc``)
 =========================  =================================================================
 
@@ -96,11 +94,11 @@ def compiler() -> str | None:
     return None
 
 
-_policy = {"mode": None, "after": None, "nlp_after": None}
+_policy = {"mode": None, "after": None}
 
 
-def configure(mode: str | None = None, after: int | None = None, nlp_after: int | None = None):
-    """Override ``HEXOPT_COMPILE``, ``HEXOPT_COMPILE_AFTER``, ``HEXOPT_COMPILE_NLP_AFTER``.
+def configure(mode: str | None = None, after: int | None = None):
+    """Override ``HEXOPT_COMPILE`` and ``HEXOPT_COMPILE_AFTER`` for this process.
 
     Parameters
     ----------
@@ -108,15 +106,12 @@ def configure(mode: str | None = None, after: int | None = None, nlp_after: int 
         None restores the environment's setting.
     after : int or None
         Calls before an ``auto`` :class:`LazyFunction` compiles.
-    nlp_after : int or None
-        Ipopt iterations before an ``auto`` gait NLP compiles.
     """
     if mode is not None and mode not in ("auto", "eager", "off"):
         raise ValueError(f"mode = {mode!r}: 'auto', 'eager' or 'off'")
-    for name, value in (("after", after), ("nlp_after", nlp_after)):
-        if value is not None and (int(value) != value or value < 1):
-            raise ValueError(f"{name} = {value!r}: a whole number >= 1")
-    _policy.update(mode=mode, after=after, nlp_after=nlp_after)
+    if after is not None and (int(after) != after or after < 1):
+        raise ValueError(f"after = {after!r}: a whole number >= 1")
+    _policy.update(mode=mode, after=after)
 
 
 def mode() -> str:
@@ -129,23 +124,14 @@ def mode() -> str:
     return "eager" if env == "eager" else "auto"
 
 
-def _threshold(key, env, default) -> int:
-    if _policy[key] is not None:
-        return _policy[key]
-    try:
-        return max(1, int(os.environ.get(env, str(default))))
-    except ValueError:
-        return default
-
-
 def compile_after() -> int:
     """Calls of a :class:`LazyFunction` before policy ``auto`` compiles it."""
-    return _threshold("after", "HEXOPT_COMPILE_AFTER", 100)
-
-
-def nlp_compile_after() -> int:
-    """Ipopt iterations of a gait NLP before policy ``auto`` compiles it."""
-    return _threshold("nlp_after", "HEXOPT_COMPILE_NLP_AFTER", 3000)
+    if _policy["after"] is not None:
+        return _policy["after"]
+    try:
+        return max(1, int(os.environ.get("HEXOPT_COMPILE_AFTER", "100")))
+    except ValueError:
+        return 100
 
 
 def enabled() -> bool:

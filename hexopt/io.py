@@ -76,6 +76,10 @@ def _fsync_dir(directory: Path):
             os.close(fd)
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 @contextlib.contextmanager
 def _atomic_open(path, mode="w"):
     """Open a temporary file next to ``path``; on success move it onto ``path``."""
@@ -87,6 +91,7 @@ def _atomic_open(path, mode="w"):
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for everyone to read
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

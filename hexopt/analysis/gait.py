@@ -150,6 +150,7 @@ class Gait:
             "turning_radius_m": self.turning_radius,
             "eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
             "trivial_eigenvalue_index": None if self.spectrum is None else self.spectrum.trivial,
+            "invariance_error": None if self.spectrum is None else self.spectrum.invariance_error,
             "spectral_radius": self.spectral_radius,
             "stability_margin": 1.0 - self.spectral_radius,
             "stable": self.stable, "residual": self.residual,

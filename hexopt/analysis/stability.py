@@ -115,7 +115,9 @@ class Spectrum:
     eigenvectors : ndarray, shape (4, 4)
         Columns match ``eigenvalues``.
     trivial : int
-        Index of the eigenvalue whose eigenvector points along theta.
+        Index of the heading eigenvalue DP[theta, theta].
+    invariance_error : float
+        max |DP[(v, delta, omega), theta]|, zero by rotation invariance.
     spectral_radius : float
         max |lambda| over the three nontrivial eigenvalues.
     """
@@ -124,6 +126,7 @@ class Spectrum:
     eigenvalues: np.ndarray
     eigenvectors: np.ndarray
     trivial: int
+    invariance_error: float = 0.0
 
     @property
     def nontrivial(self):
@@ -144,11 +147,33 @@ class Spectrum:
 
 
 def spectrum(DP) -> Spectrum:
-    """Eigenvalues of ``DP`` with the heading eigenvalue identified by its eigenvector."""
+    """Eigenvalues of ``DP``: the (v, delta, omega) block's three and the heading one.
+
+    Rotation invariance makes DP block triangular (the theta column of the v, delta and
+    omega rows vanishes; ``invariance_error`` reports how well it does), so its spectrum
+    is that of the 3x3 block plus DP[theta, theta], which must equal 1.  Taking them apart
+    keeps full precision at a pitchfork, where lambda = 1 is double and the eigenvalues of
+    the 4x4 matrix lose half their digits.
+    """
     DP = np.asarray(DP, float)
-    lam, vec = np.linalg.eig(DP)
-    align = np.abs(vec[2, :]) / np.linalg.norm(vec, axis=0)
-    trivial = int(np.argmax(align - 1e-3 * np.abs(lam - 1.0)))
-    order = np.argsort(-np.abs(lam))
-    lam, vec = lam[order], vec[:, order]
-    return Spectrum(DP, lam, vec, int(np.where(order == trivial)[0][0]))
+    red = [0, 1, 3]
+    lam3 = np.linalg.eigvals(DP[np.ix_(red, red)])
+    lam = np.r_[lam3, DP[2, 2]].astype(complex)
+    order = np.argsort(-np.abs(lam), kind="stable")
+    lam = lam[order]
+    trivial = int(np.where(order == 3)[0][0])
+    lam4, vec4 = np.linalg.eig(DP)  # eigenvectors of the 4x4, matched to the eigenvalues
+    vec = np.empty((4, 4), complex)
+    h = _heading(vec4)
+    vec[:, trivial] = vec4[:, h]
+    rest = [i for i in range(4) if i != h]
+    for k in (k for k in range(4) if k != trivial):
+        j = min(rest, key=lambda i: abs(lam4[i] - lam[k]))
+        vec[:, k] = vec4[:, j]
+        rest.remove(j)
+    return Spectrum(DP, lam, vec, trivial, float(np.max(np.abs(DP[red, 2]))))
+
+
+def _heading(vec):
+    """Index of the eigenvector pointing most along theta."""
+    return int(np.argmax(np.abs(vec[2, :]) / np.linalg.norm(vec, axis=0)))

@@ -47,6 +47,9 @@ OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
 #: Lower bound of the half-stride radius rho (full-stride spectral radius 1e-4): the scaled
 #: Jury conditions divide by rho^3.
 RHO_MIN = 0.01
+#: Weight of the (normalised) moment cost added to rho in "max_margin": designs of equal
+#: margin form a manifold, along which the Hessian of rho alone is singular.
+MARGIN_TIE_BREAK = 1e-3
 
 #: What periodic.py would need so that this module could use GaitNLP directly.
 GAITNLP_PATCH = """\
@@ -491,7 +494,8 @@ class DesignNLP:
             x.append(peak)
             self.peak_index, off = off, off + 1
         self.x = ca.vertcat(*x)
-        f = {"max_margin": rho, "min_moment": sum(costs) / scales["cost"],
+        f = {"max_margin": rho + MARGIN_TIE_BREAK * sum(costs) / scales["cost"],
+             "min_moment": sum(costs) / scales["cost"],
              "min_peak_moment": peak}[objective]
         self.g = ca.vertcat(*g)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)

@@ -28,7 +28,7 @@ RUNS = {  # name -> (problem file, overrides)
 }
 
 
-def run_all(out_root="results", progress=True, resume=True, names=None):
+def run_all(out_root="results", progress=True, resume=False, names=None):
     """Solve every run of :data:`RUNS` into ``out_root/<name>/``; return the documents."""
     docs = {}
     for name, (file, overrides) in RUNS.items():

@@ -15,6 +15,10 @@ that dies) is recorded the same way, and the rest of the sweep goes on.  With a 
 every finished point is saved as soon as it arrives, and points whose keys are already in
 the store are loaded instead of recomputed, so an interrupted sweep resumes where it
 stopped.
+
+With ``workers > 1`` the workers are spawned, i.e. they import the calling script afresh:
+a script must keep its work under ``if __name__ == "__main__":`` (otherwise every worker
+fails at start and all points are reported failed, without being stored).
 """
 
 from __future__ import annotations
@@ -84,8 +88,10 @@ def map_points(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence 
     desc : str
         Label of the progress bar.
     warm : callable, optional
-        Run once in each worker process before its first point (e.g. to build the
-        CasADi functions the points share).
+        Run once in each worker process before its first point (e.g. to load the
+        compiled CasADi functions the points share).  Worker processes live for the
+        whole sweep, so per-process caches (``model``, the gait NLPs) are built once per
+        worker anyway.
 
     Returns
     -------

@@ -10,7 +10,7 @@ through :func:`hexopt.studies.parallel.map_points`.
 
 >>> res = stability_region(Params(), [0.25, 0.35], np.arange(6, 14.5, 0.5))   # doctest: +SKIP
 >>> res.stable_intervals(0.25)                                             # doctest: +SKIP
-[(5.6..., 10.6...)]
+[(6.0, 10.644...)]
 """
 
 from __future__ import annotations

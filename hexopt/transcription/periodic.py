@@ -34,9 +34,10 @@ or with ``newton=False``, Ipopt solves the full NLP.
 
 Ipopt evaluates the NLP's functions (constraints, their Jacobian, the Hessian of the
 Lagrangian) uncompiled until :meth:`GaitNLP.compile` replaces them by C code compiled with
-gcc (bitwise the same results, 2-4x faster Ipopt iterations); a gait NLP does that itself
-once its functions are in the disk cache, or after ``HEXOPT_COMPILE_NLP_AFTER`` Ipopt
-iterations (:mod:`hexopt.compiled`).
+gcc (bitwise the same results; ~30 s of gcc once per NLP structure, then cached).  Ipopt's
+own linear algebra dominates its iterations, so this gains only 1.2-1.5x: it is not done
+automatically, except that an NLP whose library is in the disk cache already loads it at
+its first Ipopt solve.
 """
 
 from __future__ import annotations
@@ -336,11 +337,7 @@ class GaitNLP:
     def _maybe_compile(self):
         if self.compiled or self._compile_tried or not compiled.enabled():
             return
-        if compiled.mode() == "eager" or \
-                (self.square and self.ipopt_iterations >= compiled.nlp_compile_after()):
-            self.compile()
-            return
-        if self._nlp_key is None and compiled.mode() == "auto":
+        if self._nlp_key is None:
             self._nlp_key = compiled.function_key(self._functions())
             if compiled.is_cached("gait_nlp", self._nlp_key):
                 self.compile()
