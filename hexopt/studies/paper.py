@@ -210,7 +210,31 @@ def claims(docs) -> list[dict]:
     return rows
 
 
-def claims_table(docs, path):
+def foot_sensitivity(V=0.30, step=1e-3):
+    """Spectral radius after moving one foot coordinate of legs 1-3 by ``step`` [m].
+
+    Protocol III's frequency at ``V`` [m/s], Table 1 feet otherwise; a check on why the
+    Appendix touchdown law (protocol IV) destabilises.  Returns rows of
+    (leg, axis, rho, d rho / d b [1/m]).
+    """
+    from hexopt.analysis.gait import SolverOptions, solve_gait
+    from hexopt.model.params import Design, Params
+    from hexopt.studies.protocols import PROTOCOL_FREQUENCY
+    params, opts = Params(), SolverOptions(verify=False)
+    f = float(PROTOCOL_FREQUENCY[3](V))
+    base = solve_gait(params, Design(V, f), opts)
+    rows = [("-", "-", base.spectral_radius, 0.0)]
+    for leg in range(3):
+        for ax, name in enumerate(("e1", "e2")):
+            feet = [list(b) for b in params.feet]
+            feet[leg][ax] += step
+            g = solve_gait(params, Design(V, f, feet=feet), opts, guess=base)
+            rows.append((leg + 1, name, g.spectral_radius,
+                         (g.spectral_radius - base.spectral_radius) / step))
+    return rows
+
+
+def claims_table(docs, path, sensitivity=True):
     rows = claims(docs)
     lines = ["# Claims of Sects. 3-4 checked against hexopt",
              "",
@@ -221,5 +245,14 @@ def claims_table(docs, path):
              "",
              "| claim | paper | hexopt | holds |", "|---|---|---|---|"]
     lines += [f"| {r['claim']} | {r['paper']} | {r['hexopt']} | {r['holds']} |" for r in rows]
+    if sensitivity:
+        sens = foot_sensitivity()
+        lines += ["", "## Why protocol IV does not help here", "",
+                  "Spectral radius at V_des = 0.30 m/s, f = 11.5 Hz (protocol III) after moving one",
+                  "foot coordinate of legs 1-3 by +1 mm (the right tripod mirrored). The Appendix law",
+                  "moves legs 1-3 by (+0.02, +0.04), (-0.02, +0.04), (-0.02, +0.03) m per (m/s) times",
+                  "(V_des - 0.25): in this model every one of those moves raises the spectral radius.",
+                  "", "| leg | axis | spectral radius | d rho / d b [1/m] |", "|---|---|---|---|"]
+        lines += [f"| {leg} | {ax} | {rho:.4f} | {d:+.1f} |" for leg, ax, rho, d in sens]
     write_text_atomic(path, "\n".join(lines) + "\n")
     return rows
