@@ -49,6 +49,8 @@ RTOL, ATOL = 1e-12, 1e-14
 FD_STEP = 1e-5
 MIN_TAU = 1e-9
 PRESIM = 5
+#: Residual [m/s, rad, rad/s] accepted when fsolve stops on "no progress" (its xtol is 1e-12).
+FTOL = 1e-9
 
 
 # --- the model, ported ------------------------------------------------------------------
@@ -265,8 +267,9 @@ def solve(params: Params, design: Design, guess=None, model="port", xtol=1e-12,
         else:
             y, info, ier, msg = fsolve(residual, guess[[0, 1, 3]], xtol=xtol, full_output=True)
             x = np.array([y[0], y[1], 0.0, y[2]])
-        if ier != 1:
-            out.message = f"fsolve: {msg.strip()}"
+        # "not making good progress" at the simulation's noise floor is convergence too
+        if ier != 1 and not np.max(np.abs(info["fvec"])) < FTOL:
+            out.message = f"fsolve: {' '.join(msg.split())}"
             return _done(out, count, t0)
         x1, T, legs, s_end = stride(mdl, x)
         count[0] += 1
@@ -281,6 +284,10 @@ def solve(params: Params, design: Design, guess=None, model="port", xtol=1e-12,
         count[0] += 8
     except RuntimeError as exc:  # a stance with no liftoff: no gait from here
         out.message = str(exc)
+        return _done(out, count, t0)
+    if min(T) < 0.2 * math.pi / mdl.Om:
+        # legs in tension at touchdown lift at once: a "fixed point" with no stance at all
+        out.message = f"degenerate fixed point: stance of {min(T):.2e} s"
         return _done(out, count, t0)
     lam = np.linalg.eigvals(J)
     out.success, out.message = True, "fixed point found"

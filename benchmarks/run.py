@@ -94,7 +94,7 @@ def bench_build(P, D):
 
 # --- A: the preferred gait ---------------------------------------------------------------
 
-def bench_preferred(P, D, n_hex, n_base, model):
+def bench_preferred(P, D, n_hex, n_base, model, bmap):
     import numpy as np
     import baseline
     from hexopt.analysis.gait import solve_gait
@@ -103,7 +103,7 @@ def bench_preferred(P, D, n_hex, n_base, model):
     g = solve_gait(P, D)
     first = time.perf_counter() - first_t
     t_hex, t_hex_min, g = _median_time(lambda: solve_gait(P, D), n_hex)
-    t_base, _, b = _median_time(lambda: baseline.solve(P, D, model=model), n_base)
+    t_base, _, b = _median_time(lambda: baseline.solve(P, D, model=model, map=bmap), n_base)
     return {
         "hexopt_first_call_s": first, "hexopt_s": t_hex, "hexopt_min_s": t_hex_min,
         "hexopt_success": bool(g.success), "verification": g.verification["method"],
@@ -128,7 +128,7 @@ def profile_preferred(P, D, n=50):
     from hexopt.model.dynamics import model
     from hexopt.model.params import parameter_vector
     from hexopt.simulation import Simulator, design_touchdown_state
-    from hexopt.transcription.periodic import _newton_function
+    from hexopt.transcription.periodic import newton_function
 
     opts = SolverOptions()
     g = solve_gait(P, D)
@@ -154,7 +154,7 @@ def profile_preferred(P, D, n=50):
                                                       method="scipy"), 2)
     t_sim_init, _, _ = _median_time(lambda: compiled_simulator(Simulator(P, D)), n)
     t_total, _, _ = _median_time(lambda: solve_gait(P, D), n)
-    newton = _newton_function(mdl, "symmetric", g.grids[:1])
+    newton = newton_function(mdl, "symmetric", g.grids[:1])
     ez = np.eye(3)[2]
     z = w0[nlp._z_index()]
     t_eval, _, _ = _median_time(lambda: newton.call([z, p, ez]), 200)
@@ -179,7 +179,15 @@ def profile_preferred(P, D, n=50):
 
 # --- B: protocol I -------------------------------------------------------------------------
 
-def bench_protocol1(P, n_base, model):
+def _same_gait(g, b, tol=1e-5):
+    """Whether hexopt's gait g and the baseline's b are the same fixed point (up to theta)."""
+    import numpy as np
+    d = np.abs(np.asarray(g.fixed_point) - np.asarray(b.fixed_point))
+    d[2] = 0.0  # the full-stride baseline fixes theta = 0
+    return bool(np.max(d) < tol)
+
+
+def bench_protocol1(P, n_base, model, bmap, intervals=(40, 80)):
     import numpy as np
     import baseline
     from hexopt.analysis.continuation import continue_branch
@@ -188,31 +196,46 @@ def bench_protocol1(P, n_base, model):
 
     speeds = np.round(np.linspace(0.10, 0.60, 26), 10)
     design_at = lambda V: Design(float(V), 10.0)
-    t = time.perf_counter()
-    branch = continue_branch(P, design_at, speeds, SolverOptions())
-    t_hex = time.perf_counter() - t
+    hex_runs = {}
+    for n in intervals:
+        continue_branch(P, design_at, speeds[:2], SolverOptions(intervals=n))  # compile n
+        t = time.perf_counter()
+        branch = continue_branch(P, design_at, speeds, SolverOptions(intervals=n))
+        hex_runs[n] = (time.perf_counter() - t, branch)
     sub = speeds[:n_base]
     t = time.perf_counter()
-    base = baseline.sweep(P, [design_at(V) for V in sub], model=model)
+    base = baseline.sweep(P, [design_at(V) for V in sub], model=model, map=bmap)
     t_base_run = time.perf_counter() - t
     t_base = t_base_run * len(speeds) / len(sub)
-    rows, worst, legs_ok, both = [], 0.0, True, 0
-    for g, b in zip(branch.gaits, base):
-        row = {"V_des": g.design.V_des, "hexopt": bool(g.success), "baseline": bool(b.success)}
-        if g.success and b.success:
-            both += 1
-            d = _eig_diff(g.spectrum.eigenvalues, b.eigenvalues)
-            worst = max(worst, d)
-            legs_ok &= list(g.liftoff_legs) == list(b.liftoff_legs)
-            row.update(eig_diff=d, rho_hexopt=g.spectral_radius, rho_baseline=b.spectral_radius,
-                       mean_speed_diff=abs(g.mean_speed - b.mean_speed))
-        rows.append(row)
-    return {"points": len(speeds), "hexopt_s": t_hex, "hexopt_ok": len(branch.ok),
-            "baseline_points_run": len(sub), "baseline_run_s": t_base_run,
-            "baseline_s": t_base, "baseline_extrapolated": len(sub) < len(speeds),
-            "baseline_ok": sum(b.success for b in base), "compared": both,
-            "max_eigenvalue_diff": worst, "liftoff_legs_agree": bool(legs_ok),
-            "ratio": t_base / t_hex, "rows": rows}
+    ok_s = [b.time_s for b in base if b.success]
+    out = {"points": len(speeds), "baseline_points_run": len(sub), "baseline_run_s": t_base_run,
+           "baseline_s": t_base, "baseline_extrapolated": len(sub) < len(speeds),
+           "baseline_ok": len(ok_s), "baseline_map": bmap, "hexopt": {},
+           # what the baseline would take if it converged everywhere as on its good points
+           "baseline_s_if_no_failures": sum(ok_s) / max(len(ok_s), 1) * len(speeds),
+           "baseline_s_on_failed_points": sum(b.time_s for b in base if not b.success)}
+    for n, (t_hex, branch) in hex_runs.items():
+        rows, worst, legs_ok, both, other = [], 0.0, True, 0, 0
+        for g, b in zip(branch.gaits, base):
+            row = {"V_des": g.design.V_des, "hexopt": bool(g.success), "baseline": bool(b.success)}
+            if g.success and b.success and not _same_gait(g, b):
+                other += 1  # the full-stride baseline found a circling gait here
+                row["different_gait"] = True
+            elif g.success and b.success:
+                both += 1
+                d = _eig_diff(g.spectrum.eigenvalues, b.eigenvalues)
+                worst = max(worst, d)
+                legs_ok &= list(g.liftoff_legs) == list(b.liftoff_legs)
+                row.update(eig_diff=d, rho_hexopt=g.spectral_radius,
+                           rho_baseline=b.spectral_radius,
+                           mean_speed_diff=abs(g.mean_speed - b.mean_speed))
+            rows.append(row)
+        out["hexopt"][n] = {"hexopt_s": t_hex, "hexopt_ok": len(branch.ok), "compared": both,
+                            "different_gait": other, "max_eigenvalue_diff": worst,
+                            "liftoff_legs_agree": bool(legs_ok), "ratio": t_base / t_hex,
+                            "ratio_if_no_failures": out["baseline_s_if_no_failures"] / t_hex,
+                            "rows": rows}
+    return out
 
 
 # --- C: four protocols with bifurcations ----------------------------------------------------
@@ -253,9 +276,10 @@ def bench_protocols(n, workers):
 
 # --- D: Fig. 14 ------------------------------------------------------------------------------
 
-def bench_region(P, n, workers, base_every, model):
+def bench_region(P, n, workers, base_every, model, bmap):
     import numpy as np
     import baseline
+    from hexopt.analysis.gait import SolverOptions, solve_gait
     from hexopt.model.params import Design
     from hexopt.studies.region import stability_region
 
@@ -271,25 +295,31 @@ def bench_region(P, n, workers, base_every, model):
     # baseline on a sub-grid: every base_every-th speed and frequency, warm-started along f
     sub_v, sub_f = speeds[::base_every], freqs[::base_every]
     t = time.perf_counter()
-    base_pts, base_ok, worst = 0, 0, 0.0
-    for V in sub_v:
-        gaits = baseline.sweep(P, [Design(float(V), float(f)) for f in sub_f], model=model)
-        base_pts += len(gaits)
-        base_ok += sum(g.success for g in gaits)
-        col = next(c for c in cols if abs(c["V_des"] - V) < 1e-12)
-        for g, f in zip(gaits, sub_f):
-            pt = next(p for p in col["points"] if abs(p["f_hz"] - f) < 1e-9)
-            if g.success and pt["success"]:
-                lam_h = [complex(*z) for z in pt["eigenvalues"]]
-                lam_b = list(np.delete(g.eigenvalues, np.argmin(np.abs(g.eigenvalues - 1.0))))
-                worst = max(worst, _eig_diff(lam_h, lam_b))
+    columns = [baseline.sweep(P, [Design(float(V), float(f)) for f in sub_f], model=model,
+                              map=bmap) for V in sub_v]
     t_base_run = time.perf_counter() - t
+    # the same sub-grid by hexopt (untimed), to compare gait by gait
+    base_pts, base_ok, worst, both, other = 0, 0, 0.0, 0, 0
+    for V, gaits in zip(sub_v, columns):
+        prev = None
+        for g, f in zip(gaits, sub_f):
+            h = solve_gait(P, Design(float(V), float(f)), SolverOptions(verify=False), guess=prev)
+            prev = h if h.success else None
+            base_pts += 1
+            base_ok += g.success
+            if g.success and h.success:
+                if _same_gait(h, g):
+                    both += 1
+                    worst = max(worst, _eig_diff(h.spectrum.eigenvalues, g.eigenvalues))
+                else:
+                    other += 1
     t_base = t_base_run / base_pts * n * n
     return {"grid": [n, n], "workers": workers, "hexopt_s": t_hex, "solves": reg.n_solves,
             "failed_grid_points": failed, "boundary_points": len(reg.boundary),
             "column_cpu_s": grid_s, "column_cpu_s_in_columns_with_failures": t_failed_cols,
             "baseline_points_run": base_pts, "baseline_ok": base_ok, "baseline_run_s": t_base_run,
-            "baseline_s": t_base, "max_eigenvalue_diff": worst,
+            "baseline_s": t_base, "compared": both, "different_gait": other,
+            "max_eigenvalue_diff": worst,
             "ratio": t_base / t_hex}
 
 
@@ -311,9 +341,10 @@ def table(r) -> str:
                      f"| {'yes' if A['hexopt_s'] <= 5e-3 else 'no'} |")
     if B:
         ext = " (extrapolated from %d points)" % B["baseline_points_run"] if B["baseline_extrapolated"] else ""
-        lines.append(f"| B. protocol I, 26 points, warm-started | {B['hexopt_s']:.3f} s "
-                     f"| {B['baseline_s']:.1f} s{ext} | {B['ratio']:.0f}x | >= 50x "
-                     f"| {'yes' if B['ratio'] >= 50 else 'no'} |")
+        for n, h in B["hexopt"].items():
+            lines.append(f"| B. protocol I, 26 points, warm-started ({n} intervals) "
+                         f"| {h['hexopt_s']:.3f} s | {B['baseline_s']:.1f} s{ext} | {h['ratio']:.0f}x "
+                         f"| >= 50x | {'yes' if h['ratio'] >= 50 else 'no'} |")
     if C:
         n = C["points_per_protocol"]
         lines.append(f"| C. 4 protocols x {n} points + bifurcations | {C['wall_s']:.2f} s "
@@ -343,16 +374,21 @@ def accuracy_lines(r) -> str:
                    f"{A['verification']} (passed {A['verification_passed']}, FD Jacobian error "
                    f"{A['jacobian_fd_error']:.1e})")
     if B:
-        out.append(f"- B: {B['hexopt_ok']}/{B['points']} hexopt gaits, {B['baseline_ok']}/"
-                   f"{B['baseline_points_run']} baseline; {B['compared']} compared: max eigenvalue "
-                   f"difference {B['max_eigenvalue_diff']:.1e}, liftoff legs agree: "
-                   f"{B['liftoff_legs_agree']}")
+        for n, h in B["hexopt"].items():
+            out.append(f"- B ({n} intervals): {h['hexopt_ok']}/{B['points']} hexopt gaits, "
+                       f"{B['baseline_ok']}/{B['baseline_points_run']} baseline ({B['baseline_map']} "
+                       f"map); {h['compared']} compared, {h['different_gait']} where the baseline "
+                       f"found another gait; max eigenvalue difference "
+                       f"{h['max_eigenvalue_diff']:.1e}, liftoff legs agree: {h['liftoff_legs_agree']}"
+                       f"; baseline time on its failed points {B['baseline_s_on_failed_points']:.1f} s, "
+                       f"ratio as if it had none {h['ratio_if_no_failures']:.0f}x")
     if D:
         out.append(f"- D: {D['solves']} hexopt solves, {D['failed_grid_points']} grid points without "
                    f"a gait, {D['boundary_points']} boundary points; column CPU time "
                    f"{D['column_cpu_s']:.1f} s of which {D['column_cpu_s_in_columns_with_failures']:.1f} s "
                    f"in columns with failed points; baseline {D['baseline_ok']}/"
-                   f"{D['baseline_points_run']} points, max eigenvalue difference "
+                   f"{D['baseline_points_run']} points; {D['compared']} compared with hexopt "
+                   f"({D['different_gait']} other gaits): max eigenvalue difference "
                    f"{D['max_eigenvalue_diff']:.1e}")
     return "\n".join(out)
 
@@ -383,11 +419,16 @@ def main(argv=None):
     ap.add_argument("--cold", action="store_true", help="empty compile cache: measure gcc")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--baseline-model", choices=("port", "casadi"), default="port")
+    ap.add_argument("--baseline-map", choices=("half", "full"), default="half",
+                    help="root finding on the symmetric half-stride map (the straight gaits "
+                         "hexopt computes) or on the paper's full-stride map")
     ap.add_argument("--only", default="ABCD", help="subset of the workloads, e.g. AB")
     ap.add_argument("--out", default=str(HERE / "last_run"))
     args = ap.parse_args(argv)
-    if args.cold:
-        os.environ["HEXOPT_CACHE"] = tempfile.mkdtemp(prefix="hexopt-cache-")
+    cold_dir = None
+    if args.cold:  # an empty cache, removed at the end (loaded libraries stay mapped)
+        cold_dir = tempfile.mkdtemp(prefix="hexopt-cache-")
+        os.environ["HEXOPT_CACHE"] = cold_dir
     os.environ.setdefault("MPLBACKEND", "Agg")
     t_import = time.perf_counter()
     from hexopt import compiled
@@ -395,7 +436,7 @@ def main(argv=None):
     compiled.configure("eager")  # compile at first use; the build step below does it all
     r = {"quick": args.quick, "cold": args.cold, "load_average": os.getloadavg(),
          "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
-         "baseline_model": args.baseline_model}
+         "baseline_model": args.baseline_model, "baseline_map": args.baseline_map}
     P, D = Params(), Design(0.25, 10.0)
     r["import_s"] = time.perf_counter() - t_import
     q = args.quick
@@ -403,26 +444,31 @@ def main(argv=None):
     r["build"] = bench_build(P, D)
     if "A" in args.only:
         print("A: preferred gait ...", flush=True)
-        r["preferred"] = bench_preferred(P, D, 20 if q else 200, 1 if q else 3, args.baseline_model)
+        r["preferred"] = bench_preferred(P, D, 20 if q else 200, 1 if q else 3,
+                                         args.baseline_model, args.baseline_map)
         r["profile"] = profile_preferred(P, D, 20 if q else 100)
     if "B" in args.only:
         print("B: protocol I ...", flush=True)
-        r["protocol1"] = bench_protocol1(P, 6 if q else 26, args.baseline_model)
+        r["protocol1"] = bench_protocol1(P, 6 if q else 26, args.baseline_model,
+                                         args.baseline_map)
     if "C" in args.only:
         print("C: four protocols ...", flush=True)
         r["protocols"] = bench_protocols(11 if q else 51, args.workers)
     if "D" in args.only:
         print("D: Fig. 14 region ...", flush=True)
-        r["region"] = bench_region(P, 11 if q else 41, args.workers, 5 if q else 5,
-                                   args.baseline_model)
+        r["region"] = bench_region(P, 11 if q else 41, args.workers, 5, args.baseline_model,
+                                   args.baseline_map)
     r["memory"] = peak_memory_mb()
     md = "\n\n".join([f"Run: {time.strftime('%Y-%m-%d %H:%M')}, {r['machine']}, load average at "
                       f"start {r['load_average'][0]:.2f}, {'quick' if q else 'full'}, baseline "
-                      f"model {args.baseline_model}", table(r), accuracy_lines(r), profile_lines(r)])
+                      f"model {args.baseline_model}, baseline map {args.baseline_map}", table(r), accuracy_lines(r), profile_lines(r)])
     print("\n" + md)
     out = Path(args.out)
     out.with_suffix(".json").write_text(json.dumps(r, indent=1, default=str))
     out.with_suffix(".md").write_text(md + "\n")
+    if cold_dir is not None:
+        import shutil
+        shutil.rmtree(cold_dir, ignore_errors=True)
     return 0
 
 

@@ -25,6 +25,7 @@ single warning): results are the same, only slower.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -38,7 +39,7 @@ from pathlib import Path
 
 import casadi as ca
 
-#: Default optimisation flags.  -O2 compiles the gait functions in seconds; -O3 gains ~5 %.
+#: Default optimisation flags (-O2: a gait function compiles in ~5 s).
 DEFAULT_FLAGS = ("-O2",)
 
 _locks: dict = {}
@@ -86,7 +87,12 @@ def cache_dir() -> Path:
 
 def compiler() -> str | None:
     """Path of the C compiler, or None if there is none."""
-    for name in (os.environ.get("CC"), "gcc", "cc"):
+    return _which(os.environ.get("CC"))
+
+
+@functools.lru_cache(maxsize=8)
+def _which(cc):
+    for name in (cc, "gcc", "cc"):
         if name:
             path = shutil.which(name)
             if path:

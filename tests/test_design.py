@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 
 import casadi as ca
 import numpy as np
@@ -84,6 +83,34 @@ def test_charpoly_and_jury_conditions_against_numpy_roots():
         assert inside == (radius < r), (radius, r)
         agree += 1
     assert agree > 350
+
+
+def test_deflated_root_conditions_against_numpy_roots():
+    rng = np.random.default_rng(3)
+    rho, a, z = ca.SX.sym("rho"), ca.SX.sym("a", 3), ca.SX.sym("z", 3)
+    eq, ineq = obj.deflated_root_conditions(rho, a[0], a[1], a[2], z[0], z[1], z[2])
+    f = ca.Function("f", [rho, a, z], [eq, ineq])
+    for _ in range(400):
+        lam = rng.uniform(-1, 1)
+        if rng.random() < 0.5:
+            pair = rng.uniform(-1, 1, 2)
+        else:
+            m, phi = rng.uniform(0, 1), rng.uniform(0, np.pi)
+            pair = m * np.exp(1j * phi * np.array([1, -1]))
+        roots = np.r_[lam, pair]
+        c = np.real(np.poly(roots))[1:]
+        b1, b0 = np.real(-pair.sum()), np.real(np.prod(pair))
+        r = rng.uniform(0.05, 1.2)
+        e, ineq_v = (np.asarray(v).ravel() for v in f(r, c, [lam, b1, b0]))
+        np.testing.assert_allclose(e, 0, atol=1e-12)
+        radius = np.abs(roots).max()
+        if abs(radius - r) > 1e-9:
+            assert bool(np.all(ineq_v >= 0)) == (radius < r), (roots, r)
+    # the start values factor the characteristic polynomial of a matrix
+    M = rng.normal(size=(3, 3))
+    lam, b1, b0 = obj.deflation_start(M)
+    e, _ = f(1.0, np.poly(M)[1:], [lam, b1, b0])
+    np.testing.assert_allclose(np.asarray(e).ravel(), 0, atol=1e-10)
 
 
 def test_spec_validation_names_the_problem():

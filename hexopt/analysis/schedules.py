@@ -95,8 +95,11 @@ def schedules(gait, samples_per_stance: int = 100):
                   "l": "m", "d": "m", "feet_body_m": "m (e1 lateral right, e2 forward)",
                   "k_N_per_m": "N/m", "m_kg": "kg", "I_kg_m2": "kg m^2",
                   "initial_state": "m, m, rad, m/s, m/s, rad/s", "kink_tau_s": "s"},
-        "model": ("Stance of tripod legs i: feet fixed in space at touchdown, "
-                  "p_i = r(t_td) + R(theta(t_td)) b_i (feet_convention 'physical'); hip at "
+        "model": ("Stance of tripod legs i: " + (
+                  "feet fixed in space at touchdown, p_i = r(t_td) + R(theta(t_td)) b_i"
+                  if params.feet_convention == "physical" else
+                  "feet as printed in eq. (7), p_i = r(t_td) + R(theta(t)) b_i (turning with "
+                  "the body)") + "; hip at "
                   "r + d_i e2, e2 = (-sin theta, cos theta); q_i = r + d_i e2 - p_i; axial force "
                   "F_i = k (l_i - |q_i|) q_i/|q_i| on the body; m r'' = sum F_i; "
                   "I theta'' = sum (d_i e2) x F_i.  A stance ends when the first force of its "

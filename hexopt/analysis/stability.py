@@ -16,7 +16,9 @@ The map acts on section coordinates x = (v, delta, theta, omega) (DESIGN.md sect
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import product
 
 import casadi as ca
 import numpy as np
@@ -24,6 +26,7 @@ import numpy as np
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
 from hexopt.model.params import N_PARAM
+from hexopt.transcription.periodic import GaitNLP, newton_function
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
 
 
@@ -77,26 +80,29 @@ def stride_map_numeric(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> La
     return LazyFunction(stride_map_function(mdl, grid_l, grid_r))
 
 
-def precompile(mdl: Model, intervals: int = 40, substeps: int = 1, threads: int = 2) -> dict:
-    """Compile (or load from the cache) every numeric function a gait sweep may call.
+def precompile(mdl: Model, intervals: int = 40, substeps: int = 1, threads: int = 2,
+               nlps=("symmetric",)) -> dict:
+    """Compile (or load from the cache) the numeric functions a gait sweep may call.
 
     That is the condensed Newton function of both formulations and the stride map, for
-    every combination of stances with and without the kink node.  Compilation runs in
-    ``threads`` parallel gcc processes.  Returns ``{name: compiled?}``; all False without
-    a compiler.
+    every combination of stances with and without the kink node, and the Ipopt NLP of the
+    formulations in ``nlps`` (Ipopt is the fallback where Newton fails; compiled, a failed
+    200-iteration solve takes a third of the time).  A gait NLP built later for the same
+    structure loads its library from the cache at its first Ipopt solve.  Compilation runs
+    in ``threads`` parallel gcc processes (cold cache: ~40 s, plus ~30 s per NLP, on 2
+    cores).  Returns ``{name: compiled?}``; all False without a compiler.
     """
-    from concurrent.futures import ThreadPoolExecutor
-    from itertools import product
-
-    from hexopt.transcription.periodic import _newton_function
-
     jobs = {}
     grid = {k: StanceGrid(intervals, k, substeps) for k in (False, True)}
     for kl, kr in product((False, True), repeat=2):
         jobs[f"stride_map{(kl, kr)}"] = stride_map_numeric(mdl, grid[kl], grid[kr])
-        jobs[f"newton_full{(kl, kr)}"] = _newton_function(mdl, "full", (grid[kl], grid[kr]))
+        jobs[f"newton_full{(kl, kr)}"] = newton_function(mdl, "full", (grid[kl], grid[kr]))
+        if "full" in nlps:
+            jobs[f"nlp_full{(kl, kr)}"] = GaitNLP(mdl, "full", (grid[kl], grid[kr]))
     for k in (False, True):
-        jobs[f"newton_symmetric{(k,)}"] = _newton_function(mdl, "symmetric", (grid[k],))
+        jobs[f"newton_symmetric{(k,)}"] = newton_function(mdl, "symmetric", (grid[k],))
+        if "symmetric" in nlps:
+            jobs[f"nlp_symmetric{(k,)}"] = GaitNLP(mdl, "symmetric", (grid[k],))
     with ThreadPoolExecutor(max(1, threads)) as pool:
         done = dict(zip(jobs, pool.map(lambda f: f.compile(), jobs.values())))
     return done

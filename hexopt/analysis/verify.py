@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from hexopt import compiled
+from hexopt.model.params import N_PARAM
 from hexopt.simulation import Simulator, Stance, section_to_state, state_to_section
 
 #: Relative step of the central finite differences, per section coordinate.
@@ -133,9 +134,30 @@ def _runner(sim, method):
 # --- the compiled simulator --------------------------------------------------------------
 
 def compiled_simulator(sim: Simulator) -> "CompiledSimulator | None":
-    """The C twin of ``sim`` (same model, design, tolerances), or None without a compiler."""
-    lib = _library(sim.model)
+    """The C twin of ``sim`` (same model, design, tolerances), or None.
+
+    None without a compiler, and for a simulator the C code would not reproduce: a
+    subclass with its own ``stance``, or a model whose functions are not
+    ``(s[6], tau, td[3], sigma, p[23]) -> sdot[6] / F[3]``.
+    """
+    if type(sim).stance is not Simulator.stance or type(sim).run is not Simulator.run:
+        return None
+    mdl = sim.model
+    if sim._rhs is not mdl.rhs or sim._forces is not mdl.forces or not _standard(mdl):
+        return None
+    lib = _library(mdl)
     return None if lib is None else CompiledSimulator(sim, lib)
+
+
+def _standard(mdl) -> bool:
+    shapes = [(6, 1), (1, 1), (3, 1), (1, 1), (N_PARAM, 1)]
+    try:
+        return all(fn.n_in() == 5 and fn.n_out() >= 1 and fn.is_a("SXFunction")
+                   and [fn.size_in(i) for i in range(5)] == shapes
+                   for fn in (mdl.rhs, mdl.forces)) \
+            and mdl.rhs.size_out(0) == (6, 1) and mdl.forces.size_out(0) == (3, 1)
+    except AttributeError:
+        return False
 
 
 class CompiledSimulator:

@@ -191,6 +191,42 @@ def jury_conditions(rho, a2, a1, a0):
                       1 - c0 * c0 + e)
 
 
+def deflated_root_conditions(rho, a2, a1, a0, lam, b1, b0):
+    """Roots of the cubic in |lambda| <= rho through a real root and a quadratic factor.
+
+    Every real cubic has a real root ``lam``; with
+    lambda^3 + a2 lambda^2 + a1 lambda + a0 = (lambda - lam)(lambda^2 + b1 lambda + b0)
+    (three ``equalities``, zero when (lam, b1, b0) factor the cubic) the roots lie in
+    |lambda| <= rho iff |lam| <= rho and the quadratic's Jury conditions hold:
+    rho^2 - b0 >= 0 and rho^2 -+ b1 rho + b0 >= 0 (``inequalities``, all >= 0).
+
+    Unlike :func:`jury_conditions` these stay independent when all three roots reach the
+    circle together (a real root and a complex pair on |lambda| = rho activate two
+    conditions, not four), which is where a spectral-radius minimum usually sits, and
+    rho enters only polynomially.  The factorisation degenerates only if ``lam`` is also a
+    root of the quadratic.
+
+    Returns
+    -------
+    equalities : MX, shape (3,)
+    inequalities : MX, shape (5,)
+    """
+    eq = ca.vertcat(a2 - (b1 - lam), a1 - (b0 - lam * b1), a0 + lam * b0)
+    r2 = rho * rho
+    ineq = ca.vertcat(rho - lam, rho + lam, r2 - b0, r2 + b1 * rho + b0, r2 - b1 * rho + b0)
+    return eq, ineq
+
+
+def deflation_start(DG):
+    """Initial (lam, b1, b0) for :func:`deflated_root_conditions` from a numeric 3x3 DG."""
+    ev = np.linalg.eigvals(np.asarray(DG, float))
+    real = ev[np.abs(ev.imag) <= 1e-12 * max(1.0, np.abs(ev).max())].real
+    lam = float(real[np.argmax(np.abs(real))]) if real.size else float(ev[np.argmin(np.abs(ev.imag))].real)
+    a2, a1, _ = -np.trace(DG), 0.5 * (np.trace(DG) ** 2 - np.trace(DG @ DG)), None
+    b1 = a2 + lam
+    return lam, b1, a1 + lam * b1
+
+
 def node_times(nlp, k=0):
     """Stance times [s] of node 0 (touchdown) and of every node of stance ``k`` (MX list)."""
     taus, hs = stance_times(nlp, k)

@@ -7,19 +7,30 @@ in a gait solve -- foot placements (p[5:11]), the stride frequency (p[1]), hip s
     minimise    J(w_1..w_K, theta, y)
     subject to  the shooting, periodicity, guard and F_i >= 0 constraints of each block k
                 (:class:`~hexopt.transcription.periodic.GaitNLP`, "symmetric", at speed k),
-                the free entries of p_k being functions of the shared design vector theta,
-                and the objective's own constraints (Jury conditions, epigraph bounds, speed).
+                the free entries of p_k being functions of the shared design vector theta;
+                the lifted sensitivity recursion and the eigenvalue-radius conditions of
+                each block (when the margin enters); epigraph bounds; the speed target.
 
 Decision vector of the stacked problem, in order::
 
-    x = [w_1 (gait variables of block 1: z0, nodes, T), ..., w_K,
-         theta (design variables, see :class:`Variable`),
-         y (auxiliary: rho, the half-stride spectral-radius bound, and/or the peak moment)]
+    x = [w_1, Y_1, z_1, ..., w_K, Y_K, z_K, theta, rho, peak]
 
-GaitNLP has no slot for decision variables other than entries of p, so each block is one
-GaitNLP whose ``q`` input is *replaced* by an expression of theta: its constraints are
-wrapped in a ``casadi.Function`` of ``(w, p)`` and called with ``q = q_k(theta)``.  The patch
-that would make this unnecessary is described in :data:`GAITNLP_PATCH`.
+``w_k`` gait variables of block k (GaitNLP layout without q: z0, nodes, T); ``Y_k`` the
+node sensitivities and ``z_k`` = (real root, quadratic factor) of its half-stride
+characteristic polynomial (:mod:`hexopt.design.objectives`), present when the margin is
+an objective or a constraint; ``theta`` the design variables (:class:`Variable`);
+``rho`` the bound on the half-stride eigenvalue moduli (margin = 1 - rho^2) and ``peak``
+the epigraph variable of the peak moment, each only when used.
+
+The objectives: ``max_margin`` minimises rho (the smallest margin over the speeds is
+maximised); ``min_moment`` the stride integral of the summed squared coxa-femur moments
+(summed over the speeds); ``min_peak_moment`` the largest |coxa-femur moment| at any node.
+
+GaitNLP has no slot for decision variables other than entries of p, so each block reuses
+the symbolic graph of one GaitNLP: its primitives (z0, nodes, T, q and the NLP parameter p)
+are replaced by ``casadi.graph_substitute`` with fresh variables, ``q = q_k(theta)`` and the
+numbers of p_k.  The patch to periodic.py that would make this direct is
+:data:`GAITNLP_PATCH`.
 
 Every optimum is re-checked (:func:`recheck`): the gait is solved again at the optimal
 design by :func:`~hexopt.analysis.gait.solve_gait` (with its independent event-detecting
@@ -41,25 +52,25 @@ from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.model.dynamics import model
-from hexopt.model.params import N_PARAM, Design, Params, parameter_vector
+from hexopt.model.params import Design, Params, parameter_vector
 
 OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
-#: Lower bound of the half-stride radius rho (full-stride spectral radius 1e-4): the scaled
-#: Jury conditions divide by rho^3.
-RHO_MIN = 0.01
-#: Weight of the (normalised) moment cost added to rho in "max_margin": designs of equal
-#: margin form a manifold, along which the Hessian of rho alone is singular.
-MARGIN_TIE_BREAK = 1e-3
+#: Lower bound of the half-stride radius bound rho.
+RHO_MIN = 0.0
+MARGIN_FORMS = ("deflated", "jury")
 
 #: What periodic.py would need so that this module could use GaitNLP directly.
 GAITNLP_PATCH = """\
-GaitNLP.__init__(..., n_aux=0, q_map=None): append an MX symbol y (n_aux,) to w after q,
-expose it as nlp.sym["y"], and accept q_map(q) -> p-entries so that several free entries
-can be one design variable; solve(..., y_bounds=None) passes bounds for y; and make the
-T bounds follow Omega when index 1 is free (constraint pi/Omega - T >= 0 instead of the
-fixed bound computed from the initial Omega).  Stacking several speeds would additionally
-need a GaitNLP.functions() -> Function(w, p) -> (g, ...) accessor instead of only the
-compiled nlpsol."""
+GaitNLP.__init__(..., n_aux=0, q_map=None, build_solver=True):
+  * n_aux: append an MX symbol y (n_aux,) to w after q, exposed as nlp.sym["y"], with
+    solve(..., y_bounds=None) passing its bounds;
+  * q_map(q) -> list of p entries, so that one design variable can set several entries
+    (hip shifts in d_shift and d_shift_l) or follow a law across speeds;
+  * expose the NLP parameter symbol as nlp.sym["p_par"] (found here with ca.symvar);
+  * when index 1 (Omega) is free, bound T Omega / pi instead of T (the T bounds are now
+    computed once from the initial Omega);
+  * build_solver=False to get the symbolic NLP without compiling an nlpsol that a
+    stacked problem never uses."""
 
 
 # --- design variables ----------------------------------------------------------------------
@@ -212,6 +223,13 @@ class DesignSpec:
     tol : float
         Ipopt tolerance.
     hessian : {"exact", "limited-memory"}
+    margin_form : {"deflated", "jury"}
+        Form of the eigenvalue-radius constraints (see :class:`DesignNLP`).
+    liftoff_margin_N : float
+        The two legs that do not lift off keep at least this force [N] at liftoff
+        (default 1e-4 N, 2 % of the largest Table 1 amplitude).  Without it an optimiser
+        can park the gait where two forces vanish together, a corner of the stride map
+        whose one-sided Jacobians disagree (the re-check then fails).
     """
 
     objective: str = "max_margin"
@@ -226,6 +244,8 @@ class DesignSpec:
     max_iter: int = 500
     tol: float = 1e-9
     hessian: str = "exact"
+    margin_form: str = "deflated"
+    liftoff_margin_N: float = 1e-4
 
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
@@ -252,6 +272,10 @@ class DesignSpec:
                 raise ValueError(f"d_shift_bounds_m = {self.d_shift_bounds_m!r}: 3 (lo, hi) pairs")
         if self.min_margin is not None and not self.min_margin < 1:
             raise ValueError(f"min_margin = {self.min_margin}: need a margin < 1")
+        if not (self.liftoff_margin_N >= 0):
+            raise ValueError(f"liftoff_margin_N = {self.liftoff_margin_N!r}: a force >= 0 N")
+        if self.margin_form not in MARGIN_FORMS:
+            raise ValueError(f"margin_form = {self.margin_form!r}: one of {MARGIN_FORMS}")
         if self.hessian not in ("exact", "limited-memory"):
             raise ValueError(f"hessian = {self.hessian!r}: 'exact' or 'limited-memory'")
 
@@ -296,6 +320,9 @@ class OptimumResult:
         The re-checked gaits.
     solver : dict
         ``status``, ``iterations``, ``time_s`` (Ipopt), ``build_s``, ``total_s``.
+    x : ndarray
+        The stacked NLP's solution (a warm start for a neighbouring problem).
+    design_nlp : DesignNLP
     """
 
     success: bool
@@ -311,6 +338,8 @@ class OptimumResult:
     gaits: list = field(default_factory=list)
     solver: dict = field(default_factory=dict)
     spec: DesignSpec | None = None
+    x: np.ndarray | None = field(default=None, repr=False)
+    design_nlp: object = field(default=None, repr=False)
 
     @property
     def margin(self) -> float:
@@ -367,7 +396,8 @@ class _Block:
         self.exprs = dict(g=nlp.g, sens=self.hsj.residual, DG=ca.vec(self.hsj.DG),
                           cost=obj.stride_moment_cost(nlp, joints),
                           Mj=ca.vec(obj.node_joint_moments(nlp, joints)),
-                          v=obj.mean_speed(nlp), phase=T * nlp.sym["p"][1] / math.pi)
+                          v=obj.mean_speed(nlp), phase=T * nlp.sym["p"][1] / math.pi,
+                          F_end=nlp.sym["stances"][0]["F"][:, -1])
         self.n_w = nlp.w.shape[0] - len(free)
         self.n_Y = self.hsj.Y.numel()
 
@@ -425,10 +455,19 @@ class DesignNLP:
     ipopt : dict
         Extra Ipopt options.
     hessian : {"exact", "limited-memory"}
+    liftoff_margin : float
+        Lower bound [N] on the forces of the two non-lifting legs at liftoff.
+    margin_form : {"deflated", "jury"}
+        How "all nontrivial half-stride eigenvalues in |lambda| <= rho" is written:
+        :func:`~hexopt.design.objectives.deflated_root_conditions` (default) or
+        :func:`~hexopt.design.objectives.jury_conditions`.
     """
 
     def __init__(self, params, designs, terms, grids, lifts, objective, scales,
-                 target_speed=None, min_margin=None, ipopt=None, hessian="exact"):
+                 target_speed=None, min_margin=None, ipopt=None, hessian="exact",
+                 margin_form="deflated", liftoff_margin=0.0):
+        if margin_form not in MARGIN_FORMS:
+            raise ValueError(f"margin_form = {margin_form!r}: one of {MARGIN_FORMS}")
         t0 = time.perf_counter()
         self.params, self.designs, self.terms = params, list(designs), list(terms)
         self.objective, self.scales, self.min_margin = objective, scales, min_margin
@@ -444,7 +483,8 @@ class DesignNLP:
         joints = tuple(tuple(j) for j in params.joints)
         rho, peak = ca.MX.sym("rho"), ca.MX.sym("peak")
         x, g, lbg, ubg, costs = [], [], [], [], []
-        self.blocks, self.p_base, self.w_index, self.Y_index, self.out = [], [], [], [], []
+        self.blocks, self.p_base, self.w_index, self.out = [], [], [], []
+        self.Y_index, self.z_index = [], []
         off = 0
 
         def add(expr, lo, hi):
@@ -463,9 +503,12 @@ class DesignNLP:
             self.w_index.append(slice(off, off + blk.n_w))
             off += blk.n_w
             if self.use_rho:
-                x.append(Yk)
+                nz = 3 if margin_form == "deflated" else 0
+                zk = ca.MX.sym(f"z{k}", nz)            # real root and quadratic factor
+                x += [Yk, zk]
                 self.Y_index.append(slice(off, off + blk.n_Y))
-                off += blk.n_Y
+                self.z_index.append(slice(off + blk.n_Y, off + blk.n_Y + nz))
+                off += blk.n_Y + nz
             _, _, lg, ug = blk.nlp.bounds(design.omega, [int(lift)], None)
             add(e["g"], lg, ug)
             if self.omega_free:
@@ -474,11 +517,21 @@ class DesignNLP:
             if self.use_rho:
                 add(e["sens"], 0.0, 0.0)
                 a2, a1, a0 = obj.charpoly3(ca.reshape(e["DG"], 3, 3))
-                add(obj.jury_conditions(rho, a2, a1, a0), 0.0, np.inf)
+                if margin_form == "deflated":
+                    eq, ineq = obj.deflated_root_conditions(rho, a2, a1, a0, zk[0], zk[1], zk[2])
+                    add(eq, 0.0, 0.0)
+                    add(ineq, 0.0, np.inf)
+                else:
+                    add(obj.jury_conditions(rho, a2, a1, a0), 0.0, np.inf)
             if use_peak:
                 Ms = e["Mj"] / scales["peak"]
                 add(peak - Ms, 0.0, np.inf)
                 add(peak + Ms, 0.0, np.inf)
+            if liftoff_margin > 0:
+                # Keep the other two legs loaded at liftoff: a second force reaching zero
+                # there is a corner of the stride map, where no margin means anything.
+                others = [j for j in range(3) if j != int(lift)]
+                add(e["F_end"][others], liftoff_margin, np.inf)
             if target_speed is not None:
                 add(e["v"], target_speed, target_speed)
             costs.append(e["cost"])
@@ -494,8 +547,7 @@ class DesignNLP:
             x.append(peak)
             self.peak_index, off = off, off + 1
         self.x = ca.vertcat(*x)
-        f = {"max_margin": rho + MARGIN_TIE_BREAK * sum(costs) / scales["cost"],
-             "min_moment": sum(costs) / scales["cost"],
+        f = {"max_margin": rho, "min_moment": sum(costs) / scales["cost"],
              "min_peak_moment": peak}[objective]
         self.g = ca.vertcat(*g)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
@@ -543,8 +595,12 @@ class DesignNLP:
                       feet=tuple((float(p[5 + 2 * i]), float(p[6 + 2 * i])) for i in range(3)),
                       d_shift=tuple(float(v) for v in p[17:20]), l_follows_shift=follows)
 
-    def initial_guess(self, ws, rho0=1.0, peak0=1.0, theta=None):
-        """Decision vector from each block's gait variables ``ws`` (GaitNLP layout, no q)."""
+    def initial_guess(self, ws, peak0=1.0, theta=None, rho_factor=1.02):
+        """Decision vector from each block's gait variables ``ws`` (GaitNLP layout, no q).
+
+        The lifted sensitivities follow by forward recursion, the root factorisation and
+        rho (``rho_factor`` times the largest half-stride eigenvalue modulus) from DG there.
+        """
         if theta is None:
             theta = np.array([np.clip(v.value, v.lower, v.upper) for v in self.variables])
         x = np.zeros(self.x.shape[0])
@@ -554,8 +610,15 @@ class DesignNLP:
             if self.use_rho:
                 x[self.Y_index[k]] = blk.initial_Y(w, self.q_expr(theta, k), self.p_base[k])
         x[self.theta_index] = theta
-        if self.rho_index is not None:
-            x[self.rho_index] = rho0
+        if self.use_rho:
+            vals = np.asarray(self.eval(x)[0]).ravel()
+            radius = 0.0
+            for k in range(len(self.blocks)):
+                DG = vals[11 * k:11 * k + 9].reshape(3, 3, order="F")
+                if self.z_index[k].stop > self.z_index[k].start:
+                    x[self.z_index[k]] = obj.deflation_start(DG)
+                radius = max(radius, np.abs(np.linalg.eigvals(DG)).max())
+            x[self.rho_index] = rho_factor * radius
         if self.peak_index is not None:
             x[self.peak_index] = peak0
         return x
@@ -675,7 +738,7 @@ def _guess_gait(params, design, nlp, w, lift):
 
 
 def optimize_design(params: Params, designs, spec: DesignSpec, options: SolverOptions | None = None,
-                    terms=None, x0=None, progress=False) -> OptimumResult:
+                    terms=None, x0=None) -> OptimumResult:
     """Optimise a design over one or several speeds and re-check the optimum.
 
     Parameters
@@ -689,7 +752,8 @@ def optimize_design(params: Params, designs, spec: DesignSpec, options: SolverOp
     terms : list of Term, optional
         Custom design variables (e.g. :class:`TouchdownLawTerm`); default from ``spec``.
     x0 : ndarray, optional
-        Warm start of the stacked NLP (e.g. the neighbour on a Pareto front).
+        Warm start of the stacked NLP (``OptimumResult.x`` of a neighbouring problem with
+        the same variables, e.g. on a Pareto front).
 
     Returns
     -------
@@ -720,12 +784,10 @@ def optimize_design(params: Params, designs, spec: DesignSpec, options: SolverOp
     t_build = time.perf_counter()
     dn = DesignNLP(params, designs, terms, grids, lifts, spec.objective, scales,
                    spec.target_speed_mps, spec.min_margin,
-                   ipopt={"tol": spec.tol, "max_iter": spec.max_iter}, hessian=spec.hessian)
+                   ipopt={"tol": spec.tol, "max_iter": spec.max_iter}, hessian=spec.hessian,
+                   margin_form=spec.margin_form, liftoff_margin=spec.liftoff_margin_N)
     build_s = time.perf_counter() - t_build
-    rho0 = math.sqrt(max(max(g.spectral_radius for g in gaits0), 1e-4)) * 1.02
-    if spec.min_margin is not None:
-        rho0 = min(rho0, math.sqrt(1 - spec.min_margin))
-    guess = dn.initial_guess([g.nlp_result.w for g in gaits0], rho0, 1.02) if x0 is None \
+    guess = dn.initial_guess([g.nlp_result.w for g in gaits0], 1.02) if x0 is None \
         else np.asarray(x0, float)
     x, f, ok, status, iters, t_nlp = dn.solve(guess)
     theta = x[dn.theta_index]
@@ -753,8 +815,5 @@ def optimize_design(params: Params, designs, spec: DesignSpec, options: SolverOp
     solver = {"status": status, "success": ok, "iterations": iters, "time_s": t_nlp,
               "build_s": build_s, "total_s": time.perf_counter() - t_start,
               "n_variables": int(dn.x.shape[0]), "n_constraints": int(dn.g.shape[0])}
-    res = OptimumResult(success, status, msg, spec.objective, float(value), variables,
-                        opt_designs, nlp_meas, checks, init, gaits, solver, spec)
-    res.x = x
-    res.design_nlp = dn
-    return res
+    return OptimumResult(success, status, msg, spec.objective, float(value), variables,
+                         opt_designs, nlp_meas, checks, init, gaits, solver, spec, x, dn)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.analysis.gait import solve_gait
 from hexopt.design.alternatives import fixed_duration_jacobian, solve_alternative
 from hexopt.design.moments import cancellation, moment_summary, stance_moments
 from hexopt.design.optimize import (DesignSpec, FrequencyLawTerm, TouchdownLawTerm,
@@ -258,6 +258,9 @@ def alternatives(params, progress):
     for hips in ("com", "joints", "mean"):
         g = solve_alternative(params, V_PREF, 10.0, "torque", hips)
         rows.append(g.to_dict())
+    for V in (0.15, 0.35):
+        rows.append(solve_alternative(params, V, float(PROTOCOL_FREQUENCY[3](V)), "torque",
+                                      "com").to_dict())
     for hips in ("com", "joints", "mean"):
         for k_t in (3e-5, 1e-4, 3e-4, 1e-3):
             g = solve_alternative(params, V_PREF, 10.0, "torsion", hips, k_t, intervals=80,
@@ -395,7 +398,7 @@ def report(doc) -> str:
                  f"{m['mean_speed']:.4f} | {m.get('verified', '-')} | {t_nlp} |")
     L += ["",
           f"(ii) The minimum-moment design is **{'stable' if mom['recheck'][0]['margin'] > 0 else 'unstable'}**: "
-          f"max|lambda| = {mom['recheck'][0]['spectral_radius']:.4f} (NLP and re-check agree), at "
+          f"max|lambda| = {mom['recheck'][0]['spectral_radius']:.4f} (recomputed from scratch at the optimum), at "
           f"{mom['recheck'][0]['moment_cost_N2m2s'] / g0['moment_cost_N2m2s']:.2f} times the paper design's "
           "moment cost.  The minimum-peak design is "
           f"{'stable' if peak['recheck'][0]['margin'] > 0 else 'unstable'} too "
@@ -405,15 +408,18 @@ def report(doc) -> str:
           f"(NLP {mar['nlp'][0]['margin']:.6f}, re-check {mar['recheck'][0]['margin']:.6f}) and needs "
           f"{mar['recheck'][0]['moment_cost_N2m2s'] / g0['moment_cost_N2m2s']:.2f} times the paper "
           f"design's moment cost and {mar['recheck'][0]['peak_joint_N_m'] / g0['peak_joint_N_m']:.2f} "
-          "times its peak coxa-femur moment.  Starts tried (local optima differ):",
+          "times its peak coxa-femur moment.  Its three nontrivial eigenvalues nearly coincide "
+          "(a triple root of the half-stride characteristic polynomial), as is usual at a "
+          "spectral-radius minimum.  Starts tried:",
           ""]
     for k, r in doc["max_margin_starts"].items():
         L.append(f"- from {k}: margin {_fmt(r['margin'])}, cost {_fmt(r['moment_cost_N2m2s'])}, "
                  f"{r['time_s']:.1f} s")
     # (iv)
     L += ["", "## (iv) Pareto front: moment cost against margin", "",
-          "Minimum moment cost subject to margin >= eps (Jury conditions in the NLP), swept "
-          "from both ends; re-checked values.  Figure: `fig_sect43_pareto.png`.", "",
+          "Minimum moment cost subject to margin >= eps (eigenvalue-radius conditions in the "
+          "NLP), swept up from the minimum-moment and down from the maximum-margin design, the "
+          "cheaper of the two kept; re-checked values.  Figure: `fig_sect43_pareto.png`.", "",
           "| eps | margin | cost [1e-11 N^2 m^2 s] | feet [mm] |", "|---|---|---|---|"]
     for p in doc["pareto"]:
         if p["success"]:
@@ -447,17 +453,18 @@ def report(doc) -> str:
         L.append(f"- {label}: {r['message']}; worst NLP margin {_fmt(r['value'])}; variables "
                  + ", ".join(f"{v['name']} = {v['value']:.4g} {v['unit']}" for v in r["variables"])
                  + f"; Ipopt {r['solver'].get('time_s', float('nan')):.1f} s")
+    L += ["", _touchdown_summary(td)]
     # (vi)
     L += ["", "## (vi) Fixed hips with hip torques (end of Sect. 3.2)", "",
           "V_des = 0.25 m/s, f = 10 Hz; the same design path and foot forces; liftoff at the "
           "first zero of an axial leg force.  Hips: 'com' d_i = 0, 'joints' d_i = joint e2, "
           "'mean' = stance mean of the moving-hip d_i(t).  Force mismatch = max |F - F_design| / "
           "max |F_design| on the periodic gait (the moving-hip gait has 0.165).", "",
-          "| protocol | hips | k_t [N m/rad] | gait | eigenvalue moduli | stable | liftoff | mismatch |",
-          "|---|---|---|---|---|---|---|---|"]
+          "| protocol | V_des, f | hips | k_t [N m/rad] | gait | eigenvalue moduli | stable | liftoff | mismatch |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for r in doc["alternatives"]:
         mods = ", ".join(f"{v:.4f}" for v in r["eigenvalue_moduli"]) if r["success"] else "-"
-        L.append(f"| {r['kind']} | {_hips(r['hips_m'])} | {_fmt(r['k_t_N_m_per_rad'], 2)} | "
+        L.append(f"| {r['kind']} | {r['V_des']:g}, {r['f_hz']:.4g} Hz | {_hips(r['hips_m'])} | {_fmt(r['k_t_N_m_per_rad'], 2)} | "
                  f"{'found' if r['success'] else r['message'][:40]} | {mods} | "
                  f"{'yes' if r['stable'] else 'no'} | {r['liftoff_legs']} | {_fmt(r['foot_force_mismatch_rel'], 3)} |")
     ck = doc["alternatives_clock"]
@@ -465,7 +472,7 @@ def report(doc) -> str:
           "(clock-driven switching): eigenvalues "
           + ", ".join(f"{complex(*z).real:.4f}" for z in ck["eigenvalues_fixed_durations"])
           + "; the omega row of the map is " + ", ".join(f"{v:.3g}" for v in ck["omega_row_fixed_durations"])
-          + ".", ""]
+          + ".", "", _alt_summary(doc), ""]
     L += ["## Conclusion", "", conclusion(doc), ""]
     return "\n".join(L)
 
@@ -490,24 +497,86 @@ def _dshift_summary(rows):
             + ".")
 
 
+def _touchdown_summary(td):
+    worst = {k: min(m for m in ms if m == m) if any(m == m for m in ms) else float("nan")
+             for k, (v, ms) in td["curves"].items()}
+    items = "; ".join(f"{k}: {w:.3f}" for k, w in worst.items())
+    rf = td["optimised_touchdown_frequency"]
+    fk = [v["value"] for v in rf["variables"] if v["name"].startswith("f_knot")]
+    return ("Worst margin over the speeds listed: " + items + ".  An optimised touchdown law "
+            "does what protocol IV claims (better margins above 0.25 m/s than protocol III), the "
+            "Appendix law itself does not in this model.  Below 0.25 m/s a touchdown law of this "
+            "form cannot act (the feet are nominal there), so the worst margin over 0.2-0.4 m/s "
+            "stays at the 0.25 m/s value unless the frequency law changes too; with both free "
+            "the optimum runs at "
+            + ", ".join(f"{f:.2f}" for f in fk) + " Hz at 0.2, 0.3, 0.4 m/s, well below the "
+            "insect's 10-13 Hz.")
+
+
+def _alt_summary(doc):
+    rows = [r for r in doc["alternatives"] if r["success"]]
+    faithful = [r for r in rows if r["foot_force_mismatch_rel"] <= 0.5]
+    stable = [r for r in faithful if r["stable"]]
+    com = next(r for r in doc["alternatives"] if r["kind"] == "torque" and not any(r["hips_m"])
+               and r["V_des"] == V_PREF)
+    mods = com["eigenvalue_moduli"]
+    return (
+        f"{len(rows)} of {len(doc['alternatives'])} fixed-hip cases have a verified periodic gait; "
+        f"{len(faithful)} of them keep the foot forces within 50 % of the design forces and "
+        f"{len(stable)} of those are stable ({', '.join(_case(r) for r in stable) or 'none'}).  "
+        "The paper found no stable gait with either protocol; here some are, so that finding is "
+        "not reproduced (the paper gives neither k_t nor the fixed hip positions, and leaves "
+        "the liftoff rule of these protocols open: here an axial force reaching zero).  With "
+        "prescribed torques and hips at the COM the yaw equation decouples within a stance, "
+        "but the stance ends when an axial force vanishes, which depends on the translational "
+        "state, and the torques are not zero then: omega' = omega + (1/I) int_0^T M dt picks "
+        "up dT/d(v, delta).  So the second unit eigenvalue moves (moduli "
+        + ", ".join(f"{v:.4f}" for v in mods) + "); with the stance durations held fixed the "
+        "paper's double unit eigenvalue is exact (Jordan block, see above).")
+
+
+def _case(r):
+    k = "" if r["k_t_N_m_per_rad"] is None else f", k_t = {r['k_t_N_m_per_rad']:g}"
+    return f"{r['kind']} at {r['V_des']:g} m/s, hips {_hips(r['hips_m'])}{k}"
+
+
 def conclusion(doc) -> str:
     g0, mom, mar = doc["preferred"]["gait"], doc["min_moment"]["recheck"][0], doc["max_margin"]["recheck"][0]
     sens = doc["joint_sensitivity"]
-    unstable_minmom = sum(1 for r in sens if r["min_moment_margin"] <= 0)
+    n_unstable = sum(1 for r in sens if r["min_moment_margin"] <= 0)
+    front = [p for p in doc["pareto"] if p["success"]]
+    costs = [p["moment_cost_N2m2s"] for p in sorted(front, key=lambda p: p["margin"])]
+    monotone = all(b >= a * (1 - 1e-6) for a, b in zip(costs, costs[1:]))
+    base = {r["V_des"]: r for r in doc["dshift"] if r["shift_m"] == 0.0 and r["success"]}
+    lost = [r for r in doc["dshift"] if r["shift_m"] > 0 and r["success"] and r["V_des"] in base
+            and base[r["V_des"]]["stable"] and not r["stable"]]
+    recomputed = [r for r in lost if r["l_follows_shift"]]
+    change = [r["moment_cost_N2m2s"] / base[r["V_des"]]["moment_cost_N2m2s"] - 1 for r in recomputed]
+    holds = mom["margin"] > 0 and mar["moment_cost_N2m2s"] <= g0["moment_cost_N2m2s"]
     return (
-        "In this model the claim that \"leg actions that minimize individual coxa-femur moments "
-        "also appear necessary for passive stability\" "
-        + ("does **not** hold.  " if mom["margin"] <= 0 or mar["moment_cost_N2m2s"] > g0["moment_cost_N2m2s"]
-           else "is consistent with the numbers.  ")
-        + f"With the feet free by +-3 mm the moment-minimising legs give an "
+        "Does \"leg actions that minimize individual coxa-femur moments also appear necessary "
+        "for passive stability\" hold in the model?  "
+        + ("Yes, in the sense tested here.  " if holds else "**No.**  ")
+        + f"(1) The legs that minimise the coxa-femur moment cost give an "
         f"{'unstable' if mom['margin'] <= 0 else 'stable'} gait (max|lambda| = "
-        f"{mom['spectral_radius']:.3f}), while the most stable legs (max|lambda| = "
-        f"{mar['spectral_radius']:.3f}) need {mar['moment_cost_N2m2s'] / g0['moment_cost_N2m2s']:.1f} "
-        "times the paper design's moment cost: stability and small joint moments trade off along "
-        "the Pareto front rather than coincide.  The minimum-moment design stays unstable for "
-        f"{unstable_minmom} of {len(sens)} joint placements tried.  "
-        "See (i) for the paper's own hip-shift test repeated.  All numbers depend on the guessed "
-        "joint positions and on the +-3 mm foot box; they are measured, not tuned.")
+        f"{mom['spectral_radius']:.3f}), and so do the legs minimising the peak moment; the "
+        f"minimum-moment design is unstable for {n_unstable} of {len(sens)} joint placements "
+        f"tried.  (2) The most stable legs (max|lambda| = {mar['spectral_radius']:.4f}) need "
+        f"{mar['moment_cost_N2m2s'] / g0['moment_cost_N2m2s']:.1f} times the paper design's moment "
+        "cost, and along the Pareto front the cost "
+        + ("rises monotonically with the margin" if monotone else "mostly rises with the margin")
+        + ": stability is bought with joint moments, not obtained by minimising them.  The "
+        "paper's own design is not moment-minimal either (it is dominated).  (3) The paper's "
+        f"hip-shift test is reproduced in kind: shifting the front hips forward and the hind "
+        f"hips back destabilises {len(lost)} of the shifted gaits at the stably running speeds, "
+        "and with l_i kept it raises the front-leg moments and the cancellation of front and "
+        "hind moments as reported.  But with l_i recomputed the shift destabilises "
+        f"{len(recomputed)} gaits while their moment cost changes by only "
+        + (f"{100 * min(change):+.1f} % to {100 * max(change):+.1f} %" if change else "-")
+        + " (and the front-leg peak moment may even fall), so the test shows that this "
+        "particular change of leg action destabilises, not that small "
+        "moments are needed.  The numbers depend on the guessed joint positions and on the "
+        "+-3 mm foot box; they are measured, not tuned.")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -140,7 +140,9 @@ def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Functio
 
 
 @functools.lru_cache(maxsize=None)
-def _newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
+def newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
+    """:func:`condensed_function` for numeric use, compiled to C when worthwhile (one per
+    structure and process, so its call count decides when to compile)."""
     return LazyFunction(condensed_function(mdl, formulation, grids))
 
 
@@ -350,14 +352,19 @@ class GaitNLP:
     def _solve_newton(self, p, lift, w0, lbx, ubx, max_iter=30, xtol=1e-12):
         """Root of the condensed equations from ``w0``, or None if it is not the NLP's.
 
-        Damped Newton (backtracking on the scaled residual norm, durations kept inside
-        their bounds).  Converged when the Newton correction is below ``xtol`` relative to
-        each unknown, i.e. the error of the returned point is below it.
+        Damped Newton: backtracking on the scaled residual norm, iterates projected into
+        the (slightly shrunk) bounds of the durations, so a guess on a bound (a neighbour's
+        duration clipped to this frequency's pi/Omega) is no obstacle.  Converged when the
+        Newton correction is below ``xtol`` relative to each unknown, i.e. the error of the
+        returned point is below it.
         """
         t0 = time.perf_counter()
-        fn = _newton_function(self.mdl, self.formulation, self.grids)
+        fn = newton_function(self.mdl, self.formulation, self.grids)
         iz = self._z_index()
-        z, lo, hi = w0[iz].copy(), lbx[iz], ubx[iz]
+        lo, hi = lbx[iz], ubx[iz]
+        margin = np.where(np.isfinite(hi - lo), 1e-6 * (hi - lo), 0.0)
+        lo_in, hi_in = lo + margin, hi - margin
+        z = np.clip(w0[iz], lo_in, hi_in)
         ns = len(self.grids)
         e = np.zeros(3 * ns)
         for k, j in enumerate(lift):
@@ -385,15 +392,9 @@ class GaitNLP:
                 break
             if it == max_iter:
                 return None
-            # fraction to the bounds of the durations, then backtracking
             alpha = 1.0
-            for i in range(len(z)):
-                if dz[i] > 0 and z[i] + dz[i] > hi[i]:
-                    alpha = min(alpha, 0.99 * (hi[i] - z[i]) / dz[i])
-                elif dz[i] < 0 and z[i] + dz[i] < lo[i]:
-                    alpha = min(alpha, 0.99 * (lo[i] - z[i]) / dz[i])
             while True:
-                z_try = z + alpha * dz
+                z_try = np.clip(z + alpha * dz, lo_in, hi_in)
                 r_t, J_t, out_t, merit_t = evaluate(z_try)
                 if np.isfinite(merit_t) and merit_t <= (1.0 - 1e-4 * alpha) * merit:
                     break
