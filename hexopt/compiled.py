@@ -203,8 +203,8 @@ def compile_source(source: str | None, name: str, flags=DEFAULT_FLAGS, key: str 
             c_file.write_text(source)
             out = Path(tmpdir) / f"{name}.so"
             t = time.perf_counter()
-            proc = subprocess.run([cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"],
-                                  capture_output=True, text=True)
+            cmd = [cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
             STATS.gcc_s += time.perf_counter() - t
             if proc.returncode != 0:
                 _warn_once(("cc", name), f"hexopt: compiling {name} failed, using the uncompiled "

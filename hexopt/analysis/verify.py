@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import math
 
 import casadi as ca
 import numpy as np
@@ -219,13 +218,20 @@ class CompiledSimulator:
 
 @functools.lru_cache(maxsize=None)
 def _library(mdl):
+    """The compiled DOP853 stance integrator of ``mdl`` (ctypes), or None."""
     if not compiled.enabled():
         return None
-    source = _integrator_source(mdl)
+    try:
+        source = _integrator_source(mdl)
+    except ImportError:  # scipy moved its DOP853 coefficients: use the scipy simulator
+        return None
     path = compiled.compile_source(source, "hx_dop853")
     if path is None:
         return None
-    lib = ctypes.CDLL(str(path))
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError:
+        return None
     lib.hx_stance.restype = ctypes.c_int
     return lib
 

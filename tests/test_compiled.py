@@ -1,0 +1,154 @@
+"""Compiled functions, the Newton path of the gait NLP and the compiled verifier.
+
+Each fast path is checked against the slow one it replaces, computed independently:
+the uncompiled CasADi function, Ipopt on the full NLP, scipy's solve_ivp.
+"""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from hexopt import compiled
+from hexopt.analysis.gait import SolverOptions, _guess, solve_gait
+from hexopt.analysis.verify import CompiledSimulator, compiled_simulator, verify_gait
+from hexopt.model.dynamics import model
+from hexopt.model.params import Design, Params, parameter_vector
+from hexopt.simulation import Simulator, design_touchdown_state
+from hexopt.transcription.periodic import GaitNLP
+from hexopt.transcription.shooting import StanceGrid
+
+needs_cc = pytest.mark.skipif(compiled.compiler() is None, reason="no C compiler")
+P = Params()
+PREF = Design(0.25, 10.0)
+
+
+def _toy():
+    x, y = ca.SX.sym("x", 3), ca.SX.sym("y")
+    return ca.Function("hx_test_toy", [x, y], [ca.sin(x) * y + ca.sqrt(1 + x ** 2), ca.dot(x, x)])
+
+
+@needs_cc
+def test_compiled_function_matches_uncompiled_and_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    fn = _toy()
+    before = compiled.STATS.misses
+    fc = compiled.compile_function(fn)
+    assert fc is not fn and compiled.STATS.misses == before + 1
+    assert list(tmp_path.glob("hx_test_toy_*.so"))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x, y = rng.normal(size=3), rng.normal()
+        for a, b in zip(fn(x, y), fc(x, y)):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-14, atol=1e-15)
+    hits = compiled.STATS.hits
+    compiled.compile_function(_toy())  # same serialization: loaded, not compiled
+    assert compiled.STATS.hits == hits + 1 and compiled.STATS.misses == before + 1
+
+
+def test_compile_off_returns_the_function_itself(monkeypatch):
+    monkeypatch.setenv("HEXOPT_COMPILE", "0")
+    fn = _toy()
+    assert not compiled.enabled()
+    assert compiled.compile_function(fn) is fn
+    lazy = compiled.LazyFunction(fn)
+    for _ in range(3):
+        lazy([1.0, 2.0, 3.0], 0.5)
+    assert not lazy.compiled
+
+
+@needs_cc
+def test_lazy_function_compiles_after_the_threshold(tmp_path, monkeypatch):
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    compiled.configure("auto", after=3)
+    try:
+        x, y = ca.SX.sym("x"), ca.SX.sym("y")
+        lazy = compiled.LazyFunction(ca.Function("hx_test_lazy", [x, y], [x * ca.exp(y)]))
+        values = [float(lazy(1.5, 0.25)) for _ in range(2)]
+        assert not lazy.compiled
+        values += [float(lazy(1.5, 0.25)) for _ in range(2)]
+        assert lazy.compiled
+        assert max(values) - min(values) <= 1e-15 * abs(values[0])
+        # a new process (a new LazyFunction) finds the library and loads it at once
+        again = compiled.LazyFunction(ca.Function("hx_test_lazy", [x, y], [x * ca.exp(y)]))
+        assert again.compiled
+    finally:
+        compiled.configure()
+
+
+@pytest.mark.parametrize("form", ["symmetric", "full"])
+def test_newton_root_is_the_ipopt_solution(form):
+    """Without design variables the gait NLP is square: Newton on the condensed equations
+    must land on Ipopt's solution of the full NLP, with zero multipliers."""
+    mdl, p = model(P), parameter_vector(P, PREF)
+    grids = (StanceGrid(20, False),) * (1 if form == "symmetric" else 2)
+    half = math.pi / PREF.omega
+    fast = GaitNLP(mdl, form, grids)
+    ref = GaitNLP(mdl, form, grids, newton=False)
+    w0 = _guess(ref, mdl, design_touchdown_state(P, PREF), [0.95 * half] * len(grids), p)
+    lift = [2] * len(grids)
+    a, b = fast.solve(p, lift, w0), ref.solve(p, lift, w0)
+    assert a.method == "newton" and b.method == "ipopt"
+    assert a.success and b.success
+    np.testing.assert_allclose(a.w, b.w, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.g, b.g, rtol=0, atol=1e-9)
+    assert not np.any(a.lam_g) and not np.any(a.lam_x)
+    assert np.max(np.abs(b.lam_g)) < 1e-6  # Ipopt's multipliers vanish too
+
+
+def test_newton_declines_the_spurious_root():
+    """Seeded at the spurious later root of F_3(T) = 0 (~0.0528 s, past the kink; F_3 < 0
+    between the two roots), Newton on the condensed equations must not return it: the
+    NLP forbids F < 0 at the RK4 steps, so the only acceptable answer is no answer (Ipopt
+    then decides, see test_periodic)."""
+    mdl, p = model(P), parameter_vector(P, PREF)
+    g = solve_gait(P, PREF, SolverOptions(verify=False))
+    nlp = GaitNLP(mdl, "symmetric", (StanceGrid(40, True),))
+    w0 = _guess(nlp, mdl, g.touchdown_state(), [0.0528], p)
+    lbx, ubx, _, _ = nlp.bounds(PREF.omega, [2])
+    assert nlp._solve_newton(p, [2], np.clip(w0, lbx, ubx), lbx, ubx) is None
+
+
+@needs_cc
+@pytest.mark.parametrize("V, f, strides", [(0.25, 10.0, 3), (0.3, 6.0, 1), (0.6, 10.0, 2)])
+def test_compiled_simulator_reproduces_solve_ivp(V, f, strides):
+    """Same liftoff legs, durations and states as the scipy simulator, from perturbed
+    touchdown states; (0.3 m/s, 6 Hz) has stances that pass the kink at pi/Omega."""
+    design = Design(V, f)
+    sim = Simulator(P, design)
+    fast = compiled_simulator(sim)
+    assert isinstance(fast, CompiledSimulator)
+    rng = np.random.default_rng(3)
+    s0 = design_touchdown_state(P, design)
+    for _ in range(3):
+        s = s0 + rng.normal(size=6) * np.r_[0, 0, 0.03, 0.005, 0.005, 0.5]
+        a, b = sim.run(s, strides), fast.run(s, strides)
+        assert [st.liftoff_leg for st in a] == [st.liftoff_leg for st in b]
+        for x, y in zip(a, b):
+            assert abs(x.duration - y.duration) < 1e-10
+            np.testing.assert_allclose(y.s1, x.s1, rtol=0, atol=1e-9)
+    if f == 6.0:
+        assert any(st.duration > math.pi / design.omega for st in a)
+
+
+@needs_cc
+def test_compiled_verification_agrees_with_scipy():
+    g = solve_gait(P, PREF, SolverOptions(verify=False))
+    sim = Simulator(P, PREF)
+    args = (g.fixed_point, g.stance_durations, g.liftoff_legs, g.spectrum.DP)
+    a, b = verify_gait(sim, *args, method="compiled"), verify_gait(sim, *args, method="scipy")
+    assert a["method"] == "compiled" and b["method"] == "scipy"
+    assert a["passed"] and b["passed"] and a["liftoff_legs"] == b["liftoff_legs"]
+    assert abs(a["return_error"] - b["return_error"]) < 1e-9
+    assert abs(a["jacobian_fd_error"] - b["jacobian_fd_error"]) < 1e-6
+
+
+def test_no_compiled_twin_for_a_simulator_that_changes_the_scheme():
+    class Other(Simulator):
+        def stance(self, *args, **kwargs):
+            return super().stance(*args, **kwargs)
+
+    assert compiled_simulator(Other(P, PREF)) is None
+    with pytest.raises(ValueError):
+        verify_gait(Simulator(P, PREF), np.zeros(4), [0, 0], [3, 6], np.eye(4), method="fast")
