@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexopt.analysis.stability import Spectrum, spectrum, stride_map_function
-from hexopt.analysis.verify import verify_gait
+from hexopt.analysis.stability import Spectrum, spectrum, stride_map_numeric
+from hexopt.analysis.verify import compiled_simulator, verify_gait
 from hexopt.model.dynamics import Model, model
 from hexopt.model.params import Design, Params, parameter_vector
 from hexopt.simulation import Simulator, design_touchdown_state, section_to_state, state_to_section
@@ -228,7 +228,8 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         durations = list(initial_durations or [0.95 * half] * n_st)[:n_st]
         kinks, lift = [d > half for d in durations], [HIND] * n_st
     sim = Simulator(params, design)
-    attempts, res, tried = [], None, set()
+    sim = compiled_simulator(sim) or sim  # the same DOP853 + events in C, if a compiler exists
+    attempts, res, tried, sim_stances = [], None, set(), None
     for _ in range(opts.max_attempts):
         key = (tuple(kinks), tuple(lift))
         tried.add(key)
@@ -271,7 +272,8 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         if new in tried:
             break
         s0, durations, kinks, lift = section_to_state(x), sim_T, sim_kinks, sim_lift
-    return _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_start)
+    return _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_start,
+                    sim_stances)
 
 
 def _legs(lift):
@@ -288,7 +290,8 @@ def _next_lift(lift, tried, kinks):
     return None
 
 
-def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_start):
+def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_start,
+             sim_stances=None):
     symmetric = form == "symmetric"
     solver = {"status": res.status if res else "not run", "iterations": res.iterations if res else 0,
               "time_s": res.time_s if res else 0.0, "attempts": attempts}
@@ -305,7 +308,7 @@ def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_sta
         T, grids = T * 2, grids * 2
     legs = _legs(lift)
     e = np.eye(3)
-    fn = stride_map_function(nlp.mdl, grids[0], grids[1])
+    fn = stride_map_numeric(nlp.mdl, grids[0], grids[1])
     x_next, DP, guards, _, _, s_end = (np.asarray(v) for v in
                                        fn(x, T[0], T[1], p, e[legs[0] - 1], e[legs[1] - 4]))
     x_next = x_next.ravel()
@@ -322,7 +325,9 @@ def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_sta
     gait.success = True
     gait.message = "gait found"
     if opts.verify:
-        gait.verification = verify_gait(sim, x, T, legs, DP, fd=opts.fd_jacobian)
+        # sim_stances: the stride from this very x, simulated by the loop above
+        gait.verification = verify_gait(sim, x, T, legs, DP, fd=opts.fd_jacobian,
+                                        stances=sim_stances)
         if not gait.verification["passed"]:
             gait.success = False
             gait.message = "verification failed: " + gait.verification["message"]

@@ -27,7 +27,9 @@ from scipy.optimize import brentq
 
 from hexopt.analysis.bifurcation import classify, critical_eigenvalue
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
+from hexopt.analysis.stability import precompile
 from hexopt.errors import ParameterError
+from hexopt.model.dynamics import model
 from hexopt.model.params import Design, Params
 from hexopt.studies.parallel import failed_point, map_points
 from hexopt.studies.protocols import PROTOCOL_FREQUENCY, PROTOCOL_TOUCHDOWN, TOUCHDOWN_LAWS, \
@@ -401,7 +403,12 @@ def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", 
     if not xtol > 0:
         raise ParameterError("xtol", xtol, "a tolerance > 0 Hz")
     opts = options or SolverOptions()
-    grid_opts = SolverOptions(**{**opts.__dict__, "verify": False})
+    # Grid solves are warm-started and converge in 3-5 iterations where a gait exists; a
+    # lower cap keeps the points with no gait (most of the cost) from running 200.
+    grid_opts = SolverOptions(**{**opts.__dict__, "verify": False, "max_iter": min(opts.max_iter, 60)})
+    # Compile (or load) the functions once here, before the workers start: each worker
+    # then only loads the cached libraries.
+    precompile(model(params), opts.intervals, opts.substeps)
     tasks = [ColumnTask(params, float(V), tuple(map(float, freqs)), touchdown, grid_opts, opts, xtol)
              for V in speeds]
     t0 = time.perf_counter()
