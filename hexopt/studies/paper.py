@@ -133,10 +133,14 @@ def claims(docs) -> list[dict]:
             g["stable"])
         row("true speed at V_des = 0.25 m/s", "<v> = 0.26 m/s", f"<v> = {g['mean_speed']:.4f} m/s",
             abs(g["mean_speed"] - 0.26) < 0.01)
-        triv = max(abs(complex(*g["eigenvalues"][g["trivial_eigenvalue_index"]]) - 1)
-                   for g in _straight(p1))
+        st = _straight(p1)
+        triv = max(abs(complex(*g["eigenvalues"][g["trivial_eigenvalue_index"]]) - 1) for g in st)
+        inv = max(g["invariance_error"] for g in st)
+        fd = max(g["verification"]["jacobian_fd_error"] for g in st)
         row("one eigenvalue is 1 (heading) along the whole branch", "unity within 0.005 %",
-            f"max |lambda_4 - 1| = {triv:.1e} over {len(_straight(p1))} gaits", triv < 5e-5)
+            f"exact Jacobian: max |lambda_4 - 1| = {triv:.1e}, theta column of (v, delta, omega) rows "
+            f"<= {inv:.1e}; the simulator's finite-difference Jacobian matches it to {fd:.1e} "
+            f"({len(st)} gaits)", triv < 5e-5 and fd < 5e-5)
         pf = sorted(_bifs(p1, "pitchfork"), key=lambda b: -b["V_des"])
         if len(pf) >= 2:
             row("protocol I destabilises in a pitchfork as speed falls", "near <v> = 0.24 m/s",
@@ -244,7 +248,9 @@ def claims_table(docs, path, sensitivity=True):
              "bifurcation speeds are read off its Fig. 11, whose abscissa is <v>.",
              "",
              "| claim | paper | hexopt | holds |", "|---|---|---|---|"]
-    lines += [f"| {r['claim']} | {r['paper']} | {r['hexopt']} | {r['holds']} |" for r in rows]
+    cell = lambda x: str(x).replace("|", "\\|")  # |lambda| inside a markdown table cell
+    lines += [f"| {cell(r['claim'])} | {cell(r['paper'])} | {cell(r['hexopt'])} | {cell(r['holds'])} |"
+              for r in rows]
     if sensitivity:
         sens = foot_sensitivity()
         lines += ["", "## Why protocol IV does not help here", "",

@@ -82,28 +82,42 @@ from the paper are discussed in `claims.md` and `sect43_report.md`.
 """
 
 
+#: file prefix -> (part that makes it, what it is)
+FILES = {
+    "fig05": ("simulation", "Fig. 5: design COM path of eq. (9) over one stride"),
+    "fig06": ("simulation", "Fig. 6: inputs d_i(t), l_i(t) of legs 1-3 at V_pref, Omega = 20 pi, k = 1 N/m"),
+    "fig07": ("simulation", "Fig. 7: steady gait at V_pref (velocities, yaw, COM path, body-frame velocities)"),
+    "fig09": ("simulation", "Fig. 9: recovery after doubling theta at a touchdown"),
+    "fig10": ("simulation", "Fig. 10: recovery after doubling xdot at a touchdown"),
+    "simulation_facts": ("simulation", "first liftoff from the design state, d_i ranges, mean l_i"),
+    "fig11": ("paper", "Fig. 11: protocols I-IV (frequency law, delta and |lambda| against <v>)"),
+    "fig12": ("paper", "Fig. 12: the two mirror-image circling gaits of protocol I, simulated"),
+    "fig13": ("paper", "Fig. 13: upright-posture variant (branch, COM moment and yaw over a stride)"),
+    "claims": ("paper", "each claim of Sects. 3-4: the paper, hexopt's number, whether it holds"),
+    "fig14": ("region", "Fig. 14: stability region in the (V_des, f) plane with the protocols"),
+    "region": ("region", "Fig. 14 data: spectral radii and located boundaries"),
+    "fig15": ("sect43", "Fig. 15: leg moments about the COM and the coxa-femur joints"),
+    "fig_sect43": ("sect43", "Sect. 4.3 study figure (see sect43_report.md)"),
+    "sect43": ("sect43", "Sect. 4.3 study: d-shifts, min-moment and max-margin designs, Pareto front"),
+}
+
+
 def write_index(out):
     """Write ``out/README.md`` listing the files present and the command for each."""
     out = Path(out)
-    made_by = {
-        "fig05": "simulation", "fig06": "simulation", "fig07": "simulation", "fig09": "simulation",
-        "fig10": "simulation", "simulation_facts": "simulation", "fig11": "paper", "fig12": "paper",
-        "fig13": "paper", "claims": "paper", "fig14": "region", "region": "region",
-        "fig15": "sect43", "sect43": "sect43",
-    }
     rows = []
     for f in sorted(out.iterdir()):
         if f.name == "README.md" or f.name.startswith("."):
             continue
-        part = next((p for k, p in made_by.items() if f.name.startswith(k)), None)
+        hit = max((k for k in FILES if f.name.startswith(k)), key=len, default=None)
         if f.is_dir() and (f / "solution.json").exists():
-            part, what = "paper", "solution.json, schedules and branch figure of problems/" + f.name
-            cmd = f"`hexopt solve problems/{f.name.split('_')[0]}.yaml`" if f.name != "protocol4_outward" \
+            what = f"solution.json, schedules (csv/json/mat) and branch figure of `{f.name}`"
+            cmd = f"`hexopt solve problems/{f.name}.yaml`" if f.name != "protocol4_outward" \
                 else "`hexopt solve problems/protocol4.yaml --set name=protocol4_outward --set protocol.touchdown=outward`"
-        elif part is None:
+        elif hit is None:
             continue
         else:
-            what = PARTS[part][2]
+            part, what = FILES[hit]
             cmd = f"`hexopt reproduce --only {part}`"
         rows.append(f"| `{f.name}` | {what} | {cmd} |")
     write_text_atomic(out / "README.md", INDEX_HEAD + "\n".join(rows) + "\n")
