@@ -62,9 +62,19 @@ def cmd_solve(args) -> int:
     if args.json:
         print(json.dumps(_jsonable(doc), indent=2, allow_nan=False))
     if not args.quiet:
-        print_gait_table(doc, sys.stderr if args.json else sys.stdout)
-        print(f"results in {out}/", file=sys.stderr if args.json else sys.stdout)
-    return _failures(doc)
+        stream = sys.stderr if args.json else sys.stdout
+        print_gait_table(doc, stream)
+        opt = doc.get("optimum")
+        if opt:
+            checks = opt.get("recheck") or []
+            check = "; ".join(f"V_des {r.get('V_des')}: " + ("verified" if r.get("verified") else
+                              str(r.get("message"))) + f", margin {r.get('margin', float('nan')):.4f}"
+                              for r in (checks if isinstance(checks, list) else [checks]))
+            print(f"optimum ({opt.get('objective')}): {opt.get('status')}, value "
+                  f"{opt.get('value'):.6g}; re-check from scratch: {check}", file=stream)
+        print(f"results in {out}/", file=stream)
+    failed_optimum = bool(doc.get("optimum")) and not doc["optimum"].get("success")
+    return _failures(doc) or (EXIT_FAILED if failed_optimum else EXIT_OK)
 
 
 def cmd_simulate(args) -> int:
