@@ -19,9 +19,10 @@ from hexopt.analysis.bifurcation import circling_at, circling_family, locate_cro
 from hexopt.analysis.continuation import next_point
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.io import PointStore, point_key, write_json_atomic
-from hexopt.model.params import V_PREF
+from hexopt.model.params import V_PREF, Design
 from hexopt.progress import PointProgress
 from hexopt.simulation import section_to_state
+from hexopt.studies.protocols import touchdown_feet
 
 log = logging.getLogger(__name__)
 
@@ -41,11 +42,15 @@ def _design_at(problem):
         key = round(float(V), 12)
         if key in designs:
             return designs[key]
-        from hexopt.model.params import Design
-        from hexopt.studies.protocols import touchdown_feet
         return Design(float(V), float(law(V)), touchdown_feet(float(V), params.feet, touchdown, breakpoint),
                       tuple(problem.protocol.d_shift_m), problem.protocol.l_follows_shift)
     return design_at
+
+
+def _outwards(speeds):
+    """The two continuation legs: from the speed nearest V_pref up, and below it down."""
+    start = int(np.argmin(np.abs(np.asarray(speeds) - V_PREF)))
+    return speeds[start:], speeds[:start][::-1]
 
 
 def sweep(problem, *, out_dir=None, resume=False, progress=True):
@@ -62,7 +67,6 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
     store = PointStore(out_dir) if out_dir is not None else None
     done = store.done_keys() if (store is not None and resume) else set()
     key = lambda V: point_key(V=V, f=design_at(V).f_hz)
-    start = int(np.argmin(np.abs(np.asarray(speeds) - V_PREF)))
     results = {}
     with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
         def record(g):
@@ -71,7 +75,7 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
                 store.save(key(g.design.V_des), g.to_dict())
             bar.advance(ok=g.success)
 
-        for part in (speeds[start:], speeds[:start][::-1]):
+        for part in _outwards(speeds):
             prev, init = None, None
             for V in part:
                 if key(V) in done:  # finished by an earlier run: reuse, warm-start from it
@@ -93,9 +97,8 @@ def _solve_chunk(task) -> dict:
     problem_dict, speeds = task
     problem = Problem.model_validate(problem_dict)
     params, opts, design_at = problem.params(), solver_options(problem), _design_at(problem)
-    start = int(np.argmin(np.abs(np.asarray(speeds) - V_PREF)))
     out = {}
-    for part in (speeds[start:], speeds[:start][::-1]):
+    for part in _outwards(speeds):
         prev = None
         for V in part:
             g = next_point(params, design_at, V, opts, prev)
