@@ -141,7 +141,11 @@ def _asymmetry_nlp(mdl: Model, grids: tuple):
 
 
 def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
-    """Trace the circling gaits from a pitchfork point in both directions of amplitude.
+    """Trace the circling gaits from a pitchfork point in one direction of amplitude.
+
+    Along the family only V_des moves: the frequency and the feet stay at their values at
+    the pitchfork (exact for protocol I; for speed-dependent laws the family is a guide),
+    and :func:`circling_at` re-solves each reported gait with the protocol's own design.
 
     Parameters
     ----------
