@@ -383,6 +383,7 @@ class SolverSection(_Section):
     formulation: Literal["symmetric", "full"] = Field("symmetric", description="'symmetric': half stride with the mirror symmetry (straight gaits); 'full': whole stride (also circling gaits); default 'symmetric'.")
     tol: Num = Field(1e-10, gt=0, description="Ipopt tolerance on the shooting equations [-], > 0; default 1e-10.")
     max_iter: Int = Field(200, ge=1, description="Ipopt iteration limit per point, integer >= 1; default 200.")
+    method: Literal["auto", "ipopt"] = Field("auto", description="'auto': Newton on the square shooting equations first, kept only if every force and bound of the NLP holds, else Ipopt; 'ipopt': always Ipopt on the full NLP; default 'auto'.")
 
 
 class Region(_Section):

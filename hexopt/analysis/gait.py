@@ -48,6 +48,10 @@ class SolverOptions:
         Include the finite-difference Jacobian in the verification.
     max_attempts : int
         Re-solves allowed when the simulation finds another liftoff leg or a kink.
+    method : {"auto", "ipopt"}
+        ``"auto"``: Newton on the square shooting equations first, accepted only if every
+        force and bound of the NLP holds, else Ipopt (see :mod:`hexopt.transcription.periodic`);
+        ``"ipopt"``: always Ipopt on the full NLP.
     """
 
     intervals: int = 40
@@ -58,8 +62,11 @@ class SolverOptions:
     verify: bool = True
     fd_jacobian: bool = True
     max_attempts: int = 4
+    method: str = "auto"
 
     def __post_init__(self):
+        if self.method not in ("auto", "ipopt"):
+            raise ValueError(f"method = {self.method!r}: 'auto' or 'ipopt'")
         if int(self.intervals) != self.intervals or self.intervals < 4:
             raise ValueError(f"intervals = {self.intervals!r}: need a whole number >= 4")
         if self.formulation not in ("symmetric", "full"):
@@ -166,9 +173,11 @@ class Gait:
 # --- NLP cache ---------------------------------------------------------------------------
 
 @functools.lru_cache(maxsize=64)
-def gait_nlp(mdl: Model, formulation: str, grids: tuple, tol: float, max_iter: int) -> GaitNLP:
-    """One NLP per model structure, formulation and grid, reused across speeds."""
-    return GaitNLP(mdl, formulation, grids, ipopt={"tol": tol, "max_iter": max_iter})
+def gait_nlp(mdl: Model, formulation: str, grids: tuple, tol: float, max_iter: int,
+             method: str = "auto") -> GaitNLP:
+    """One NLP per model structure, formulation, grid and method, reused across speeds."""
+    return GaitNLP(mdl, formulation, grids, ipopt={"tol": tol, "max_iter": max_iter},
+                   newton=method == "auto")
 
 
 def _grids(opts: SolverOptions, kinks):
@@ -233,7 +242,7 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     for _ in range(opts.max_attempts):
         key = (tuple(kinks), tuple(lift))
         tried.add(key)
-        nlp = gait_nlp(mdl, form, _grids(opts, kinks), opts.tol, opts.max_iter)
+        nlp = gait_nlp(mdl, form, _grids(opts, kinks), opts.tol, opts.max_iter, opts.method)
         w0 = _guess(nlp, mdl, s0, [min(max(T, 0.2 * half), 2 * half) for T in durations], p)
         warm = guess is not None and guess.nlp_result is not None and guess.grids == nlp.grids \
             and guess.symmetric == (form == "symmetric") and not attempts
@@ -293,7 +302,8 @@ def _next_lift(lift, tried, kinks):
 def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_start,
              sim_stances=None):
     symmetric = form == "symmetric"
-    solver = {"status": res.status if res else "not run", "iterations": res.iterations if res else 0,
+    solver = {"status": res.status if res else "not run", "method": res.method if res else None,
+              "iterations": res.iterations if res else 0,
               "time_s": res.time_s if res else 0.0, "attempts": attempts}
     gait = Gait(params, design, symmetric, False, "", solver=solver, grids=nlp.grids, nlp_result=res)
     if res is None or not res.success:

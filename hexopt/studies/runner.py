@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 def solver_options(problem) -> SolverOptions:
     s = problem.solver
     return SolverOptions(intervals=s.intervals, formulation=s.formulation, tol=s.tol,
-                         max_iter=s.max_iter, verify=problem.analysis.verify)
+                         max_iter=s.max_iter, verify=problem.analysis.verify, method=s.method)
 
 
 def _design_at(problem):
