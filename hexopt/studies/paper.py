@@ -160,6 +160,19 @@ def claims(docs) -> list[dict]:
             + ", ".join(f"V_des={g['V_des']:.4f}: dtheta={g['delta_theta_per_stride']:+.3f} rad, R={g['turning_radius_m']:.3f} m"
                         for g in circ[:4]),
             bool(stable_c) or "no")
+        def real_above_1(g):
+            ev = [e for i, e in enumerate(g["eigenvalues"]) if i != g["trivial_eigenvalue_index"]]
+            return any(abs(im) < 1e-9 and re > 1 for re, im in ev)
+        unstable = [g["V_des"] for g in _straight(p1) if real_above_1(g)]
+        have = {round(g["V_des"], 9) for g in circ}
+        missing = [V for V in unstable if round(V, 9) not in have]
+        ends = "; ".join(c["stopped"] for c in p1.get("circling", [])[::2])
+        row("circling gaits wherever the straight gait has a real eigenvalue > 1",
+            "two circling attractors across the unstable range",
+            f"straight gaits with a real eigenvalue > 1 at {len(unstable)} speeds; circling gaits at "
+            f"{len(unstable) - len(missing)} of them; none at V_des = "
+            + ", ".join(f"{V:.2f}" for V in missing) + f". The families end: {ends}",
+            "yes" if not missing else "partly")
     p2 = docs.get("protocol2")
     if p2:
         hi = [g for g in _straight(p2) if g["mean_speed"] > 0.36]
@@ -251,6 +264,14 @@ def claims_table(docs, path, sensitivity=True):
     cell = lambda x: str(x).replace("|", "\\|")  # |lambda| inside a markdown table cell
     lines += [f"| {cell(r['claim'])} | {cell(r['paper'])} | {cell(r['hexopt'])} | {cell(r['holds'])} |"
               for r in rows]
+    lines += ["", "## Where the circling families end", "",
+              "Both circling families of protocol I are traced in their amplitude a = omega_R +",
+              "omega_L until the NLP fails. At the last member one stance lasts 0.999 pi/Omega:",
+              "the liftoff force reaches zero at the kink of l_i, where the design forces only",
+              "touch zero. Beyond it a stance would have to run on to a much later crossing, so",
+              "no circling gait with the same liftoff pattern continues into the middle of the",
+              "unstable range (the V_des listed above). Solves seeded past the kink there return",
+              "T = pi/Omega + 1e-8 and are rejected by the independent simulation."]
     if sensitivity:
         sens = foot_sensitivity()
         lines += ["", "## Why protocol IV does not help here", "",
