@@ -58,8 +58,9 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
                 info = _paper(out, workers, progress)
             else:
                 fn = getattr(importlib.import_module(module), func)
-                kwargs = {"workers": workers} if name == "region" else {}
-                info = fn(out, **kwargs) if kwargs else fn(out)
+                kwargs = {"region": {"workers": workers, "progress": progress},
+                          "sect43": {"progress": progress}}.get(name, {})
+                info = fn(out, **kwargs)
             report[name] = {"status": "ok", "time_s": time.perf_counter() - t,
                             "message": str(info)[:500] if info else ""}
         except Exception as exc:  # report and go on: nothing else is lost
