@@ -128,6 +128,16 @@ def min_moment():
     return optimize_design(Params(), [Design(0.25, 10.0)], DesignSpec("min_moment", *BOX))
 
 
+def _nearby_gaits(feet, scale, seed, n=4):
+    """Gaits at ``n`` random foot placements within ``scale`` [m] of ``feet``, inside BOX."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(BOX[0]), np.asarray(BOX[1])
+    b = np.asarray(feet)
+    for _ in range(n):
+        nb = np.clip(b + rng.normal(scale=scale, size=(3, 2)), lo, hi)
+        yield solve_gait(Params(), Design(0.25, 10.0, tuple(map(tuple, nb))))
+
+
 def test_min_moment_optimum_is_verified_and_locally_optimal(min_moment, preferred):
     r = min_moment
     assert r.success, r.message
@@ -136,12 +146,7 @@ def test_min_moment_optimum_is_verified_and_locally_optimal(min_moment, preferre
     assert nlp["moment_cost_N2m2s"] == pytest.approx(check["moment_cost_N2m2s"], rel=1e-4)
     assert check["moment_cost_N2m2s"] < moment_summary(preferred)["cost_N2m2s"]
     # independent local check: nearby feet inside the box cost more
-    rng = np.random.default_rng(1)
-    lo, hi = np.asarray(BOX[0]), np.asarray(BOX[1])
-    b = np.asarray(r.designs[0].feet)
-    for _ in range(4):
-        nb = np.clip(b + rng.normal(scale=3e-4, size=(3, 2)), lo, hi)
-        g = solve_gait(Params(), Design(0.25, 10.0, tuple(map(tuple, nb))))
+    for g in _nearby_gaits(r.designs[0].feet, 3e-4, seed=1):
         assert moment_summary(g)["cost_N2m2s"] >= check["moment_cost_N2m2s"] * (1 - 1e-4)
     doc = r.to_dict()
     assert {"objective", "value", "variables", "feet_body_m", "margin", "moment_cost_N2m2s",
@@ -158,12 +163,7 @@ def test_max_margin_optimum_beats_its_neighbours():
     # the margin written smoothly in the NLP equals the one recomputed from scratch
     assert nlp["margin"] == pytest.approx(check["margin"], abs=1e-6)
     assert check["margin"] > 0.5           # the paper design has 0.11 (DESIGN.md numbers)
-    rng = np.random.default_rng(2)
-    lo, hi = np.asarray(BOX[0]), np.asarray(BOX[1])
-    b = np.asarray(r.designs[0].feet)
-    for _ in range(4):
-        nb = np.clip(b + rng.normal(scale=2e-4, size=(3, 2)), lo, hi)
-        g = solve_gait(Params(), Design(0.25, 10.0, tuple(map(tuple, nb))))
+    for g in _nearby_gaits(r.designs[0].feet, 2e-4, seed=2):
         assert 1 - g.spectral_radius <= check["margin"] + 1e-6
 
 

@@ -260,7 +260,6 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
             continue
         s0_sol, stances, _ = nlp.unpack(res.w)
         x = state_to_section(s0_sol)
-        T = [st[1] for st in stances] * (2 if form == "symmetric" else 1)
         try:
             sim_stances = sim.run(section_to_state(x), strides=1)
         except RuntimeError as exc:  # no liftoff: keep the NLP answer, report below
@@ -268,12 +267,12 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
             attempts[-1]["simulation"] = str(exc)
         if sim_stances is None:
             break
-        sim_lift = [(st.liftoff_leg - 1) % 3 for st in sim_stances][:n_st]
+        stride_lift = [(st.liftoff_leg - 1) % 3 for st in sim_stances]
+        sim_lift = stride_lift[:n_st]
         sim_T = [st.duration for st in sim_stances][:n_st]
         sim_kinks = [t > half * (1 + 1e-9) for t in sim_T]
         full_lift = lift * 2 if form == "symmetric" else lift
-        if [(st.liftoff_leg - 1) % 3 for st in sim_stances] == list(full_lift) and \
-                list(sim_kinks) == list(kinks):
+        if stride_lift == list(full_lift) and list(sim_kinks) == list(kinks):
             break
         # The simulation found an earlier crossing of another leg (or the kink): switch.
         attempts[-1]["simulation_lift_legs"] = [st.liftoff_leg for st in sim_stances]

@@ -8,7 +8,7 @@ hind-left); legs 4-6 are their mirror images (``b_{i+3} = (-b_{i,e1}, b_{i,e2})`
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 

@@ -92,7 +92,7 @@ def fig13(doc, sim, path):
     return path
 
 
-def fig12(circling_gaits, straight, path):
+def fig12(circling_gaits, path):
     """Circling gaits (Fig. 12): COM paths over many strides and (theta, omega) drift.
 
     ``circling_gaits`` are ``(label, t, states)`` tuples of simulated trajectories.

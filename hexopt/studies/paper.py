@@ -93,7 +93,7 @@ def _fig12(doc, path, strides=30):
         s = np.vstack([x.s for x in st])
         t = np.concatenate([x.t for x in st])
         panels.append((f"V_des={g['V_des']:.4f} m/s, dtheta={g['delta_theta_per_stride']:+.3f} rad/stride", t, s))
-    return fig12(panels, None, path)
+    return fig12(panels, path)
 
 
 # --- claims -------------------------------------------------------------------------------

@@ -8,7 +8,6 @@ point is reported with its reason and the sweep goes on.
 
 from __future__ import annotations
 
-import logging
 import time
 from pathlib import Path
 
@@ -18,13 +17,12 @@ from hexopt import __version__
 from hexopt.analysis.bifurcation import circling_at, circling_family, locate_crossings
 from hexopt.analysis.continuation import next_point
 from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.design.optimize import optimize_design, spec_from_problem
 from hexopt.io import PointStore, point_key, write_json_atomic
 from hexopt.model.params import V_PREF, Design
 from hexopt.progress import PointProgress
 from hexopt.simulation import section_to_state
 from hexopt.studies.protocols import touchdown_feet
-
-log = logging.getLogger(__name__)
 
 
 def solver_options(problem) -> SolverOptions:
@@ -203,17 +201,15 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
         b.pop("gait", None)
         doc["bifurcations"].append(b)
     if problem.design.objective != "none":
-        doc["optimum"] = _optimum(problem, out, progress)
+        doc["optimum"] = _optimum(problem, out)
     ok = [g for g in doc["gaits"] if g.get("success")]
     doc["summary"] = {"n_points": len(gaits), "n_failed": sum(not _as_dict(g).get("success") for g in gaits),
                       "n_stable": sum(bool(g.get("stable")) for g in ok),
                       "n_circling": sum(not g.get("symmetric", True) for g in ok),
-                      "n_bifurcations": len(doc["bifurcations"]),
-                      "time_s": time.perf_counter() - t0}
+                      "n_bifurcations": len(doc["bifurcations"])}
     failed = [g for g in map(_as_dict, gaits) if not g.get("success")]
     doc["summary"]["failed_points"] = [{"V_des": g["V_des"], "message": g["message"]} for g in failed]
-    _export_reference([g for g in gaits if not isinstance(g, dict)] or _live(problem, gaits[:1] and
-                      [min(gaits, key=lambda g: abs(_as_dict(g)["V_des"] - V_PREF))]), out)
+    _export_reference(problem, gaits, out)
     if problem.output.figures:
         from hexopt.plots.bifurcation import protocol_figure
         protocol_figure(doc, problem.frequency_law(), out / "branch.png")
@@ -261,31 +257,29 @@ def _circling(params, design_at, bifurcations, speeds, opts):
     return section, gaits
 
 
-def _optimum(problem, out, progress):
-    try:
-        from hexopt.design.optimize import optimize_design, spec_from_problem
-    except ImportError as exc:  # pragma: no cover - design package missing
-        return {"status": "unavailable", "message": str(exc)}
+def _optimum(problem, out):
+    """The ``optimum`` section; the optimal schedules go to ``out/optimum/``."""
+    from hexopt.studies.export import export_gait  # export imports this module
     res = optimize_design(problem.params(), problem.designs(), spec_from_problem(problem),
                           solver_options(problem))
-    try:
-        from hexopt.studies.export import export_gait
-        if getattr(res, "gaits", None):
-            export_gait(res.gaits[0], out / "optimum")
-    except ImportError:
-        pass
+    if res.gaits:
+        export_gait(res.gaits[0], out / "optimum")
     return res.to_dict()
 
 
-def _export_reference(gaits, out):
-    """Schedules of the gait nearest V_pref (one-speed problems: that gait)."""
-    try:
-        from hexopt.studies.export import export_gait
-    except ImportError:
+def _export_reference(problem, gaits, out):
+    """Schedules of the found gait nearest V_pref (one-speed problems: that gait).
+
+    A point that exists only as a dict (parallel sweep, or loaded on resume) is re-solved
+    from its fixed point to get the nodes the schedules are sampled from.
+    """
+    from hexopt.studies.export import export_gait  # export imports this module
+    ok = [g for g in gaits if _as_dict(g).get("success")]
+    if not ok:
         return
-    live = [g for g in gaits if not isinstance(g, dict) and g.success]
-    if live:
-        ref = min(live, key=lambda g: abs(g.design.V_des - V_PREF))
+    ref = min(ok, key=lambda g: abs(_as_dict(g)["V_des"] - V_PREF))
+    ref = _live(problem, [ref])[0]
+    if ref.success:
         export_gait(ref, out)
 
 

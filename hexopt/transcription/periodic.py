@@ -54,7 +54,7 @@ from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
 from hexopt.model.params import N_PARAM
-from hexopt.transcription.shooting import StanceGrid, shoot_forward, shoot_stance
+from hexopt.transcription.shooting import shoot_forward, shoot_stance
 
 INF = float("inf")
 
