@@ -103,3 +103,34 @@ def test_failed_column_is_a_record():
         stability_region(P, [0.25], [10.0, 10.5], touchdown="sideways")
     with pytest.raises(ValueError, match="freqs"):
         stability_region(P, [0.25], [10.5, 10.0])
+
+
+def test_continued_curve_agrees_with_brent_at_columns(upper):
+    """One pitchfork curve through both column roots; at each column speed the curve point
+    (Newton with V_des fixed) equals the column's independent Brent root."""
+    curves = [c for c in upper.continued if c["status"] == "ok"]
+    assert len(curves) == 1
+    c = curves[0]
+    assert c["kind"] == "pitchfork" and len(c["seeds"]) == 2  # the second seed is on it
+    assert all(r.startswith("left the box") for r in c["stop_reasons"])
+    rows = c["column_check"]
+    assert sorted(r["V_des"] for r in rows) == [0.25, 0.30]
+    for r in rows:
+        assert r["on_boundary"] and r["verified"]
+        assert r["abs_diff_hz"] < 1e-6  # both located to ~1e-8 Hz
+        assert r["rho_error"] < 1e-9
+
+
+def test_continued_points_are_verified_on_the_boundary(upper, lower):
+    for res in (upper, lower):
+        for c in res.continued:
+            assert c["status"] == "ok"
+            assert all(p["residual"] < 1e-9 for p in c["points"])
+            for v in c["verification"]:
+                assert v["verified"], v["message"]
+                assert v["rho_error"] < 1e-9  # every point here is on the stability boundary
+    ns, = lower.continued
+    assert ns["kind"] == "neimark-sacker"
+    assert all(p["pair_complex"] for p in ns["points"])
+    doc = json.loads(json.dumps(to_jsonable(upper.to_dict())))
+    assert doc["continued_curves"][0]["V_des"] == upper.continued[0]["V_des"]

@@ -52,6 +52,38 @@ def rho_field(doc, f_fine):
     return out
 
 
+#: Bifurcation curves where they are not the stability boundary (crossing not dominant).
+INSIDE_STYLE = dict(lw=0.7, ls=(0, (3, 2)))
+
+
+def boundary_runs(curve: dict) -> list[tuple[bool, np.ndarray, np.ndarray]]:
+    """A continued curve split into runs of ``on_boundary``: (on, V_des, f_hz) each.
+
+    Neighbouring runs share their end point, so the drawn line is unbroken.
+    """
+    V, f, on = (np.asarray(curve[k]) for k in ("V_des", "f_hz", "on_boundary"))
+    runs, start = [], 0
+    for i in range(1, len(on) + 1):
+        if i == len(on) or on[i] != on[start]:
+            stop = min(i + 1, len(on))
+            runs.append((bool(on[start]), V[start:stop], f[start:stop]))
+            start = i
+    return runs
+
+
+def _draw_continued(ax, curve, style) -> bool:
+    """Draw one continued curve: solid on the stability boundary, thin dashed inside the
+    unstable region; returns whether any part is inside."""
+    inside = False
+    for on, V, f in boundary_runs(curve):
+        if on:
+            ax.plot(V, f, lw=1.6, zorder=2.5, **style)
+        else:
+            ax.plot(V, f, color=style["color"], zorder=2.5, **INSIDE_STYLE)
+            inside = True
+    return inside
+
+
 def _no_gait_cells(ax, doc):
     """Hatched cells (one grid step wide) around grid points where no gait was found."""
     speeds, freqs = np.asarray(doc["speeds"], float), np.asarray(doc["freqs"], float)
@@ -104,20 +136,28 @@ def plot_region(regions, ax=None, protocols=True, shade="nominal"):
         if _no_gait_cells(ax, d):
             handles.append(Patch(facecolor="white", edgecolor="0.45", hatch="////",
                                  label="no gait found (grid cell)"))
-    kinds = set()
+    kinds, inside = set(), False
     for d in docs:
         style = LAW_STYLE.get(d["touchdown"], dict(color="tab:purple", ls="--"))
-        for c in d["curves"]:
-            ax.plot(c["V_des"], c["f_hz"], lw=1.6, **style)
+        continued = [c for c in d.get("continued_curves", []) if c.get("status") == "ok"]
+        if continued:
+            for c in continued:
+                inside |= _draw_continued(ax, c, style)
+        else:  # no continuation: chain the located points column to column
+            for c in d["curves"]:
+                ax.plot(c["V_des"], c["f_hz"], lw=1.6, **style)
         handles.append(Line2D([], [], lw=1.6, label=f"rho = 1, {d['touchdown']} touchdown", **style))
         for b in d["boundary"]:
             if b["status"] == "ok":
                 kinds.add(b["crossing"])
                 ax.plot(b["V_des"], b["f_hz"], CROSSING_MARK.get(b["crossing"], "x"),
-                        color=style["color"], mfc="none", ms=4, mew=0.8)
+                        color=style["color"], mfc="none", ms=3, mew=0.6, zorder=3)
+    if inside:
+        handles.append(Line2D([], [], color="0.3", **INSIDE_STYLE,
+                              label="bifurcation inside the unstable region"))
     for k in sorted(kinds):
         handles.append(Line2D([], [], marker=CROSSING_MARK.get(k, "x"), color="k", mfc="none",
-                              ls="", label=f"crossing: {k}"))
+                              ls="", ms=3, label=f"column root (Brent): {k}"))
     if protocols:
         v = np.linspace(vmin, vmax, 200)
         for n, style in PROTOCOL_STYLE.items():

@@ -1,12 +1,26 @@
 """The stability region of straight gaits in the (V_des, f) plane: Fig. 14 of the paper.
 
-For every desired speed (a *column*) the symmetric straight gait is solved on a grid of
-stride frequencies, warm-starting each solve from its neighbour in f; every sign change of
-rho - 1 (rho the spectral radius of the three nontrivial Poincare eigenvalues) between two
-neighbours is then located by Brent's method on warm-started solves, to ``xtol`` Hz, and the
-gait at the root is solved again with the full verification.  The grid alone is only the
-bracket: the boundary is the located roots.  Columns are independent and run in parallel
-through :func:`hexopt.studies.parallel.map_points`.
+Two steps, the first seeding and cross-checking the second:
+
+1. Columns.  For every desired speed the symmetric straight gait is solved on a grid of
+   stride frequencies, warm-starting each solve from its neighbour in f; every sign change
+   of rho - 1 (rho the spectral radius of the three nontrivial Poincare eigenvalues)
+   between two neighbours is located by Brent's method on warm-started solves, to
+   ``xtol`` Hz, and the gait at the root is solved again with the full verification.
+   Columns are independent and run in parallel through
+   :func:`hexopt.studies.parallel.map_points`.
+2. Curves.  From each located root whose crossing is an eigenvalue crossing (not a jump of
+   rho where the liftoff leg switches), the bifurcation condition is continued in both
+   parameters (V_des, f) by pseudo-arclength continuation
+   (:mod:`hexopt.analysis.bifurcation_curves`): the gait equations plus a test function
+   of the half-map Jacobian (pitchfork, fold or a complex pair on the unit circle).  A
+   root already on a traced curve is not traced again.  Each curve point records whether
+   its crossing multipliers are the dominant ones (then it is on the stability boundary
+   rho = 1; else it is a bifurcation inside the unstable region); points are re-solved
+   with the full verification every few points and at every column speed, where the
+   curve is compared with the column's Brent root.  These curves are the boundary drawn
+   in Fig. 14; they also find boundaries the grid misses (narrow stable slivers, curves
+   turning back between two grid points).
 
 >>> res = stability_region(Params(), [0.25, 0.35], np.arange(6, 14.5, 0.5))   # doctest: +SKIP
 >>> res.stable_intervals(0.25)                                             # doctest: +SKIP
@@ -15,6 +29,7 @@ through :func:`hexopt.studies.parallel.map_points`.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -25,7 +40,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
-from hexopt.analysis.bifurcation import classify, critical_eigenvalue
+from hexopt.analysis.bifurcation import classify, critical_eigenvalue, half_multipliers
+from hexopt.analysis.bifurcation_curves import seed_kind, trace_curve, verify_curve, verify_point
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.analysis.stability import precompile
 from hexopt.errors import ParameterError
@@ -173,6 +189,8 @@ class _Column:
                 "rho_sides": [None if h is None else h.spectral_radius for h in sides],
                 "mean_speed": g.mean_speed, "residual": g.residual,
                 "intervals": grid_opts.intervals,
+                "touchdown_state": [float(v) for v in g.touchdown_state()],
+                "stance_duration": float(g.stance_durations[0]),
                 "verified": bool(g.verification and g.verification.get("passed")),
                 "message": "; ".join(messages + [f"located to {t.xtol:.0e} Hz"]),
                 "solves": self.n_solves - n0}
@@ -252,6 +270,118 @@ def stable_intervals(column: dict) -> list[tuple[float, float]]:
     return out
 
 
+#: A seed within this distance [Hz] (at its speed) of an already traced curve of the same
+#: kind lies on that curve and is not traced again.
+SEED_TOL_HZ = 0.05
+#: Every this many points along a continued curve (and at both ends) the gait is re-solved
+#: with the full verification.
+VERIFY_EVERY = 5
+CONTINUATION_NOTE = (
+    "continued_curves: bifurcation curves in (V_des, f) by pseudo-arclength continuation of the "
+    "gait equations plus a test function of the reflected half-map Jacobian (det(B+I) pitchfork, "
+    "det(B-I) fold, 1 - a0^2 + a0 a2 - a1 complex pair on the unit circle), seeded at the "
+    "columns' Brent roots; points with on_boundary true (crossing multipliers dominant, rho = 1) "
+    "are the stability boundary, the others bifurcations inside the unstable region")
+JUMP_NOTE = ("a 'jump' boundary point is where rho crosses 1 discontinuously (the liftoff leg "
+             "switches and DP jumps): part of the stability boundary, but not a bifurcation, so "
+             "no smooth test function vanishes there and it is not continued")
+
+
+def _seed_gait(params, b: dict, touchdown: str, options: SolverOptions) -> Gait:
+    """The verified gait at a located boundary point, re-solved from its stored state."""
+    opts = replace(options, intervals=b.get("intervals", options.intervals))
+    design = region_design(params, b["V_des"], b["f_hz"], touchdown)
+    if "touchdown_state" in b:
+        return solve_gait(params, design, opts, initial_state=b["touchdown_state"],
+                          initial_durations=[b["stance_duration"]])
+    return solve_gait(params, design, opts)
+
+
+def _on_curve(curves, b: dict, kind: str) -> int | None:
+    """Index of a traced curve of ``kind`` passing within SEED_TOL_HZ of boundary point ``b``."""
+    for i, c in enumerate(curves):
+        if c.kind == kind and any(abs(f - b["f_hz"]) < SEED_TOL_HZ for f in c.interpolate_f(b["V_des"])):
+            return i
+    return None
+
+
+def _column_check(curve, boundary: list, speeds, options) -> list[dict]:
+    """The curve at every column speed against the column's Brent boundary points.
+
+    Each exact curve point at a column speed is matched to the nearest located boundary
+    point of that column and re-solved with the full verification.
+    """
+    rows = []
+    for V in speeds:
+        cands = [b for b in boundary if b["status"] == "ok" and abs(b["V_des"] - V) < 1e-12]
+        for q in curve.at_speed(float(V)):
+            b = min(cands, key=lambda b: abs(b["f_hz"] - q["f_hz"]), default=None)
+            if b is not None and abs(b["f_hz"] - q["f_hz"]) > SEED_TOL_HZ:
+                b = None
+            ver = verify_point(curve, q, options)
+            rows.append({"V_des": float(V), "f_curve": q["f_hz"], "on_boundary": q["on_boundary"],
+                         "f_brent": None if b is None else b["f_hz"],
+                         "abs_diff_hz": None if b is None else abs(b["f_hz"] - q["f_hz"]),
+                         "brent_crossing": None if b is None else b["crossing"],
+                         "note": "" if b is not None else
+                         f"no column root within {SEED_TOL_HZ} Hz: the column's grid missed it",
+                         "verified": ver["verified"], "intervals": ver["intervals"],
+                         "rho_error": ver.get("rho_error"),
+                         "spectral_radius": ver.get("spectral_radius")})
+    return rows
+
+
+def continue_boundaries(params: Params, touchdown: str, speeds, freqs, columns: list,
+                        options: SolverOptions | None = None, progress: bool = False) -> list[dict]:
+    """Two-parameter continuation of the bifurcation curves through the located boundary.
+
+    One curve per distinct seed (a located column boundary point whose crossing is an
+    eigenvalue crossing, not a jump), traced in both directions inside the (V_des, f) box
+    of the grid by :func:`~hexopt.analysis.bifurcation_curves.trace_curve`, verified every
+    :data:`VERIFY_EVERY` points and at every column speed, where it is compared with the
+    column's Brent root.
+
+    Returns
+    -------
+    list of dict
+        :meth:`~hexopt.analysis.bifurcation_curves.BifurcationCurve.to_dict` plus
+        ``seeds`` (the boundary points on the curve, [V_des, f_hz]), ``seed_type`` (the
+        column's classification of the seed), ``verification`` and ``column_check``.
+        A seed whose gait cannot be re-solved gives ``{"status": "failed", ...}``.
+    """
+    opts = options or SolverOptions()
+    boundary = [b for col in columns for b in col.get("boundary", [])]
+    box = ((float(np.min(speeds)), float(np.max(speeds))), (float(np.min(freqs)), float(np.max(freqs))))
+    design_at = functools.partial(region_design, params, touchdown=touchdown)
+    traced, records = [], []  # traced: (BifurcationCurve, its record)
+    for b in boundary:
+        if b["status"] != "ok" or b["crossing"] in ("jump", "unresolved"):
+            continue
+        seed = _seed_gait(params, b, touchdown, opts)
+        if not seed.success:
+            records.append({"status": "failed", "seed": {"V_des": b["V_des"], "f_hz": b["f_hz"]},
+                            "message": f"seed gait not re-solved: {seed.message}"})
+            continue
+        kind = seed_kind(half_multipliers(seed))
+        i = _on_curve([c for c, _ in traced], b, kind)
+        if i is not None:
+            traced[i][1]["seeds"].append([b["V_des"], b["f_hz"]])
+            continue
+        curve = trace_curve(seed, design_at, box, kind)
+        check_opts = replace(opts, intervals=curve.grid.n)
+        rec = {"status": "ok", **curve.to_dict(), "seed_type": b["type"],
+               "seeds": [[b["V_des"], b["f_hz"]]],
+               "verification": verify_curve(curve, VERIFY_EVERY, check_opts),
+               "column_check": _column_check(curve, boundary, speeds, check_opts)}
+        traced.append((curve, rec))
+        records.append(rec)
+        if progress:
+            print(f"  {touchdown}: {kind} curve from ({b['V_des']:.4g} m/s, {b['f_hz']:.6g} Hz): "
+                  f"{len(curve.points)} points, {curve.time_s:.1f} s; {curve.stop_reasons}",
+                  flush=True)
+    return records
+
+
 @dataclass
 class RegionResult:
     """Stability region of one touchdown law.
@@ -269,6 +399,11 @@ class RegionResult:
         Wall time of the whole region [s].
     workers : int or str
         Worker processes, or the dask scheduler used.
+    meta : dict
+        Extra entries of the JSON record.
+    continued : list of dict
+        :func:`continue_boundaries` records: the boundary curves by two-parameter
+        continuation (empty if not computed).
     """
 
     touchdown: str
@@ -278,6 +413,7 @@ class RegionResult:
     wall_time_s: float = float("nan")
     workers: object = 1
     meta: dict = field(default_factory=dict)
+    continued: list = field(default_factory=list)
 
     @property
     def rho(self) -> np.ndarray:
@@ -346,7 +482,11 @@ class RegionResult:
                 "spectral_radius_grid": self.rho.tolist(),
                 "boundary": self.boundary,
                 "stable_intervals": {f"{V:.6g}": self.stable_intervals(V) for V in self.speeds},
-                "curves": self.curves(), "columns": self.columns,
+                "curves": self.curves(), "continued_curves": self.continued,
+                "continuation_method": CONTINUATION_NOTE,
+                "boundary_jumps": {"note": JUMP_NOTE,
+                                   "points": [b for b in self.boundary if b.get("crossing") == "jump"]},
+                "columns": self.columns,
                 "n_solves": self.n_solves, "n_failed_grid_points": self.n_failed_points,
                 "wall_time_s": self.wall_time_s, "workers": self.workers, **self.meta}
 
@@ -368,8 +508,9 @@ def _task_keys(tasks) -> list[str]:
 
 def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", workers: int = 1,
                      scheduler=None, store=None, progress: bool = True, *,
-                     options: SolverOptions | None = None, xtol: float = XTOL) -> RegionResult:
-    """Spectral radii on a (V_des, f) grid and the located boundaries rho = 1.
+                     options: SolverOptions | None = None, xtol: float = XTOL,
+                     continuation: bool = True) -> RegionResult:
+    """Spectral radii on a (V_des, f) grid, the located boundaries rho = 1 and their curves.
 
     Parameters
     ----------
@@ -387,6 +528,9 @@ def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", 
         and root-finding solves use the same without verification.
     xtol : float
         Tolerance [Hz] of the boundary frequencies.
+    continuation : bool
+        Continue the bifurcation curves through the located points in (V_des, f)
+        (:func:`continue_boundaries`, in this process after the columns).
 
     Returns
     -------
@@ -415,8 +559,12 @@ def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", 
     cols = map_points(region_column, tasks, keys=_task_keys(tasks), workers=workers,
                       scheduler=scheduler, store=store, progress=progress,
                       desc=f"region ({touchdown})")
+    t1 = time.perf_counter()
+    continued = continue_boundaries(params, touchdown, speeds, freqs, cols, opts, progress) \
+        if continuation else []
+    meta = {"columns_time_s": t1 - t0, "continuation_time_s": time.perf_counter() - t1}
     return RegionResult(touchdown, speeds, freqs, cols, time.perf_counter() - t0,
-                        workers if scheduler is None else str(scheduler))
+                        workers if scheduler is None else str(scheduler), meta, continued)
 
 
 # --- the paper's figure --------------------------------------------------------------------
@@ -478,7 +626,8 @@ def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *
             regions[law] = stability_region(params, sp, freqs, law, workers, scheduler, store,
                                             progress, options=options, xtol=xtol)
     doc = {"figure": "Fig. 14", "description": "stability region of symmetric straight gaits "
-           "in the (V_des, f) plane; boundaries located where the spectral radius is 1",
+           "in the (V_des, f) plane; boundaries located where the spectral radius is 1 (Brent "
+           "per column) and continued in (V_des, f) as bifurcation curves (continued_curves)",
            "params": params, "regions": {k: r.to_dict() for k, r in regions.items()},
            "protocols": protocol_stability(regions, speeds) if "nominal" in regions else {},
            "n_solves": sum(r.n_solves for r in regions.values()),

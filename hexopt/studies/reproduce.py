@@ -96,7 +96,8 @@ FILES = {
     "fig13": ("paper", "Fig. 13: upright-posture variant (branch, COM moment and yaw over a stride)"),
     "claims": ("paper", "each claim of Sects. 3-4: the paper, hexopt's number, whether it holds"),
     "fig14": ("region", "Fig. 14: stability region in the (V_des, f) plane with the protocols"),
-    "region": ("region", "Fig. 14 data: spectral radii and located boundaries"),
+    "region": ("region", "Fig. 14 data: spectral radii, Brent-located boundaries per column, and the "
+                         "boundary curves continued in (V_des, f) (continued_curves)"),
     "fig15": ("sect43", "Fig. 15: leg moments about the COM and the coxa-femur joints"),
     "fig_sect43": ("sect43", "Sect. 4.3 study figure (see sect43_report.md)"),
     "sect43": ("sect43", "Sect. 4.3 study: d-shifts, min-moment and max-margin designs, Pareto front"),
