@@ -407,7 +407,7 @@ class AnalysisSection(_Section):
     verify: Bool = Field(True, description="Check every fixed point with an event-detecting simulation and a finite-difference Jacobian; default true.")
     bifurcations: Bool = Field(True, description="Locate bifurcations along the speed range; default true.")
     circling: Bool = Field(True, description="Follow circling (asymmetric) gaits from symmetry-breaking bifurcations; default true.")
-    continuation: Literal["natural"] = Field("natural", description="Continuation along the speeds: 'natural' (warm start from the neighbour, step halved on failure). Pseudo-arclength is not implemented yet: no branch of the shipped problems folds; default 'natural'.")
+    continuation: Literal["natural", "arclength"] = Field("natural", description="Continuation along the speeds: 'natural' (each speed warm-started from its neighbour, step halved on failure; parallel with --workers, resumable) or 'arclength' (pseudo-arclength trace of the straight branch with steps no larger than the speed spacing, so it passes folds; a verified gait each time the branch passes a requested speed, once per sheet past a fold, in order of arclength; folds reported under bifurcations; one process, no --resume); default 'natural'.")
     region: Optional[Region] = Field(None, description="Optional (V_des, f) stability map {speeds_mps, frequencies_hz, touchdown}; default null (none).")
 
 

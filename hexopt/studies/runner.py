@@ -1,9 +1,15 @@
 """``hexopt solve``: a problem file in, ``solution.json``, schedules and figures out.
 
-The sweep over V_des is a natural-parameter continuation started at the speed nearest
-V_pref (where the design-path guess is best) and run outwards in both directions.  Every
-finished point is saved at once (``points/``), so an interrupted run resumes; a failed
-point is reported with its reason and the sweep goes on.
+The sweep over V_des is a continuation started at the speed nearest V_pref (where the
+design-path guess is best) and run outwards in both directions.  ``natural`` (default):
+point by point, every finished point saved at once (``points/``), so an interrupted run
+resumes; a failed point is reported with its reason and the sweep goes on.
+``arclength``: the straight branch is traced by pseudo-arclength over the speed range
+(steps no larger than the speed spacing) and a verified gait is reported each time the
+branch passes a requested speed, so past a fold a speed appears once per sheet, in order
+of arclength; folds are located and reported with the bifurcations.  The trace runs in
+one process; points are saved as they are verified, but ``--resume`` is refused (the
+trace is recomputed from the start, a matter of seconds).
 """
 
 from __future__ import annotations
@@ -15,9 +21,10 @@ import numpy as np
 
 from hexopt import __version__
 from hexopt.analysis.bifurcation import circling_at, circling_family, locate_crossings
-from hexopt.analysis.continuation import next_point
+from hexopt.analysis.continuation import arclength_branch, next_point
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.design.optimize import optimize_design, spec_from_problem
+from hexopt.errors import ProblemError
 from hexopt.io import PointStore, point_key, write_json_atomic
 from hexopt.model.params import V_PREF, Design
 from hexopt.progress import PointProgress
@@ -87,6 +94,74 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
                 if g.success:
                     prev, init = g, None
     return [results[round(V, 12)] for V in speeds]
+
+
+def arclength_sweep(problem, *, out_dir=None, progress=True):
+    """The straight branch over the speed range of ``problem`` by pseudo-arclength.
+
+    Traced up and down from the first speed nearest V_pref with a verified gait; the
+    largest step in V_des is the smallest spacing of the requested speeds.
+
+    Returns
+    -------
+    gaits : list of Gait
+        In order of arclength from the low end of the branch to its high end (V_des is
+        not monotone past a fold).
+    folds : list of dict
+        Located folds (:func:`~hexopt.analysis.continuation.arclength_branch`).
+    info : dict
+        ``start`` V_des, and per direction why the trace ended and the structure changes.
+    """
+    params, opts = problem.params(), solver_options(problem)
+    speeds = sorted(float(v) for v in problem.speeds())
+    design_at = _design_at(problem)
+    store = PointStore(out_dir) if out_dir is not None else None
+    step = float(np.min(np.diff(speeds))) if len(speeds) > 1 else 0.01
+    seen = {}
+    with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
+        def record(g):
+            V = round(g.design.V_des, 12)
+            seen[V] = seen.get(V, 0) + 1
+            if store is not None:
+                store.save(point_key(V=V, f=g.design.f_hz, sheet=seen[V]), g.to_dict())
+            bar.advance(ok=g.success)
+
+        start = None
+        for V in sorted(speeds, key=lambda v: abs(v - V_PREF)):
+            start = solve_gait(params, design_at(V), opts)
+            if start.success:
+                break
+        record(start)
+        info = {"method": "arclength", "start_V_des": start.design.V_des, "legs": []}
+        if not start.success:
+            return [start], [], info
+        legs, folds = [], []
+        for direction in (-1, 1):
+            b = arclength_branch(params, design_at, (speeds[0], speeds[-1]), opts, start,
+                                 direction=direction, step=step, report=speeds,
+                                 on_point=record)
+            legs.append(b.gaits)
+            folds += b.folds
+            info["legs"].append({"direction": "down" if direction < 0 else "up",
+                                 "ended": b.ended, "events": b.events})
+    return legs[0][::-1] + [start] + legs[1], folds, info
+
+
+def _monotone_runs(gaits):
+    """Split a branch in arclength order where V_des stops being strictly monotone (at a
+    fold), each run returned in increasing V_des (what :func:`locate_crossings` expects)."""
+    runs, cur = [], []
+    for g in gaits:
+        V = _as_dict(g)["V_des"]
+        if cur:
+            d = np.sign(V - _as_dict(cur[-1])["V_des"])
+            last = np.sign(_as_dict(cur[-1])["V_des"] - _as_dict(cur[-2])["V_des"]) if len(cur) > 1 else d
+            if d == 0 or d != last:
+                runs.append(cur)
+                cur = []
+        cur.append(g)
+    runs.append(cur)
+    return [r if _as_dict(r[0])["V_des"] <= _as_dict(r[-1])["V_des"] else r[::-1] for r in runs]
 
 
 def _solve_chunk(task) -> dict:
@@ -182,7 +257,15 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     out.mkdir(parents=True, exist_ok=True)
     params, opts = problem.params(), solver_options(problem)
     design_at = _design_at(problem)
-    if (workers > 1 or scheduler is not None) and len(problem.speeds()) > 2:
+    arclength = problem.analysis.continuation == "arclength"
+    folds, info = [], {"method": "natural"}
+    if arclength:
+        if resume:
+            raise ProblemError("--resume is not supported with analysis.continuation: "
+                               "arclength (the trace restarts from the first point); "
+                               "rerun without --resume")
+        gaits, folds, info = arclength_sweep(problem, out_dir=out, progress=progress)
+    elif (workers > 1 or scheduler is not None) and len(problem.speeds()) > 2:
         gaits = parallel_sweep(problem, workers=workers, scheduler=scheduler, out_dir=out,
                                resume=resume, progress=progress)
     else:
@@ -190,15 +273,20 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     doc = {"problem": problem.name, "description": problem.description,
            "source": str(problem.source) if problem.source else None,
            "hexopt_version": __version__, "problem_settings": problem.to_dict(),
-           "gaits": [_as_dict(g) for g in gaits], "bifurcations": [], "circling": []}
+           "gaits": [_as_dict(g) for g in gaits], "bifurcations": [], "circling": [],
+           "continuation": info}
     bifs = []
     if problem.analysis.bifurcations and len(gaits) > 1:
-        bifs = locate_crossings(params, design_at, _live(problem, gaits), opts)
+        for run in _monotone_runs(gaits) if arclength else [gaits]:
+            if len(run) > 1:
+                bifs += locate_crossings(params, design_at, _live(problem, run), opts)
+        bifs += folds
     if problem.analysis.circling:
         doc["circling"], circ = _circling(params, design_at, bifs, problem.speeds(), opts)
         doc["gaits"] += circ
     for b in bifs:
         b.pop("gait", None)
+        b.pop("sheet_gaits", None)
         doc["bifurcations"].append(b)
     if problem.design.objective != "none":
         doc["optimum"] = _optimum(problem, out)
