@@ -203,6 +203,13 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
         if family and (V <= v_range[0] + 1e-9 or V >= v_range[1] - 1e-9):
             stop = "left the speed range"
             break
+        if len(family) >= 2 and abs(V - family[-1][1]) > max(5 * abs(family[-1][1] - family[-2][1]), 1e-3):
+            # A step of a that moves V_des much more than the last one has left the family
+            # (it ended, e.g. at the kink) and landed on another with the same amplitude.
+            stop = (f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> {V:.5g} m/s "
+                    f"(another family); last stance durations / (pi/Omega) = "
+                    + ", ".join(f"{T / half:.4f}" for T in family[-1][3]))
+            break
         family.append((a, V, np.r_[s0[3:6]], [T for _, T in stances], lift))
         w = res.w
     return family, stop

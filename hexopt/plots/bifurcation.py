@@ -107,3 +107,34 @@ def fig12(circling_gaits, path):
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def fig12b(doc, path):
+    """Between the circling families: heading over long runs, and the force at a family end.
+
+    ``doc`` is the ``circling_gap.json`` document of :mod:`hexopt.studies.circling_gap`.
+    """
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for row in doc["speeds"]:
+        theta = np.asarray(row["long_run"]["theta_rad"])
+        ax1.plot(np.arange(theta.size), theta, lw=1, label=f"$V_{{des}}$={row['V_des']:.2f} m/s")
+    ax1.set(xlabel="stride", ylabel=r"heading $\theta$ at left touchdown [rad]",
+            title="straight gait kicked by +%.2f rad/s" % doc["speeds"][0]["long_run"]["kick_rad_s"]
+            if doc["speeds"] else "")
+    ax1.legend(fontsize=8)
+    for end in doc["family_ends"]:
+        if end.get("n_family", 0) == 0 or end["amplitude_step"] < 0:
+            continue  # the mirror image has the same force, on the other tripod
+        f = end["force"]
+        ax2.plot(f["t_over_half"], 1e3 * np.asarray(f["force_N"]),
+                 label=f"end of family from {end['pitchfork_V_des']:.3f} m/s "
+                       f"($V_{{des}}$={end['last_V_des']:.4f}), leg {f['leg']}")
+    ax2.axvline(1.0, color="k", lw=0.8, ls=":")
+    ax2.axhline(0.0, color="k", lw=0.8)
+    ax2.set(xlabel=r"time in stance / ($\pi/\Omega$)", ylabel="axial force of the lifting leg [mN]",
+            title="the liftoff force grazes zero at the kink")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

@@ -15,6 +15,7 @@ import numpy as np
 from hexopt.io import read_json, write_text_atomic
 from hexopt.plots.bifurcation import fig11, fig12, fig13
 from hexopt.problem import load_problem
+from hexopt.studies.circling_gap import speeds_without_circling
 from hexopt.studies.runner import run_solve
 
 PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
@@ -25,6 +26,7 @@ RUNS = {  # name -> (problem file, overrides)
     "protocol4": ("protocol4.yaml", ()),
     "protocol4_outward": ("protocol4.yaml", ("name=protocol4_outward", "protocol.touchdown=outward")),
     "upright": ("upright.yaml", ()),
+    "upright_fold": ("upright_fold.yaml", ()),
 }
 
 
@@ -55,14 +57,18 @@ def figures(docs, out_root="results"):
         paths.append(fig11([docs[n] for n in names], laws, [n.replace("protocol", "protocol ") for n in names],
                            out / "fig11_protocols.png"))
     if "upright" in docs:
-        paths.append(_fig13(docs["upright"], out / "fig13_upright.png"))
+        paths.append(_fig13(docs["upright"], docs.get("upright_fold"), out / "fig13_upright.png"))
     if "protocol1" in docs:
         paths.append(_fig12(docs["protocol1"], out / "fig12_circling.png"))
     return paths
 
 
-def _fig13(doc, path):
-    """Upright posture: branch panels and one simulated stride at V_des = 0.25 m/s."""
+def _fig13(doc, fold_doc, path):
+    """Upright posture: branch panels and one simulated stride at V_des = 0.25 m/s.
+
+    The branch panels show both sheets of ``fold_doc`` (the arclength run through the
+    fold) where it is given; the stride is the gait of ``doc`` at 0.25 m/s.
+    """
     from hexopt.model.params import Design
     from hexopt.simulation import section_to_state
     from hexopt.studies.simulate import simulate_gait
@@ -73,7 +79,7 @@ def _fig13(doc, path):
         fp = g["fixed_point"]
         s0 = section_to_state([fp["v"], fp["delta"], fp["theta"], fp["omega"]])
         sim = simulate_gait(params, Design(g["V_des"], g["f_hz"]), s0=s0, strides=1, samples=200)
-    return fig13(doc, sim, path)
+    return fig13(fold_doc or doc, sim, path)
 
 
 def _fig12(doc, path, strides=30):
@@ -116,8 +122,12 @@ def _margin_range(doc, lo, hi):
     return min(1 - g["spectral_radius"] for g in gs) if gs else float("nan")
 
 
-def claims(docs) -> list[dict]:
-    """Each claim of Sects. 3-4: the paper's statement, hexopt's figure, verdict."""
+def claims(docs, gap: dict | None = None) -> list[dict]:
+    """Each claim of Sects. 3-4: the paper's statement, hexopt's figure, verdict.
+
+    ``gap`` is the ``circling_gap.json`` document (:mod:`hexopt.studies.circling_gap`),
+    the search for circling gaits between the two families, if it was run.
+    """
     rows = []
 
     def row(claim, paper, found, holds):
@@ -160,18 +170,14 @@ def claims(docs) -> list[dict]:
             + ", ".join(f"V_des={g['V_des']:.4f}: dtheta={g['delta_theta_per_stride']:+.3f} rad, R={g['turning_radius_m']:.3f} m"
                         for g in circ[:4]),
             bool(stable_c) or "no")
-        def real_above_1(g):
-            ev = [e for i, e in enumerate(g["eigenvalues"]) if i != g["trivial_eigenvalue_index"]]
-            return any(abs(im) < 1e-9 and re > 1 for re, im in ev)
-        unstable = [g["V_des"] for g in _straight(p1) if real_above_1(g)]
-        have = {round(g["V_des"], 9) for g in circ}
-        missing = [V for V in unstable if round(V, 9) not in have]
+        unstable, missing = speeds_without_circling(p1)
         ends = "; ".join(c["stopped"] for c in p1.get("circling", [])[::2])
         row("circling gaits wherever the straight gait has a real eigenvalue > 1",
             "two circling attractors across the unstable range",
             f"straight gaits with a real eigenvalue > 1 at {len(unstable)} speeds; circling gaits at "
             f"{len(unstable) - len(missing)} of them; none at V_des = "
-            + ", ".join(f"{V:.2f}" for V in missing) + f". The families end: {ends}",
+            + ", ".join(f"{V:.2f}" for V in missing) + f". The families end: {ends}"
+            + (". " + _gap_summary(gap) if gap and missing else ""),
             "yes" if not missing else "partly")
     p2 = docs.get("protocol2")
     if p2:
@@ -221,10 +227,103 @@ def claims(docs) -> list[dict]:
         st = _straight(up)
         n_un = sum(not g["stable"] for g in st)
         g = _at(up, 0.25)
+        found = (f"{n_un}/{len(st)} gaits of the branch continued from the design state unstable; "
+                 f"at V_des = 0.25: spectral radius {g['spectral_radius']:.4f}" if g else "no gaits found")
+        fold = docs.get("upright_fold")
+        folds = _bifs(fold, "fold") if fold else []
+        if folds:
+            other = [h for h in _straight(fold) if h["V_des"] > folds[0]["V_des"] + 1e-3
+                     and not h["stable"]]
+            at = min(other, key=lambda h: abs(h["V_des"] - 0.25), default=None)
+            found += (f". A second straight branch (problems/upright_fold.yaml, pseudo-arclength) "
+                      f"joins it at a fold at V_des = {folds[0]['V_des']:.5f} m/s and is unstable at "
+                      f"all {len(other)} of its speeds"
+                      + (f" (spectral radius {at['spectral_radius']:.3f} at V_des = {at['V_des']:.2f})"
+                         if at else ""))
+            verdict = "only on the second branch" if other and n_un == 0 else n_un > 0
+        else:
+            verdict = n_un > 0 if st else False
         row("the upright-posture variant is unstable (Fig. 13)", "one eigenvalue exceeds 1",
-            f"{n_un}/{len(st)} gaits unstable; at V_des = 0.25: spectral radius {g['spectral_radius']:.4f}"
-            if g else "no gaits found", n_un > 0 if st else False)
+            found, verdict)
     return rows
+
+
+def _gap_summary(gap: dict) -> str:
+    """One sentence for the claims table from the circling-gap study."""
+    rows = gap["speeds"]
+    n = sum(r["search"]["n_solves"] for r in rows)
+    found = sum(len(r["search"]["circling_gaits"]) for r in rows)
+    orbits = [r for r in rows if r["periodic_orbit"] and r["periodic_orbit"]["success"]]
+    txt = (f"Between them a search of {n} full-stride solves seeded along long simulations found "
+           f"{found} period-1 circling gaits")
+    if orbits:
+        txt += ("; the simulated motion settles to a verified period-"
+                + "/".join(sorted({str(r["periodic_orbit"]["period_strides"]) for r in orbits}))
+                + " orbit that does not turn at V_des = "
+                + ", ".join(f"{r['V_des']:.2f}" for r in orbits if
+                            abs(r["periodic_orbit"]["delta_theta_per_period"]) < 1e-6))
+    turning = [r for r in rows if abs(r["long_run"]["mean_turn_rad_per_stride_last_1000"]) > 0.02]
+    if turning:
+        txt += ("; it keeps turning irregularly at V_des = "
+                + ", ".join(f"{r['V_des']:.2f} ({r['long_run']['mean_turn_rad_per_stride_last_1000']:+.3f} "
+                            "rad/stride)" for r in turning))
+    return txt + " (see 'Between the circling families' below)"
+
+
+def gap_section(gap: dict) -> list[str]:
+    """Markdown lines of the circling-gap study (``circling_gap.json``)."""
+    out = ["## Between the circling families", "",
+           "Regenerated by `hexopt reproduce --only paper` from `circling_gap.json` (module",
+           "`hexopt.studies.circling_gap`; figure `fig12b_between_families.png`).", "",
+           "**Where the families end.** Each family is traced in its amplitude a = omega_R + omega_L",
+           "(V_des free) until the NLP fails. At the last member one stance lasts pi/Omega to",
+           "three digits; integrating that stance on through pi/Omega (scipy, no events) shows",
+           "the lifting leg's force at the kink of l_i and what follows:", "",
+           "| family from pitchfork at V_des [m/s] | last V_des [m/s] | stance durations / (pi/Omega) "
+           "| force at pi/Omega [N] | rises after the kink | next liftoff / (pi/Omega) |",
+           "|---|---|---|---|---|---|"]
+    for e in gap["family_ends"]:
+        if not e.get("n_family") or e["amplitude_step"] < 0:
+            continue  # mirror images end alike
+        f = e["force"]
+        nxt = f["next_liftoff_over_half"]
+        out.append(f"| {e['pitchfork_V_des']:.5f} | {e['last_V_des']:.5f} | "
+                   + ", ".join(f"{t:.4f}" for t in e["durations_over_half"])
+                   + f" | {f['force_at_kink_N']:.2e} | {'yes' if f['rises_after_kink'] else 'no'} | "
+                   + (f"{nxt:.3f}" if nxt is not None else "none before 2.2") + " |")
+    out += ["", "The force only just dips below zero before pi/Omega and rises again after the",
+            "kink: one step further along the family it would not reach zero near pi/Omega",
+            "at all, and the stance would last until the much later crossing. The half-stride",
+            "map is discontinuous there (a grazing, or border-collision, bifurcation), so the",
+            "period-1 circling gaits with these liftoff legs end; they do not reach the middle",
+            "of the unstable range.", "",
+            "**What happens in between** (protocol I, f = %.0f Hz). At each speed with a real" % gap["f_hz"],
+            "eigenvalue above 1 and no circling gait, full-stride gait solves (any liftoff legs,",
+            "kink nodes as needed) were started from touchdown states along a long simulation of",
+            "the straight gait kicked by +%.2f rad/s in yaw rate:" % (gap["speeds"][0]["long_run"]["kick_rad_s"]
+                                                                     if gap["speeds"] else 0.0), "",
+            "| V_des [m/s] | solves | period-1 circling gaits | long run: period | stances past pi/Omega "
+            "| liftoff legs seen | mean turn, last 1000 strides [rad/stride] | settled orbit |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in gap["speeds"]:
+        run, o = r["long_run"], r["periodic_orbit"]
+        orbit = "-"
+        if o:
+            lam = max(abs(complex(*z)) for i, z in enumerate(o["eigenvalues"])
+                      if abs(complex(*z) - 1) > 1e-6) if o["eigenvalues"] else float("nan")
+            orbit = (f"period {o['period_strides']}, {'verified' if o['success'] else 'NOT verified'}, "
+                     f"heading change {o['delta_theta_per_period']:+.1e} rad, largest nontrivial "
+                     f"\|lambda\| {lam:.3f}, <v> {o['mean_speed']:.4f} m/s")
+        out.append(f"| {r['V_des']:.2f} | {r['search']['n_solves']} | {len(r['search']['circling_gaits'])} | "
+                   f"{run['period'] or 'none <= 12'} | {run['n_stances_past_kink']} of {2 * run['strides']} | "
+                   + " ".join(f"({a},{b})" for a, b in run["liftoff_patterns"])
+                   + f" | {run['mean_turn_rad_per_stride_last_1000']:+.4f} | {orbit} |")
+    out += ["", "So the claim that circling gaits exist wherever the straight gait has a real",
+            "eigenvalue above 1 does not hold in this model between the two families: there the",
+            "motion uses other liftoff legs and stances past pi/Omega, and is a non-turning",
+            "period-3 orbit or an irregular motion (which at some speeds turns steadily on",
+            "average) rather than a period-1 circling gait."]
+    return out
 
 
 def foot_sensitivity(V=0.30, step=1e-3):
@@ -251,8 +350,10 @@ def foot_sensitivity(V=0.30, step=1e-3):
     return rows
 
 
-def claims_table(docs, path, sensitivity=True):
-    rows = claims(docs)
+def claims_table(docs, path, sensitivity=True, gap: dict | None = None):
+    """Write ``claims.md``: the table of :func:`claims`, the circling-gap study (``gap``,
+    the ``circling_gap.json`` document) and the foot-placement sensitivity."""
+    rows = claims(docs, gap)
     lines = ["# Claims of Sects. 3-4 checked against hexopt",
              "",
              "Regenerate with `hexopt reproduce --only paper` (runs problems/protocol{1..4}.yaml,",
@@ -264,14 +365,8 @@ def claims_table(docs, path, sensitivity=True):
     cell = lambda x: str(x).replace("|", "\\|")  # |lambda| inside a markdown table cell
     lines += [f"| {cell(r['claim'])} | {cell(r['paper'])} | {cell(r['hexopt'])} | {cell(r['holds'])} |"
               for r in rows]
-    lines += ["", "## Where the circling families end", "",
-              "Both circling families of protocol I are traced in their amplitude a = omega_R +",
-              "omega_L until the NLP fails. At the last member one stance lasts 0.999 pi/Omega:",
-              "the liftoff force reaches zero at the kink of l_i, where the design forces only",
-              "touch zero. Beyond it a stance would have to run on to a much later crossing, so",
-              "no circling gait with the same liftoff pattern continues into the middle of the",
-              "unstable range (the V_des listed above). Solves seeded past the kink there return",
-              "T = pi/Omega + 1e-8 and are rejected by the independent simulation."]
+    if gap:
+        lines += ["", *gap_section(gap)]
     if sensitivity:
         sens = foot_sensitivity()
         lines += ["", "## Why protocol IV does not help here", "",

@@ -18,7 +18,8 @@ PARTS = {
     "simulation": ("hexopt.studies.simulate", "paper_figures",
                    "Figs. 5, 6, 7, 9, 10 (design path, inputs, steady gait, perturbation recovery), simulation_facts.json"),
     "paper": ("hexopt.studies.paper", None,
-              "protocol1-4, protocol4_outward, upright solution folders; Figs. 11, 12, 13; claims.md"),
+              "protocol1-4, protocol4_outward, upright, upright_fold solution folders; Figs. 11, 12, "
+              "12b, 13; circling_gap.json; claims.md"),
     "region": ("hexopt.studies.region", "run_region",
                "Fig. 14 stability region in the (V_des, f) plane, region.json"),
     "sect43": ("hexopt.studies.sect43", "run_sect43",
@@ -27,10 +28,12 @@ PARTS = {
 
 
 def _paper(out, workers, progress):
+    from hexopt.studies.circling_gap import run_circling_gap
     from hexopt.studies.paper import claims_table, figures, run_all
     docs = run_all(out, progress=progress)
     figures(docs, out)
-    claims_table(docs, Path(out) / "claims.md")
+    gap = run_circling_gap(out, docs["protocol1"]) if "protocol1" in docs else None
+    claims_table(docs, Path(out) / "claims.md", gap=gap)
     return {"runs": sorted(docs)}
 
 
@@ -93,7 +96,11 @@ FILES = {
     "simulation_facts": ("simulation", "first liftoff from the design state, d_i ranges, mean l_i"),
     "fig11": ("paper", "Fig. 11: protocols I-IV (frequency law, delta and |lambda| against <v>)"),
     "fig12": ("paper", "Fig. 12: the two mirror-image circling gaits of protocol I, simulated"),
-    "fig13": ("paper", "Fig. 13: upright-posture variant (branch, COM moment and yaw over a stride)"),
+    "fig12b": ("paper", "Fig. 12b: between the circling families (long-run heading; the liftoff force "
+                        "grazing zero at the kink where the families end)"),
+    "circling_gap": ("paper", "search for circling gaits between protocol I's families, long runs, "
+                              "the period-3 orbit (units inside)"),
+    "fig13": ("paper", "Fig. 13: upright-posture variant (both straight branches through the fold; COM moment and yaw over a stride)"),
     "claims": ("paper", "each claim of Sects. 3-4: the paper, hexopt's number, whether it holds"),
     "fig14": ("region", "Fig. 14: stability region in the (V_des, f) plane with the protocols"),
     "region": ("region", "Fig. 14 data: spectral radii, Brent-located boundaries per column, and the "

@@ -1,0 +1,282 @@
+"""What the model does between the two circling families of protocol I.
+
+Issue 4 asks for circling gaits at every speed where the straight gait has a real
+eigenvalue above 1.  Both families born at protocol I's pitchforks end before they meet
+(:func:`hexopt.analysis.bifurcation.circling_family`), so this study looks at the speeds in
+between in three independent ways and writes what it finds:
+
+1. **Family ends.**  At the last member of each family one stance lasts pi/Omega to
+   3 digits.  The lifting leg's force is integrated on past pi/Omega (scipy, not the
+   transcription): it reaches zero there and rises again after the kink of l_i(t), so the
+   liftoff time jumps from pi/Omega to a much later crossing.  The half-stride map is
+   discontinuous there (a grazing, or border-collision, bifurcation) and the period-1
+   circling orbit cannot be continued.
+2. **Seeded search.**  Full-stride gait solves (any liftoff legs, kink nodes as the seed
+   needs) started from touchdown states along a long simulation; every verified
+   asymmetric gait found is reported.
+3. **Long-run simulation.**  The straight gait is kicked (+0.05 rad/s in yaw rate) and run
+   for many strides with the event-detecting simulator; the liftoff legs, stances past the
+   kink and the heading history say what the motion settles to.  Where it settles to a
+   period-k orbit (k <= 12), that orbit is solved exactly by multiple shooting over its 2k
+   stances and verified (:mod:`hexopt.analysis.multistride`).
+
+Writes ``circling_gap.json`` and ``fig12b_between_families.png``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from hexopt.analysis.bifurcation import circling_family
+from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.analysis.multistride import solve_orbit
+from hexopt.analysis.verify import compiled_simulator
+from hexopt.model.dynamics import model
+from hexopt.model.params import Design, Params, parameter_vector
+from hexopt.simulation import Simulator, section_to_state, state_to_section
+
+#: Yaw-rate kick [rad/s] that starts the long runs off the straight gait.
+KICK = 0.05
+
+
+def force_past_kink(params: Params, design: Design, s0, sigma: int, leg: int,
+                    span=(0.9, 2.2), n: int = 651) -> dict:
+    """The axial force of one leg integrated through pi/Omega (no liftoff event).
+
+    Parameters
+    ----------
+    s0 : array_like, shape (6,)
+        Touchdown state of the stance.
+    sigma : {1, -1}
+        Tripod (left, right).
+    leg : int
+        Leg number 1-6 of the force to follow.
+    span : (float, float)
+        Times to sample, in units of pi/Omega.
+
+    Returns
+    -------
+    dict
+        ``t_over_half`` (samples), ``force_N``, the force at pi/Omega [N], the smallest
+        force before it, whether it rises after the kink, and the next liftoff (first
+        downward zero crossing after the force is positive again, over pi/Omega; None if
+        not within ``span``).
+    """
+    mdl, p = model(params), parameter_vector(params, design)
+    half = math.pi / design.omega
+    td = np.asarray(s0, float)[:3]
+    j = (leg - 1) % 3
+
+    def rhs(t, s):
+        return np.asarray(mdl.rhs(s, t, td, sigma, p)).ravel()
+
+    t_kink = half
+    sol1 = solve_ivp(rhs, (0.0, t_kink), s0, method="DOP853", rtol=1e-12, atol=1e-14,
+                     dense_output=True)
+    sol2 = solve_ivp(rhs, (t_kink, span[1] * half), sol1.y[:, -1], method="DOP853", rtol=1e-12,
+                     atol=1e-14, dense_output=True)  # restart at the kink of the inputs
+    ts = np.linspace(span[0], span[1], n) * half
+    F = np.array([float(mdl.forces(sol1.sol(t) if t <= t_kink else sol2.sol(t), t, td, sigma, p)[j])
+                  for t in ts])
+    at = float(mdl.forces(sol1.y[:, -1], t_kink, td, sigma, p)[j])
+    after = ts > t_kink
+    # the next liftoff: the first downward zero crossing once the force is positive again
+    up = np.nonzero(after & (F > 0))[0]
+    down = np.nonzero((np.arange(n) > up[0]) & (F <= 0))[0] if up.size else np.zeros(0, int)
+    return {"leg": leg, "t_over_half": (ts / half).tolist(), "force_N": F.tolist(),
+            "force_at_kink_N": at, "min_force_before_N": float(F[~after].min()),
+            "rises_after_kink": bool(F[after][0] > at),
+            "next_liftoff_over_half": float(ts[down[0]] / half) if down.size else None}
+
+
+def family_end(pitchfork_gait, v_range, da: float) -> dict:
+    """The last member of the circling family in direction ``da`` and its grazing check."""
+    family, stop = circling_family(pitchfork_gait, v_range, da=da)
+    if not family:
+        return {"amplitude_step": da, "stopped": stop, "n_family": 0}
+    a, V, z, T, lift = family[-1]
+    design = Design(V, pitchfork_gait.design.f_hz, feet=pitchfork_gait.design.feet)
+    half = math.pi / design.omega
+    k = int(np.argmax(T))  # the stance that reached pi/Omega
+    s0 = np.r_[0.0, 0.0, 0.0, z]
+    if k == 1:  # the right stance starts where the left one ends
+        sim = Simulator(pitchfork_gait.params, design)
+        s0 = sim.stance(s0, 1).s1
+    leg = lift[k] + 1 + 3 * k
+    return {"amplitude_step": da, "stopped": stop, "n_family": len(family),
+            "last_amplitude_rad_s": a, "last_V_des": V,
+            "durations_over_half": [t / half for t in T], "stance": "left" if k == 0 else "right",
+            "force": force_past_kink(pitchfork_gait.params, design, s0, 1 if k == 0 else -1, leg)}
+
+
+def long_run(params: Params, design: Design, x0, strides: int, max_period: int = 12) -> dict:
+    """Simulate ``strides`` strides from section state ``x0``; per-stride record.
+
+    Returns the liftoff legs and durations (over pi/Omega) of every stance and the section
+    state at each left touchdown, the smallest period (<= ``max_period`` strides) with
+    which the last two states repeat to 1e-8, if any, the last strides' stances (seeds of
+    :func:`~hexopt.analysis.multistride.solve_orbit`), and the mean heading change per
+    stride over (about) the last 1000 strides, a whole number of periods [rad].
+    """
+    sim = Simulator(params, design)
+    sim = compiled_simulator(sim) or sim
+    st = sim.run(section_to_state(x0), strides=strides)
+    half = math.pi / design.omega
+    X = np.array([state_to_section(a.s0) for a in st[0::2]])
+    legs = [[a.liftoff_leg, b.liftoff_leg] for a, b in zip(st[0::2], st[1::2])]
+    T = np.array([[a.duration, b.duration] for a, b in zip(st[0::2], st[1::2])]) / half
+    Y = X[:, [0, 1, 3]]
+    period = next((q for q in range(1, max_period + 1) if len(Y) > q + 1
+                   and np.max(np.abs(Y[-2:] - Y[-2 - q:len(Y) - q])) < 1e-8), None)
+    theta = X[:, 2]
+    q = period or 1  # whole periods: theta oscillates within a period-k orbit
+    window = q * (min(1000, len(theta) - 1) // q)
+    return {"strides": strides, "section_states": X, "liftoff_legs": legs, "durations_over_half": T,
+            "period": period, "theta_rad": theta, "last_stances": st[-2 * (period or 1):],
+            "mean_turn_rad_per_stride": float((theta[-1] - theta[-1 - window]) / window),
+            "n_past_kink": int(np.sum(T > 1.0 + 1e-9)),
+            "max_abs_turn_rate_rad_per_stride": float(np.max(np.abs(np.diff(theta)))),
+            "liftoff_patterns": sorted({tuple(l) for l in legs})}
+
+
+def seeded_search(params: Params, design: Design, run: dict, n_seeds: int,
+                  options: SolverOptions) -> dict:
+    """Full-stride gait solves from ``n_seeds`` touchdown states of a long run.
+
+    Seeds are spread over the run, plus up to ``n_seeds`` strides that have a stance past
+    the kink (spread over those too).  Returns the number of solves, the verified gaits found (straight ones counted
+    separately), and a tally of the failure messages.
+    """
+    X, T = run["section_states"], run["durations_over_half"]
+    half = math.pi / design.omega
+    spread = np.linspace(0, len(X) - 1, n_seeds).astype(int)
+    past = np.nonzero(np.any(T > 1.0, axis=1))[0]
+    past = past[np.linspace(0, len(past) - 1, min(n_seeds, len(past))).astype(int)] if past.size else past
+    seeds = sorted(set(spread.tolist()) | set(past.tolist()))
+    circling, straight, failures = [], 0, {}
+    for k in seeds:
+        x = X[k].copy()
+        x[2] = 0.0
+        g = solve_gait(params, design, options, formulation="full",
+                       initial_state=section_to_state(x), initial_durations=list(T[k] * half))
+        if not g.success:
+            key = g.message.split(":")[0]
+            failures[key] = failures.get(key, 0) + 1
+        elif abs(g.delta_theta) < 1e-6:
+            straight += 1
+        elif not any(abs(g.delta_theta - c["delta_theta_rad"]) < 1e-6 for c in circling):
+            circling.append({"delta_theta_rad": g.delta_theta, "liftoff_legs": list(g.liftoff_legs),
+                             "durations_over_half": (np.asarray(g.stance_durations) / half).tolist(),
+                             "spectral_radius": g.spectral_radius, "seed_stride": int(k)})
+    return {"n_solves": len(seeds), "circling_gaits": circling, "straight_gaits": straight,
+            "failures": failures}
+
+
+def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: int = 5000,
+                 n_seeds: int = 6, options: SolverOptions | None = None) -> dict:
+    """The three checks of the module docstring for protocol I (f fixed at ``f_hz``).
+
+    Parameters
+    ----------
+    pitchforks : sequence of Gait
+        Straight gaits at the two pitchforks (the families start there).
+    speeds : sequence of float
+        V_des [m/s] between the families to search and simulate.
+    strides : int
+        Length of each long run.
+    n_seeds : int
+        Seeds of the search per speed, and as many again from strides with a stance past
+        the kink.
+    options : SolverOptions, optional
+        Settings of the search solves (default: full formulation, at most 60 Ipopt
+        iterations: a seed far from any gait is given up early).
+    """
+    opts = options or SolverOptions(formulation="full", max_iter=60)
+    orbit_opts = SolverOptions(intervals=2 * opts.intervals)  # long stances past the kink
+    t0 = time.perf_counter()
+    lo = min(g.design.V_des for g in pitchforks) - 0.05
+    hi = max(g.design.V_des for g in pitchforks) + 0.05
+    ends = [dict(family_end(g, (lo, hi), da), pitchfork_V_des=g.design.V_des)
+            for g in pitchforks for da in (0.05, -0.05)]
+    rows = []
+    for V in speeds:
+        design = Design(float(V), f_hz)
+        straight = solve_gait(params, design)
+        x0 = straight.fixed_point.copy()
+        x0[3] += KICK
+        run = long_run(params, design, x0, strides)
+        search = seeded_search(params, design, run, n_seeds, opts)
+        orbit = None
+        if run["period"]:  # the run settled: solve that orbit exactly and check it
+            last = run["last_stances"]
+            orbit = solve_orbit(params, design, last[0].s0, [s.duration for s in last],
+                                [s.liftoff_leg for s in last], orbit_opts).to_dict()
+        lam = straight.spectrum.nontrivial
+        rows.append({"V_des": float(V), "straight_eigenvalues": [[z.real, z.imag] for z in lam],
+                     "search": search, "run": run, "orbit": orbit})
+    return {"f_hz": f_hz, "family_ends": ends, "speeds": rows, "time_s": time.perf_counter() - t0}
+
+
+def _summary(res: dict) -> dict:
+    """JSON-able document: the long-run arrays are reduced to what the figure needs."""
+    out = {k: v for k, v in res.items() if k != "speeds"}
+    out["units"] = {"V_des": "m/s", "f_hz": "Hz", "force_N": "N", "theta_rad": "rad",
+                    "durations_over_half": "stance duration / (pi/Omega)"}
+    out["speeds"] = []
+    for row in res["speeds"]:
+        run = row["run"]
+        out["speeds"].append({
+            "V_des": row["V_des"], "straight_eigenvalues": row["straight_eigenvalues"],
+            "search": row["search"], "periodic_orbit": row["orbit"],
+            "long_run": {"strides": run["strides"], "period": run["period"], "kick_rad_s": KICK,
+                         "n_stances_past_kink": run["n_past_kink"],
+                         "liftoff_patterns": [list(p) for p in run["liftoff_patterns"]],
+                         "theta_range_rad": [float(run["theta_rad"].min()), float(run["theta_rad"].max())],
+                         "max_abs_turn_rate_rad_per_stride": run["max_abs_turn_rate_rad_per_stride"],
+                         "mean_turn_rad_per_stride_last_1000": run["mean_turn_rad_per_stride"],
+                         "theta_rad": run["theta_rad"].tolist(),
+                         "max_duration_over_half": float(run["durations_over_half"].max())}})
+    return out
+
+
+def real_eigenvalue_above_1(gait: dict) -> bool:
+    """Whether a gait record (solution.json) has a real nontrivial eigenvalue above 1."""
+    ev = [e for i, e in enumerate(gait["eigenvalues"]) if i != gait["trivial_eigenvalue_index"]]
+    return any(abs(im) < 1e-9 and re > 1 for re, im in ev)
+
+
+def speeds_without_circling(doc: dict) -> tuple[list, list]:
+    """V_des [m/s] of ``doc``'s straight gaits with a real eigenvalue above 1: all of them,
+    and those at which no circling gait was found."""
+    ok = [g for g in doc["gaits"] if g.get("success")]
+    circ = {round(g["V_des"], 9) for g in ok if not g.get("symmetric", True)}
+    unstable = [g["V_des"] for g in ok if g.get("symmetric", True) and real_eigenvalue_above_1(g)]
+    return unstable, [V for V in unstable if round(V, 9) not in circ]
+
+
+def run_circling_gap(out_dir, protocol1_doc: dict, params: Params | None = None, *,
+                     strides: int = 5000, n_seeds: int = 6) -> dict:
+    """Run :func:`circling_gap` on protocol I's result document and write its outputs.
+
+    The speeds are those of ``protocol1_doc`` where the straight gait has a real
+    eigenvalue above 1 and no circling gait was found.
+    """
+    from hexopt.io import write_json_atomic
+    from hexopt.plots.bifurcation import fig12b
+
+    params = params or Params()
+    f_hz = next(g["f_hz"] for g in protocol1_doc["gaits"] if g.get("success"))
+    speeds = speeds_without_circling(protocol1_doc)[1]
+    pf = [solve_gait(params, Design(b["V_des"], b["f_hz"]))
+          for b in protocol1_doc["bifurcations"] if b["type"] == "pitchfork"]
+    res = circling_gap(params, f_hz, pf, speeds, strides=strides, n_seeds=n_seeds)
+    doc = _summary(res)
+    out = Path(out_dir)
+    write_json_atomic(out / "circling_gap.json", doc)
+    fig12b(doc, out / "fig12b_between_families.png")
+    return doc
