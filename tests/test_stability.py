@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from hexopt.analysis.bifurcation import (REFLECT, circling_at, circling_family,
+from hexopt.analysis.bifurcation import (REFLECT, circling_at, circling_family, circling_family_law,
                                          half_map_function, half_multipliers,
                                          locate_crossings)
 from hexopt.analysis.gait import SolverOptions, solve_gait
@@ -312,3 +312,18 @@ def test_circling_gaits_are_mirror_images(circling_pair):
     mid = state_to_section(s_mid)
     np.testing.assert_allclose((REFLECT @ g_plus.fixed_point)[[0, 1, 3]], mid[[0, 1, 3]],
                                rtol=0, atol=1e-8)
+
+
+def test_law_following_family_matches_the_ipopt_family(pitchfork):
+    """Two independent traces of the same circling family at protocol I's fixed frequency:
+    the amplitude-constrained Ipopt NLP (circling_family) and Newton on the condensed
+    equations with V_des as unknown (circling_family_law) give the same members."""
+    fam_nlp, _ = circling_family(pitchfork["gait"], (0.10, 0.35), da=0.5, max_points=3)
+    fam_law, _ = circling_family_law(pitchfork["gait"], design_at, (0.10, 0.35), da=0.5,
+                                     max_points=3)
+    assert len(fam_nlp) == len(fam_law) == 3
+    for (a1, V1, z1, T1, _), (a2, V2, z2, T2, _) in zip(fam_nlp, fam_law):
+        assert a1 == pytest.approx(a2)
+        assert abs(V1 - V2) < 1e-8
+        assert np.max(np.abs(np.asarray(z1) - z2)) < 1e-7
+        assert np.max(np.abs(np.asarray(T1) - T2)) < 1e-9

@@ -228,3 +228,113 @@ def circling_at(family, params, design_at, speeds, options: SolverOptions):
         if g.success and abs(g.delta_theta) > 1e-6:
             out.append(g)
     return out
+
+
+@functools.lru_cache(maxsize=None)
+def _asymmetry_equations(mdl: Model, grids: tuple) -> ca.Function:
+    """``(z[5], p, dp, e[6]) -> (r[5], r_z, r_V, A, A_z, A_V)``: full-stride gait equations.
+
+    z = [xdot0, ydot0, thetadot0, T_L, T_R] (theta0 = 0), r the condensed residuals of
+    :func:`~hexopt.transcription.periodic.condensed_function`, and A = omega_R + omega_L
+    the asymmetry of the touchdown yaw rates (zero on a straight gait), with exact
+    derivatives; r_V, A_V are the directional derivatives along dp = dp/dV_des (forward
+    mode: far cheaper than the full parameter Jacobian).
+    """
+    from hexopt.transcription.periodic import condensed_function
+    cf = condensed_function(mdl, "full", grids)
+    z, p, dp, e = (ca.MX.sym("z", 5), ca.MX.sym("p", N_PARAM), ca.MX.sym("dp", N_PARAM),
+                   ca.MX.sym("e", 6))
+    r, J, nodes, _ = cf(z, p, e)
+    A = nodes[5, grids[0].n_intervals - 1] + z[2]
+    return ca.Function("asymmetry_equations", [z, p, dp, e],
+                       [r, J, ca.jtimes(r, p, dp), A, ca.jacobian(A, z), ca.jtimes(A, p, dp)])
+
+
+def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points=200,
+                        tol=1e-11, max_iter=20):
+    """Trace the circling gaits from a pitchfork with the protocol's own design law.
+
+    Like :func:`circling_family`, but the design follows ``design_at(V_des)`` along the
+    family (frequency and feet change with V_des as the protocol says), so every member is
+    a gait of the protocol.  For each amplitude a of A = omega_R + omega_L the square system
+    [r(z, p(V)); A(z) - a] = 0 in (z, V_des) is solved by Newton's method with the exact
+    Jacobian (dp/dV by central differences of the affine design law).
+
+    Returns ``(family, stop)`` as :func:`circling_family`.
+    """
+    from hexopt.model.dynamics import model
+    from hexopt.model.params import parameter_vector
+    mdl, params = model(pitchfork.params), pitchfork.params
+    grids = pitchfork.grids[:1] * 2
+    lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
+    e = np.r_[np.eye(3)[lift[0]], np.eye(3)[lift[1]]]
+    x = pitchfork.fixed_point.copy()
+    x[2] = 0.0
+    y = np.r_[section_to_state(x)[3:], pitchfork.stance_durations[:2], pitchfork.design.V_des]
+
+    def p_of(V):
+        return parameter_vector(params, design_at(V))
+
+    def solve(y, a, grids):
+        fn = _asymmetry_equations(mdl, grids)
+        for _ in range(max_iter):
+            V = float(y[5])
+            h = 1e-6
+            dp = (p_of(V + h) - p_of(V - h)) / (2 * h)
+            r, rz, rV, A, Az, AV = (np.asarray(o, float) for o in fn(y[:5], p_of(V), dp, e))
+            F = np.r_[r.ravel(), A.item() - a]
+            if not np.all(np.isfinite(F)):
+                return None
+            if np.max(np.abs(F)) < tol:
+                return y
+            Jac = np.vstack([np.hstack([rz, rV]), np.r_[Az.ravel(), AV.item()]])
+            try:
+                y = y - np.linalg.solve(Jac, F)
+            except np.linalg.LinAlgError:
+                return None
+        return None
+
+    # The system is singular at the pitchfork itself (both branches cross there): start
+    # along the antisymmetric null vector phi of r_z, scaled so that A = da.
+    fn0 = _asymmetry_equations(mdl, grids)
+    _, rz, _, _, Az, _ = (np.asarray(o, float) for o in fn0(y[:5], p_of(float(y[5])),
+                                                            np.zeros(N_PARAM), e))
+    phi = np.linalg.svd(rz)[2][-1]
+    step0 = np.r_[phi / float(Az.ravel() @ phi), 0.0]
+    def member(m):
+        return np.r_[m[2], m[3], m[1]]
+
+    family, a, stop, h = [], 0.0, "max_points reached", da
+    while len(family) < max_points:
+        a_prev = family[-1][0] if family else 0.0
+        a = a_prev + h
+        if len(family) >= 2:  # secant predictor along the family
+            d_prev = family[-1][0] - family[-2][0]
+            guess = member(family[-1]) + (h / d_prev) * (member(family[-1]) - member(family[-2]))
+        else:
+            guess = y + a * step0
+        new = solve(guess, a, grids)
+        if new is None and abs(h) > abs(da) / 16:
+            h /= 2  # a smaller step before giving up
+            continue
+        half = math.pi / design_at(float(new[5])).omega if new is not None else None
+        T = None if new is None else new[3:5]
+        if new is not None and any((t > half) != g.kink for t, g in zip(T, grids)):
+            # a stance crossed pi/Omega: add the kink node and solve again from there
+            grids = tuple(StanceGrid(g.n, bool(t > half), g.substeps) for t, g in zip(T, grids))
+            new = solve(new, a, grids)
+        if new is None:
+            last = ", ".join(f"{t * design_at(family[-1][1]).omega / math.pi:.4f}"
+                             for t in family[-1][3]) if family else "-"
+            stop = f"no solution at amplitude a = {a:.3g} rad/s; last stance durations / (pi/Omega) = {last}"
+            break
+        V = float(new[5])
+        if not v_range[0] < V < v_range[1]:
+            stop = "left the speed range"
+            break
+        if len(family) >= 2 and abs(V - family[-1][1]) > max(5 * abs(family[-1][1] - family[-2][1]), 1e-3):
+            stop = f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> {V:.5g} m/s"
+            break
+        family.append((a, V, new[:3].copy(), list(new[3:5]), lift))
+        y, h = new, (min(2 * abs(h), abs(da)) * np.sign(da))
+    return family, stop

@@ -2,7 +2,7 @@
 
 Issue 4 asks for circling gaits at every speed where the straight gait has a real
 eigenvalue above 1.  Both families born at protocol I's pitchforks end before they meet
-(:func:`hexopt.analysis.bifurcation.circling_family`), so this study looks at the speeds in
+(:func:`hexopt.analysis.bifurcation.circling_family_law`), so this study looks at the speeds in
 between in three independent ways and writes what it finds:
 
 1. **Family ends.**  At the last member of each family one stance lasts pi/Omega to
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from hexopt.analysis.bifurcation import circling_family
+from hexopt.analysis.bifurcation import circling_family_law
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.analysis.multistride import solve_orbit
 from hexopt.analysis.verify import compiled_simulator
@@ -96,11 +96,12 @@ def force_past_kink(params: Params, design: Design, s0, sigma: int, leg: int,
 
 def family_end(pitchfork_gait, v_range, da: float) -> dict:
     """The last member of the circling family in direction ``da`` and its grazing check."""
-    family, stop = circling_family(pitchfork_gait, v_range, da=da)
+    f_hz = pitchfork_gait.design.f_hz  # protocol I: the frequency is fixed
+    family, stop = circling_family_law(pitchfork_gait, lambda V: Design(V, f_hz), v_range, da=da)
     if not family:
         return {"amplitude_step": da, "stopped": stop, "n_family": 0}
     a, V, z, T, lift = family[-1]
-    design = Design(V, pitchfork_gait.design.f_hz, feet=pitchfork_gait.design.feet)
+    design = Design(V, f_hz)
     half = math.pi / design.omega
     k = int(np.argmax(T))  # the stance that reached pi/Omega
     s0 = np.r_[0.0, 0.0, 0.0, z]

@@ -179,6 +179,21 @@ def claims(docs, gap: dict | None = None) -> list[dict]:
             + ", ".join(f"{V:.2f}" for V in missing) + f". The families end: {ends}"
             + (". " + _gap_summary(gap) if gap and missing else ""),
             "yes" if not missing else "partly")
+    others = []
+    for n in ("protocol2", "protocol3", "protocol4", "protocol4_outward"):
+        d = docs.get(n)
+        if not d:
+            continue
+        unstable, missing = speeds_without_circling(d)
+        sides = ", ".join(f"from {c['pitchfork_V_des']:.4f} {c['side']} it to "
+                          f"{c['V_des_range'][0 if c['side'] == 'below' else 1]:.4f} ({c['stopped'][:40]})"
+                          for c in d.get("circling", [])[::2] if c.get("V_des_range"))
+        others.append(f"{n}: real eigenvalue > 1 at {len(unstable)} speeds, circling gaits at "
+                      f"{len(unstable) - len(missing)}; families (protocol's own design law) {sides or 'none'}")
+    if others:
+        row("circling gaits wherever the straight gait has a real eigenvalue > 1 (protocols II-IV)",
+            "(Sect. 3.2 discusses circling for protocol I)", "; ".join(others),
+            "no" if any(" circling gaits at 0;" in o for o in others) else "partly")
     p2 = docs.get("protocol2")
     if p2:
         hi = [g for g in _straight(p2) if g["mean_speed"] > 0.36]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hexopt import __version__
-from hexopt.analysis.bifurcation import circling_at, circling_family, locate_crossings
+from hexopt.analysis.bifurcation import circling_at, circling_family_law, locate_crossings
 from hexopt.analysis.continuation import arclength_branch, next_point
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.design.optimize import optimize_design, spec_from_problem
@@ -319,7 +319,8 @@ def _live(problem, gaits):
 
 
 def _circling(params, design_at, bifurcations, speeds, opts):
-    """Circling gaits from every pitchfork: the family in amplitude, then verified gaits.
+    """Circling gaits from every pitchfork: the family in amplitude (with the protocol's own
+    design law along it), then verified gaits.
 
     Returns the ``circling`` section (one entry per pitchfork) and the verified circling
     gaits (dicts with ``symmetric: false``) at the requested speeds inside each family and
@@ -331,11 +332,14 @@ def _circling(params, design_at, bifurcations, speeds, opts):
         if b["type"] != "pitchfork" or b.get("gait") is None:
             continue
         for da in (0.05, -0.05):  # the two mirror-image branches
-            family, stop = circling_family(b["gait"], (lo, hi), da=da)
+            family, stop = circling_family_law(b["gait"], design_at, (lo, hi), da=da)
             vs = [m[1] for m in family]
             entry = {"pitchfork_V_des": b["V_des"], "n_family": len(family), "stopped": stop,
                      "amplitude_range_rad_s": [family[0][0], family[-1][0]] if family else None,
-                     "V_des_range": [min(vs), max(vs)] if vs else None, "gaits_found": 0}
+                     "V_des_range": [min(vs), max(vs)] if vs else None,
+                     # the side of the pitchfork the family grows into (sub-/supercritical)
+                     "side": None if not vs else ("above" if vs[-1] > b["V_des"] else "below"),
+                     "gaits_found": 0}
             if family:
                 inside = [V for V in speeds if min(vs) <= V <= max(vs)] + [family[-1][1]]
                 found = circling_at(family, params, design_at, inside, opts)
