@@ -196,7 +196,7 @@ def _guess(nlp: GaitNLP, mdl, s0, durations, p):
 
 def solve_gait(params: Params, design: Design, options: SolverOptions | None = None,
                guess: Gait | None = None, formulation: str | None = None,
-               initial_state=None, initial_durations=None) -> Gait:
+               initial_state=None, initial_durations=None, initial_legs=None) -> Gait:
     """Find the periodic gait at ``design``, its Poincare eigenvalues, and verify it.
 
     Parameters
@@ -213,6 +213,9 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         touchdown state of eq. (9)).
     initial_durations : sequence of float, optional
         Stance durations [s] to start from with ``initial_state`` (default 0.95 pi/Omega).
+    initial_legs : sequence of int, optional
+        Lifting legs (1-6, one per stance of the formulation) to try first with
+        ``initial_state`` (default the hind legs), e.g. from a simulated stride.
 
     Returns
     -------
@@ -235,7 +238,8 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         s0 = np.asarray(initial_state, float) if initial_state is not None \
             else design_touchdown_state(params, design)
         durations = list(initial_durations or [0.95 * half] * n_st)[:n_st]
-        kinks, lift = [d > half for d in durations], [HIND] * n_st
+        kinks = [d > half for d in durations]
+        lift = [(leg - 1) % 3 for leg in initial_legs][:n_st] if initial_legs else [HIND] * n_st
     sim = Simulator(params, design)
     sim = compiled_simulator(sim) or sim  # the same DOP853 + events in C, if a compiler exists
     attempts, res, tried, sim_stances = [], None, set(), None

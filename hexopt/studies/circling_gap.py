@@ -281,3 +281,64 @@ def run_circling_gap(out_dir, protocol1_doc: dict, params: Params | None = None,
     write_json_atomic(out / "circling_gap.json", doc)
     fig12b(doc, out / "fig12b_between_families.png")
     return doc
+
+
+def _mirror(s):
+    """Reflect a state (6,) in the body axis: the mirror-image gait's touchdown."""
+    x, y, th, xd, yd, w = s
+    return np.array([-x, y, -th, -xd, yd, -w])
+
+
+def circling_from_simulation(params: Params, design: Design, straight_fixed_point,
+                             options: SolverOptions, strides: int = 3000) -> dict:
+    """Look for the circling gaits of an unstable straight gait where the motion goes.
+
+    The straight gait (section state ``straight_fixed_point``) is kicked by :data:`KICK`
+    in yaw rate and simulated for ``strides``.  If the motion settles to a period-1 orbit
+    that turns, that stride seeds a full-stride gait solve (liftoff legs and kink nodes
+    from the simulation), and its mirror image (the reflected right-touchdown state)
+    seeds the other one; if it settles to a period-k orbit, that orbit is solved with
+    :func:`~hexopt.analysis.multistride.solve_orbit`.
+
+    Returns
+    -------
+    dict
+        ``record`` (JSON-able: what the run did, ``period``, ``mean_turn_rad_per_stride``,
+        liftoff legs), ``gaits`` (verified circling :class:`Gait` objects, 0-2) and
+        ``orbit`` (a period-k record, or None).
+    """
+    x0 = np.asarray(straight_fixed_point, float).copy()
+    x0[3] += KICK
+    run = long_run(params, design, x0, strides)
+    rec = {"V_des": design.V_des, "f_hz": design.f_hz, "strides": strides, "kick_rad_s": KICK,
+           "period": run["period"], "mean_turn_rad_per_stride": run["mean_turn_rad_per_stride"],
+           "liftoff_patterns": [list(p) for p in run["liftoff_patterns"]],
+           "n_stances_past_kink": run["n_past_kink"]}
+    gaits, orbit = [], None
+    if run["period"] == 1:
+        left, right = run["last_stances"]
+        legs = [left.liftoff_leg, right.liftoff_leg]
+        mirror_legs = [right.liftoff_leg - 3, left.liftoff_leg + 3]
+        for s0, T, lg in ((left.s0, [left.duration, right.duration], legs),
+                          (_mirror(right.s0), [right.duration, left.duration], mirror_legs)):
+            x = state_to_section(s0)
+            s = section_to_state(np.r_[x[:2], 0.0, x[3]])  # theta0 = 0 gauge
+            g = solve_gait(params, design, options, formulation="full", initial_state=s,
+                           initial_durations=T, initial_legs=lg)
+            if g.success and abs(g.delta_theta) > 1e-6 and \
+                    not any(abs(g.delta_theta - h.delta_theta) < 1e-6 for h in gaits):
+                gaits.append(g)
+        rec["message"] = (f"settled to a period-1 orbit; {len(gaits)} verified circling gait(s)"
+                          if gaits else "settled to a period-1 orbit, but no verified circling gait")
+    elif run["period"]:
+        last = run["last_stances"]
+        orbit = solve_orbit(params, design, last[0].s0, [s.duration for s in last],
+                            [s.liftoff_leg for s in last],
+                            SolverOptions(intervals=2 * options.intervals)).to_dict()
+        rec["message"] = f"settled to a period-{run['period']} orbit ({orbit['message']})"
+    elif run["durations_over_half"][-10:].max() < 0.05:
+        rec["message"] = ("the simulated motion breaks down: stances shrink to nothing (a leg "
+                          "force is already negative at touchdown)")
+    else:
+        rec["message"] = f"no period <= 12 strides after {strides} strides"
+    return {"record": rec, "gaits": gaits, "orbit": orbit}

@@ -188,12 +188,21 @@ def claims(docs, gap: dict | None = None) -> list[dict]:
         sides = ", ".join(f"from {c['pitchfork_V_des']:.4f} {c['side']} it to "
                           f"{c['V_des_range'][0 if c['side'] == 'below' else 1]:.4f} ({c['stopped'][:40]})"
                           for c in d.get("circling", [])[::2] if c.get("V_des_range"))
+        search = d.get("circling_search", [])
+        settled = [r["V_des"] for r in search if r["period"] == 1 and "verified circling" in r["message"]]
+        orbits = [f"period {o['period_strides']} at {o['V_des']:.2f}" for o in d.get("periodic_orbits", [])
+                  if o["success"]]
+        broken = [r["V_des"] for r in search if "breaks down" in r["message"]]
         others.append(f"{n}: real eigenvalue > 1 at {len(unstable)} speeds, circling gaits at "
-                      f"{len(unstable) - len(missing)}; families (protocol's own design law) {sides or 'none'}")
+                      f"{len(unstable) - len(missing)}; families from the pitchforks (protocol's own "
+                      f"design law) {sides or 'none'}; kicked straight gaits settle onto circling gaits "
+                      f"with other liftoff legs at {_ranges(settled)}"
+                      + (f", onto verified non-turning orbits ({', '.join(orbits)})" if orbits else "")
+                      + (f", and break down at {_ranges(broken)}" if broken else ""))
     if others:
         row("circling gaits wherever the straight gait has a real eigenvalue > 1 (protocols II-IV)",
             "(Sect. 3.2 discusses circling for protocol I)", "; ".join(others),
-            "no" if any(" circling gaits at 0;" in o for o in others) else "partly")
+            "partly: where the kicked gait settles" )
     p2 = docs.get("protocol2")
     if p2:
         hi = [g for g in _straight(p2) if g["mean_speed"] > 0.36]
@@ -261,6 +270,19 @@ def claims(docs, gap: dict | None = None) -> list[dict]:
         row("the upright-posture variant is unstable (Fig. 13)", "one eigenvalue exceeds 1",
             found, verdict)
     return rows
+
+
+def _ranges(speeds, step=0.0101) -> str:
+    """'0.33-0.40, 0.45' from a sorted list of speeds [m/s] (runs of neighbours joined)."""
+    if not speeds:
+        return "no speed"
+    runs, start, prev = [], speeds[0], speeds[0]
+    for V in list(speeds[1:]) + [None]:
+        if V is None or V - prev > step:
+            runs.append(f"{start:.2f}" if start == prev else f"{start:.2f}-{prev:.2f}")
+            start = V
+        prev = V
+    return ", ".join(runs) + " m/s"
 
 
 def _gap_summary(gap: dict) -> str:

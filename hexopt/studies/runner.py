@@ -28,6 +28,7 @@ from hexopt.errors import ProblemError
 from hexopt.io import PointStore, point_key, write_json_atomic
 from hexopt.model.params import V_PREF, Design
 from hexopt.progress import PointProgress
+from hexopt.progress import progress as show_progress
 from hexopt.simulation import section_to_state
 from hexopt.studies.protocols import touchdown_feet
 
@@ -284,6 +285,9 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     if problem.analysis.circling:
         doc["circling"], circ = _circling(params, design_at, bifs, problem.speeds(), opts)
         doc["gaits"] += circ
+        doc["circling_search"], doc["periodic_orbits"], more = _circling_search(
+            params, design_at, doc["gaits"], opts, progress)
+        doc["gaits"] += more
     for b in bifs:
         b.pop("gait", None)
         b.pop("sheet_gaits", None)
@@ -347,6 +351,31 @@ def _circling(params, design_at, bifurcations, speeds, opts):
                 gaits += [g.to_dict() for g in found]
             section.append(entry)
     return section, gaits
+
+
+def _circling_search(params, design_at, gaits, opts, progress=True):
+    """Circling gaits where the families from the pitchforks did not reach.
+
+    At every straight gait with a real eigenvalue above 1 and no circling gait yet, the
+    kicked gait is simulated and, where it settles, the orbit it settles to is solved
+    (:func:`hexopt.studies.circling_gap.circling_from_simulation`): circling gaits with
+    other liftoff legs, or period-k orbits.  Returns the ``circling_search`` records, the
+    ``periodic_orbits`` and the new verified circling gaits (dicts).
+    """
+    from hexopt.studies.circling_gap import circling_from_simulation, real_eigenvalue_above_1
+    have = {round(g["V_des"], 9) for g in gaits if g.get("success") and not g.get("symmetric", True)}
+    todo = [g for g in gaits if g.get("success") and g.get("symmetric", True)
+            and real_eigenvalue_above_1(g) and round(g["V_des"], 9) not in have]
+    records, orbits, found = [], [], []
+    for g in show_progress(todo, desc="circling search", enabled=progress and bool(todo)):
+        fp = g["fixed_point"]
+        res = circling_from_simulation(params, design_at(g["V_des"]),
+                                       [fp["v"], fp["delta"], fp["theta"], fp["omega"]], opts)
+        records.append(res["record"])
+        found += [h.to_dict() for h in res["gaits"]]
+        if res["orbit"] is not None:
+            orbits.append(res["orbit"])
+    return records, orbits, found
 
 
 def _optimum(problem, out):
