@@ -83,3 +83,23 @@ def test_force_past_kink_matches_the_event_simulation():
     assert abs(first_zero - st.duration / half) < 1e-3    # sampling step 5e-4
     assert f["force_at_kink_N"] < 0 and f["rises_after_kink"]
     assert f["next_liftoff_over_half"] > 1.5
+
+
+def test_kicked_protocol3_gait_settles_onto_mirror_circling_gaits():
+    """Protocol III at 0.35 m/s (13 Hz): the straight gait has a real eigenvalue above 1;
+    the kicked gait settles onto a period-1 circling gait with front/middle liftoff legs.
+    Solved from that stride and from its reflection, the two gaits must be mirror images:
+    opposite heading changes, equal spectral radii (conjugate maps), mirrored legs."""
+    from hexopt.studies.circling_gap import circling_from_simulation, real_eigenvalue_above_1
+    d = Design(0.35, 13.0)
+    g = solve_gait(P, d)
+    assert real_eigenvalue_above_1(g.to_dict())
+    res = circling_from_simulation(P, d, g.fixed_point, SolverOptions())
+    assert res["record"]["period"] == 1
+    assert len(res["gaits"]) == 2, res["record"]["message"]
+    a, b = res["gaits"]
+    assert a.success and b.success
+    assert abs(a.delta_theta) > 0.01
+    assert abs(a.delta_theta + b.delta_theta) < 1e-8
+    assert abs(a.spectral_radius - b.spectral_radius) < 1e-8
+    assert [a.liftoff_legs[1] - 3, a.liftoff_legs[0] + 3] == list(b.liftoff_legs)

@@ -309,7 +309,14 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
     """
     x0 = np.asarray(straight_fixed_point, float).copy()
     x0[3] += KICK
-    run = long_run(params, design, x0, strides)
+    try:
+        run = long_run(params, design, x0, strides)
+    except RuntimeError as exc:  # the simulator found a stance with no liftoff
+        return {"record": {"V_des": design.V_des, "f_hz": design.f_hz, "strides": strides,
+                           "kick_rad_s": KICK, "period": None, "mean_turn_rad_per_stride": None,
+                           "liftoff_patterns": [], "n_stances_past_kink": None,
+                           "message": f"the simulated motion breaks down: {exc}"},
+                "gaits": [], "orbit": None}
     rec = {"V_des": design.V_des, "f_hz": design.f_hz, "strides": strides, "kick_rad_s": KICK,
            "period": run["period"], "mean_turn_rad_per_stride": run["mean_turn_rad_per_stride"],
            "liftoff_patterns": [list(p) for p in run["liftoff_patterns"]],
