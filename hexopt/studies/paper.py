@@ -186,7 +186,7 @@ def claims(docs, gap: dict | None = None) -> list[dict]:
             continue
         unstable, missing = speeds_without_circling(d)
         sides = ", ".join(f"from {c['pitchfork_V_des']:.4f} {c['side']} it to "
-                          f"{c['V_des_range'][0 if c['side'] == 'below' else 1]:.4f} ({c['stopped'][:40]})"
+                          f"{c['V_des_range'][0 if c['side'] == 'below' else 1]:.4f} ({c['stopped'].split(';')[0]})"
                           for c in d.get("circling", [])[::2] if c.get("V_des_range"))
         search = d.get("circling_search", [])
         settled = [r["V_des"] for r in search if r["period"] == 1 and "verified circling" in r["message"]]
@@ -394,7 +394,8 @@ def claims_table(docs, path, sensitivity=True, gap: dict | None = None):
     lines = ["# Claims of Sects. 3-4 checked against hexopt",
              "",
              "Regenerate with `hexopt reproduce --only paper` (runs problems/protocol{1..4}.yaml,",
-             "protocol 4 with `protocol.touchdown=outward`, and problems/upright.yaml). Speeds are",
+             "protocol 4 with `protocol.touchdown=outward`, problems/upright.yaml and",
+             "problems/upright_fold.yaml, then the circling-gap study). Speeds are",
              "V_des in m/s, <v> is the true mean speed (stride length / period); the paper's",
              "bifurcation speeds are read off its Fig. 11, whose abscissa is <v>.",
              "",
