@@ -189,7 +189,8 @@ def claims(docs, gap: dict | None = None) -> list[dict]:
                           f"{c['V_des_range'][0 if c['side'] == 'below' else 1]:.4f} ({c['stopped'].split(';')[0]})"
                           for c in d.get("circling", [])[::2] if c.get("V_des_range"))
         search = d.get("circling_search", [])
-        settled = [r["V_des"] for r in search if r["period"] == 1 and "verified circling" in r["message"]]
+        settled = [r["V_des"] for r in search if r["period"] == 1 and "no verified" not in r["message"]]
+        unsolved = [r["V_des"] for r in search if r["period"] == 1 and "no verified" in r["message"]]
         orbits = [f"period {o['period_strides']} at {o['V_des']:.2f}" for o in d.get("periodic_orbits", [])
                   if o["success"]]
         broken = [r["V_des"] for r in search if "breaks down" in r["message"]]
@@ -198,6 +199,8 @@ def claims(docs, gap: dict | None = None) -> list[dict]:
                       f"design law) {sides or 'none'}; kicked straight gaits settle onto circling gaits "
                       f"with other liftoff legs at {_ranges(settled)}"
                       + (f", onto verified non-turning orbits ({', '.join(orbits)})" if orbits else "")
+                      + (f", onto a period-1 orbit that did not verify as a gait at {_ranges(unsolved)}"
+                         if unsolved else "")
                       + (f", and break down at {_ranges(broken)}" if broken else ""))
     if others:
         row("circling gaits wherever the straight gait has a real eigenvalue > 1 (protocols II-IV)",
