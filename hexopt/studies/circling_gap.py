@@ -145,6 +145,18 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
             "liftoff_patterns": sorted({tuple(l) for l in legs})}
 
 
+def settled_orbit(params: Params, design: Design, run: dict, options: SolverOptions) -> dict:
+    """The periodic orbit a :func:`long_run` settled to, solved and verified (a record).
+
+    Seeded by the run's last period; twice ``options.intervals`` per stance, since some
+    stances last nearly 2 pi/Omega.
+    """
+    last = run["last_stances"]
+    return solve_orbit(params, design, last[0].s0, [s.duration for s in last],
+                       [s.liftoff_leg for s in last],
+                       SolverOptions(intervals=2 * options.intervals)).to_dict()
+
+
 def seeded_search(params: Params, design: Design, run: dict, n_seeds: int,
                   options: SolverOptions) -> dict:
     """Full-stride gait solves from ``n_seeds`` touchdown states of a long run.
@@ -198,7 +210,6 @@ def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: in
         iterations: a seed far from any gait is given up early).
     """
     opts = options or SolverOptions(formulation="full", max_iter=60)
-    orbit_opts = SolverOptions(intervals=2 * opts.intervals)  # long stances past the kink
     t0 = time.perf_counter()
     lo = min(g.design.V_des for g in pitchforks) - 0.05
     hi = max(g.design.V_des for g in pitchforks) + 0.05
@@ -212,11 +223,7 @@ def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: in
         x0[3] += KICK
         run = long_run(params, design, x0, strides)
         search = seeded_search(params, design, run, n_seeds, opts)
-        orbit = None
-        if run["period"]:  # the run settled: solve that orbit exactly and check it
-            last = run["last_stances"]
-            orbit = solve_orbit(params, design, last[0].s0, [s.duration for s in last],
-                                [s.liftoff_leg for s in last], orbit_opts).to_dict()
+        orbit = settled_orbit(params, design, run, opts) if run["period"] else None
         lam = straight.spectrum.nontrivial
         rows.append({"V_des": float(V), "straight_eigenvalues": [[z.real, z.imag] for z in lam],
                      "search": search, "run": run, "orbit": orbit})
@@ -338,10 +345,7 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
         rec["message"] = (f"settled to a period-1 orbit; {len(gaits)} verified circling gait(s)"
                           if gaits else "settled to a period-1 orbit, but no verified circling gait")
     elif run["period"]:
-        last = run["last_stances"]
-        orbit = solve_orbit(params, design, last[0].s0, [s.duration for s in last],
-                            [s.liftoff_leg for s in last],
-                            SolverOptions(intervals=2 * options.intervals)).to_dict()
+        orbit = settled_orbit(params, design, run, options)
         rec["message"] = f"settled to a period-{run['period']} orbit ({orbit['message']})"
     elif run["durations_over_half"][-10:].max() < 0.05:
         rec["message"] = ("the simulated motion breaks down: stances shrink to nothing (a leg "
