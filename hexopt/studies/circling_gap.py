@@ -36,7 +36,7 @@ from hexopt.analysis.bifurcation import circling_family_law
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.analysis.multistride import solve_orbit
 from hexopt.analysis.verify import compiled_simulator
-from hexopt.model.dynamics import model
+from hexopt.model.dynamics import mirror_state, model
 from hexopt.model.params import Design, Params, parameter_vector
 from hexopt.simulation import Simulator, section_to_state, state_to_section
 
@@ -290,12 +290,6 @@ def run_circling_gap(out_dir, protocol1_doc: dict, params: Params | None = None,
     return doc
 
 
-def _mirror(s):
-    """Reflect a state (6,) in the body axis: the mirror-image gait's touchdown."""
-    x, y, th, xd, yd, w = s
-    return np.array([-x, y, -th, -xd, yd, -w])
-
-
 def circling_from_simulation(params: Params, design: Design, straight_fixed_point,
                              options: SolverOptions, strides: int = 3000) -> dict:
     """Look for the circling gaits of an unstable straight gait where the motion goes.
@@ -331,10 +325,11 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
     gaits, orbit = [], None
     if run["period"] == 1:
         left, right = run["last_stances"]
-        legs = [left.liftoff_leg, right.liftoff_leg]
-        mirror_legs = [right.liftoff_leg - 3, left.liftoff_leg + 3]
-        for s0, T, lg in ((left.s0, [left.duration, right.duration], legs),
-                          (_mirror(right.s0), [right.duration, left.duration], mirror_legs)):
+        seeds = [(left.s0, [left.duration, right.duration], [left.liftoff_leg, right.liftoff_leg]),
+                 # the mirror image starts where this one's right stance does
+                 (np.array(mirror_state(right.s0)), [right.duration, left.duration],
+                  [right.liftoff_leg - 3, left.liftoff_leg + 3])]
+        for s0, T, lg in seeds:
             x = state_to_section(s0)
             s = section_to_state(np.r_[x[:2], 0.0, x[3]])  # theta0 = 0 gauge
             g = solve_gait(params, design, options, formulation="full", initial_state=s,
