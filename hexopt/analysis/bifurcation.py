@@ -140,6 +140,14 @@ def _asymmetry_nlp(mdl: Model, grids: tuple):
     return GaitNLP(mdl, "full", grids, free=(0,), extra=asymmetry)
 
 
+def _jumped(family, V) -> bool:
+    """Whether a new member at V_des = V left the family: a step of the amplitude that moves
+    V_des much more than the last one has ended the family (e.g. at the kink) and landed on
+    another with the same amplitude."""
+    return len(family) >= 2 and \
+        abs(V - family[-1][1]) > max(5 * abs(family[-1][1] - family[-2][1]), 1e-3)
+
+
 def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     """Trace the circling gaits from a pitchfork point in one direction of amplitude.
 
@@ -203,9 +211,7 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
         if family and (V <= v_range[0] + 1e-9 or V >= v_range[1] - 1e-9):
             stop = "left the speed range"
             break
-        if len(family) >= 2 and abs(V - family[-1][1]) > max(5 * abs(family[-1][1] - family[-2][1]), 1e-3):
-            # A step of a that moves V_des much more than the last one has left the family
-            # (it ended, e.g. at the kink) and landed on another with the same amplitude.
+        if _jumped(family, V):
             stop = (f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> {V:.5g} m/s "
                     f"(another family); last stance durations / (pi/Omega) = "
                     + ", ".join(f"{T / half:.4f}" for T in family[-1][3]))
@@ -301,6 +307,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
                                                             np.zeros(N_PARAM), e))
     phi = np.linalg.svd(rz)[2][-1]
     step0 = np.r_[phi / float(Az.ravel() @ phi), 0.0]
+
     def member(m):
         return np.r_[m[2], m[3], m[1]]
 
@@ -311,18 +318,19 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
         if len(family) >= 2:  # secant predictor along the family
             d_prev = family[-1][0] - family[-2][0]
             guess = member(family[-1]) + (h / d_prev) * (member(family[-1]) - member(family[-2]))
-        else:
-            guess = y + a * step0
+        else:  # from the pitchfork (or the first member) along phi
+            guess = y + h * step0
         new = solve(guess, a, grids)
         if new is None and abs(h) > abs(da) / 16:
             h /= 2  # a smaller step before giving up
             continue
-        half = math.pi / design_at(float(new[5])).omega if new is not None else None
-        T = None if new is None else new[3:5]
-        if new is not None and any((t > half) != g.kink for t, g in zip(T, grids)):
-            # a stance crossed pi/Omega: add the kink node and solve again from there
-            grids = tuple(StanceGrid(g.n, bool(t > half), g.substeps) for t, g in zip(T, grids))
-            new = solve(new, a, grids)
+        if new is not None:
+            half = math.pi / design_at(float(new[5])).omega
+            kinks = tuple(bool(t > half) for t in new[3:5])
+            if kinks != tuple(g.kink for g in grids):
+                # a stance crossed pi/Omega: move the kink node and solve again from there
+                grids = tuple(StanceGrid(g.n, k, g.substeps) for k, g in zip(kinks, grids))
+                new = solve(new, a, grids)
         if new is None:
             last = ", ".join(f"{t * design_at(family[-1][1]).omega / math.pi:.4f}"
                              for t in family[-1][3]) if family else "-"
@@ -332,7 +340,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
         if not v_range[0] < V < v_range[1]:
             stop = "left the speed range"
             break
-        if len(family) >= 2 and abs(V - family[-1][1]) > max(5 * abs(family[-1][1] - family[-2][1]), 1e-3):
+        if _jumped(family, V):
             stop = f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> {V:.5g} m/s"
             break
         family.append((a, V, new[:3].copy(), list(new[3:5]), lift))

@@ -115,6 +115,14 @@ def family_end(pitchfork_gait, v_range, da: float) -> dict:
             "force": force_past_kink(pitchfork_gait.params, design, s0, 1 if k == 0 else -1, leg)}
 
 
+def kicked_run(params: Params, design: Design, fixed_point, strides: int) -> dict:
+    """:func:`long_run` from a straight gait's fixed point (section coordinates) after a
+    yaw-rate kick of :data:`KICK`."""
+    x0 = np.asarray(fixed_point, float).copy()
+    x0[3] += KICK
+    return long_run(params, design, x0, strides)
+
+
 def long_run(params: Params, design: Design, x0, strides: int, max_period: int = 12) -> dict:
     """Simulate ``strides`` strides from section state ``x0``; per-stride record.
 
@@ -162,8 +170,8 @@ def seeded_search(params: Params, design: Design, run: dict, n_seeds: int,
     """Full-stride gait solves from ``n_seeds`` touchdown states of a long run.
 
     Seeds are spread over the run, plus up to ``n_seeds`` strides that have a stance past
-    the kink (spread over those too).  Returns the number of solves, the verified gaits found (straight ones counted
-    separately), and a tally of the failure messages.
+    the kink (spread over those too).  Returns the number of solves, the verified gaits
+    found (straight ones counted separately), and a tally of the failure messages.
     """
     X, T = run["section_states"], run["durations_over_half"]
     half = math.pi / design.omega
@@ -219,9 +227,7 @@ def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: in
     for V in speeds:
         design = Design(float(V), f_hz)
         straight = solve_gait(params, design)
-        x0 = straight.fixed_point.copy()
-        x0[3] += KICK
-        run = long_run(params, design, x0, strides)
+        run = kicked_run(params, design, straight.fixed_point, strides)
         search = seeded_search(params, design, run, n_seeds, opts)
         orbit = settled_orbit(params, design, run, opts) if run["period"] else None
         lam = straight.spectrum.nontrivial
@@ -258,13 +264,18 @@ def real_eigenvalue_above_1(gait: dict) -> bool:
     return any(abs(im) < 1e-9 and re > 1 for re, im in ev)
 
 
-def speeds_without_circling(doc: dict) -> tuple[list, list]:
-    """V_des [m/s] of ``doc``'s straight gaits with a real eigenvalue above 1: all of them,
-    and those at which no circling gait was found."""
-    ok = [g for g in doc["gaits"] if g.get("success")]
+def unstable_without_circling(gaits) -> tuple[list, list]:
+    """Straight gait records (solution.json) with a real eigenvalue above 1: all of them,
+    and those at whose V_des no circling gait is among ``gaits``."""
+    ok = [g for g in gaits if g.get("success")]
     circ = {round(g["V_des"], 9) for g in ok if not g.get("symmetric", True)}
-    unstable = [g["V_des"] for g in ok if g.get("symmetric", True) and real_eigenvalue_above_1(g)]
-    return unstable, [V for V in unstable if round(V, 9) not in circ]
+    unstable = [g for g in ok if g.get("symmetric", True) and real_eigenvalue_above_1(g)]
+    return unstable, [g for g in unstable if round(g["V_des"], 9) not in circ]
+
+
+def speeds_without_circling(doc: dict) -> tuple[list, list]:
+    """V_des [m/s] of :func:`unstable_without_circling` for the gaits of ``doc``."""
+    return tuple([g["V_des"] for g in gs] for gs in unstable_without_circling(doc["gaits"]))
 
 
 def run_circling_gap(out_dir, protocol1_doc: dict, params: Params | None = None, *,
@@ -308,10 +319,8 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
         liftoff legs), ``gaits`` (verified circling :class:`Gait` objects, 0-2) and
         ``orbit`` (a period-k record, or None).
     """
-    x0 = np.asarray(straight_fixed_point, float).copy()
-    x0[3] += KICK
     try:
-        run = long_run(params, design, x0, strides)
+        run = kicked_run(params, design, straight_fixed_point, strides)
     except RuntimeError as exc:  # the simulator found a stance with no liftoff
         return {"record": {"V_des": design.V_des, "f_hz": design.f_hz, "strides": strides,
                            "kick_rad_s": KICK, "period": None, "mean_turn_rad_per_stride": None,

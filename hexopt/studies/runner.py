@@ -30,6 +30,7 @@ from hexopt.model.params import V_PREF, Design
 from hexopt.progress import PointProgress
 from hexopt.progress import progress as show_progress
 from hexopt.simulation import section_to_state
+from hexopt.studies.circling_gap import circling_from_simulation, unstable_without_circling
 from hexopt.studies.protocols import touchdown_feet
 
 
@@ -362,10 +363,7 @@ def _circling_search(params, design_at, gaits, opts, progress=True):
     other liftoff legs, or period-k orbits.  Returns the ``circling_search`` records, the
     ``periodic_orbits`` and the new verified circling gaits (dicts).
     """
-    from hexopt.studies.circling_gap import circling_from_simulation, real_eigenvalue_above_1
-    have = {round(g["V_des"], 9) for g in gaits if g.get("success") and not g.get("symmetric", True)}
-    todo = [g for g in gaits if g.get("success") and g.get("symmetric", True)
-            and real_eigenvalue_above_1(g) and round(g["V_des"], 9) not in have]
+    todo = unstable_without_circling(gaits)[1]
     records, orbits, found = [], [], []
     for g in show_progress(todo, desc="circling search", enabled=progress and bool(todo)):
         fp = g["fixed_point"]
