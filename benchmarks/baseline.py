@@ -27,7 +27,7 @@ What it does, per gait (Sect. 3 of Seipel, Holmes & Full 2004):
 
 Nothing of hexopt's transcription (shooting, NLP, exact Jacobians) is used.  The model is
 a numpy/``math`` port of :mod:`hexopt.model` (eqs. 1-13, Table 1 parameter vector
-of :func:`hexopt.model.params.parameter_vector`), because a Python call of a CasADi
+of :func:`hexopt.params.parameter_vector`), because a Python call of a CasADi
 Function costs ~40 us against ~10 us for the port: the port makes the baseline faster and
 the speed-up ratios smaller.  ``run.py`` checks the port against the CasADi model (it
 agrees to rounding) and ``model="casadi"`` runs the baseline on the CasADi functions.
@@ -43,7 +43,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
-from hexopt.model.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params, parameter_vector
 
 RTOL, ATOL = 1e-12, 1e-14
 FD_STEP = 1e-5

@@ -59,10 +59,10 @@ def bench_build(P, D):
     """Time of every one-off step before the first solve (this process, this cache)."""
     from hexopt import compiled
     from hexopt.analysis.gait import SolverOptions, gait_nlp
-    from hexopt.analysis.stability import precompile, stride_map_function
-    from hexopt.analysis.verify import compiled_simulator
+    from hexopt.maps.stability import precompile, stride_map_function
+    from hexopt.sim.verify import compiled_simulator
     from hexopt.model.dynamics import model
-    from hexopt.simulation import Simulator
+    from hexopt.sim.simulator import Simulator
     from hexopt.transcription.periodic import condensed_function
     from hexopt.transcription.shooting import StanceGrid
 
@@ -123,11 +123,11 @@ def profile_preferred(P, D, n=50):
     """Where one warm solve goes, and the floor (compiled evaluations x their count)."""
     import numpy as np
     from hexopt.analysis.gait import SolverOptions, _guess, gait_nlp, solve_gait
-    from hexopt.analysis.stability import spectrum, stride_map_numeric
-    from hexopt.analysis.verify import compiled_simulator, verify_gait
+    from hexopt.maps.stability import spectrum, stride_map_numeric
+    from hexopt.sim.verify import compiled_simulator, verify_gait
     from hexopt.model.dynamics import model
-    from hexopt.model.params import parameter_vector
-    from hexopt.simulation import Simulator, design_touchdown_state
+    from hexopt.params import parameter_vector
+    from hexopt.sim.simulator import Simulator, design_touchdown_state
     from hexopt.transcription.periodic import newton_function
 
     opts = SolverOptions()
@@ -192,7 +192,7 @@ def bench_protocol1(P, n_base, model, bmap, intervals=(40, 80)):
     import baseline
     from hexopt.analysis.continuation import continue_branch
     from hexopt.analysis.gait import SolverOptions
-    from hexopt.model.params import Design
+    from hexopt.params import Design
 
     speeds = np.round(np.linspace(0.10, 0.60, 26), 10)
     design_at = lambda V: Design(float(V), 10.0)
@@ -244,8 +244,8 @@ def _one_protocol(args):
     name, n = args
     import numpy as np
     from hexopt.analysis.bifurcation import locate_crossings
-    from hexopt.problem import load_problem
-    from hexopt.studies.runner import _design_at, solver_options, sweep
+    from hexopt.app.problem import load_problem
+    from hexopt.app.runner import _design_at, solver_options, sweep
 
     over = [f"protocol.speeds={{start: 0.10, stop: 0.60, num: {n}}}"]
     problem = load_problem(HERE.parent / "problems" / f"{name}.yaml", over)
@@ -280,8 +280,8 @@ def bench_region(P, n, workers, base_every, model, bmap):
     import numpy as np
     import baseline
     from hexopt.analysis.gait import SolverOptions, solve_gait
-    from hexopt.model.params import Design
-    from hexopt.studies.region import stability_region
+    from hexopt.params import Design
+    from hexopt.paper.region import stability_region
 
     speeds, freqs = np.linspace(0.10, 0.60, n), np.linspace(6.0, 18.0, n)
     t = time.perf_counter()
@@ -432,7 +432,7 @@ def main(argv=None):
     os.environ.setdefault("MPLBACKEND", "Agg")
     t_import = time.perf_counter()
     from hexopt import compiled
-    from hexopt.model.params import Design, Params
+    from hexopt.params import Design, Params
     compiled.configure("eager")  # compile at first use; the build step below does it all
     r = {"quick": args.quick, "cold": args.cold, "load_average": os.getloadavg(),
          "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",

@@ -2,7 +2,7 @@
 insect model of Seipel, Holmes & Full (2004, Biol. Cybern. 91:76-90).
 
 Start from a problem file (``hexopt validate problems/preferred.yaml``) or from Python with
-:func:`hexopt.problem.load_problem`.  This module imports nothing heavy, so the command line
+:func:`hexopt.app.problem.load_problem`.  This module imports nothing heavy, so the command line
 stays fast.
 """
 
@@ -10,11 +10,11 @@ __version__ = "0.1.0"
 
 # The main entry points, imported on first use so ``import hexopt`` stays light.
 _LAZY = {
-    "Params": "hexopt.model.params", "Design": "hexopt.model.params",
+    "Params": "hexopt.params", "Design": "hexopt.params",
     "solve_gait": "hexopt.analysis.gait", "SolverOptions": "hexopt.analysis.gait",
     "Gait": "hexopt.analysis.gait", "continue_branch": "hexopt.analysis.continuation",
-    "locate_crossings": "hexopt.analysis.bifurcation", "load_problem": "hexopt.problem",
-    "Simulator": "hexopt.simulation",
+    "locate_crossings": "hexopt.analysis.bifurcation", "load_problem": "hexopt.app.problem",
+    "Simulator": "hexopt.sim.simulator",
 }
 __all__ = ["__version__", *_LAZY]
 

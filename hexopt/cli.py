@@ -22,7 +22,7 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 # ---------------------------------------------------------------------------------------
 # Commands
 def _load(args):
-    from hexopt.problem import load_problem
+    from hexopt.app.problem import load_problem
     return load_problem(args.file, args.set)
 
 
@@ -34,7 +34,7 @@ def _out_dir(args, problem, sub=None) -> Path:
 
 
 def _prepare(out, args, markers=None):
-    from hexopt.io import SOLVE_MARKERS, prepare_out_dir
+    from hexopt.results.io import SOLVE_MARKERS, prepare_out_dir
     try:
         return prepare_out_dir(out, resume=getattr(args, "resume", False),
                                overwrite=getattr(args, "overwrite", False),
@@ -55,7 +55,7 @@ def cmd_solve(args) -> int:
     problem = _load(args)
     out = _out_dir(args, problem)
     _prepare(out, args)
-    from hexopt.studies.runner import run_solve
+    from hexopt.app.runner import run_solve
     doc = run_solve(problem, out, workers=args.workers, scheduler=args.scheduler,
                     resume=args.resume, progress=not args.quiet, verbose=args.verbose)
     # With --json, stdout carries only the document; the table goes to stderr.
@@ -79,11 +79,11 @@ def cmd_solve(args) -> int:
 
 def cmd_simulate(args) -> int:
     overrides = list(args.set) + ([f"simulate.strides={args.strides}"] if args.strides else [])
-    from hexopt.problem import load_problem
+    from hexopt.app.problem import load_problem
     problem = load_problem(args.file, overrides)
     out = _out_dir(args, problem, "simulate")
     _prepare(out, args, markers=("simulation.json",))
-    from hexopt.studies.runner import run_simulate
+    from hexopt.app.runner import run_simulate
     run_simulate(problem, out, strides=problem.simulate.strides, progress=not args.quiet)
     if not args.quiet:
         print(f"simulation of {problem.simulate.strides} strides in {out}/")
@@ -94,7 +94,7 @@ def cmd_export(args) -> int:
     problem = _load(args)
     out = _out_dir(args, problem, "export")
     _prepare(out, args, markers=("schedules.csv",))
-    from hexopt.studies.runner import run_export
+    from hexopt.app.runner import run_export
     doc = run_export(problem, out)
     if not args.quiet:
         print(f"schedules in {out}/ (schedules.csv, schedules.json, schedules.mat)")
@@ -102,7 +102,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from hexopt.studies.reproduce import run_reproduce
+    from hexopt.paper.reproduce import run_reproduce
     doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers,
                         progress=not args.quiet)
     if not args.quiet:
@@ -113,7 +113,7 @@ def cmd_reproduce(args) -> int:
 # ---------------------------------------------------------------------------------------
 # Output helpers
 def _jsonable(doc):
-    from hexopt.io import to_jsonable
+    from hexopt.results.io import to_jsonable
     return to_jsonable(doc)
 
 

@@ -13,9 +13,9 @@ import pytest
 from hexopt.analysis.bifurcation_curves import KINDS, seed_kind, tau_function, tau_values
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.model.dynamics import model
-from hexopt.model.params import Params, parameter_vector
+from hexopt.params import Params, parameter_vector
 from hexopt.plots.region import boundary_runs
-from hexopt.studies.region import region_design, stability_region
+from hexopt.paper.region import region_design, stability_region
 
 P = Params()
 RNG = np.random.default_rng(7)

@@ -8,13 +8,13 @@ import pytest
 
 from hexopt import __version__
 from hexopt.cli import main
-from hexopt.io import read_json, write_json_atomic
+from hexopt.results.io import read_json, write_json_atomic
 
 
 @pytest.fixture
 def runner(monkeypatch):
-    """Replace hexopt.studies.runner by a stand-in returning ``runner.doc``."""
-    fake = types.ModuleType("hexopt.studies.runner")
+    """Replace hexopt.app.runner by a stand-in returning ``runner.doc``."""
+    fake = types.ModuleType("hexopt.app.runner")
     fake.calls = []
     fake.doc = {"gaits": [{"V_des": 0.25, "f_hz": 10.0, "mean_speed": 0.2498,
                            "spectral_radius": 0.63, "stable": True,
@@ -31,7 +31,7 @@ def runner(monkeypatch):
         return {}
 
     fake.run_solve, fake.run_simulate = run_solve, run_simulate
-    monkeypatch.setitem(sys.modules, "hexopt.studies.runner", fake)
+    monkeypatch.setitem(sys.modules, "hexopt.app.runner", fake)
     return fake
 
 

@@ -12,10 +12,10 @@ import pytest
 
 from hexopt import compiled
 from hexopt.analysis.gait import SolverOptions, _guess, solve_gait
-from hexopt.analysis.verify import CompiledSimulator, compiled_simulator, verify_gait
+from hexopt.sim.verify import CompiledSimulator, compiled_simulator, verify_gait
 from hexopt.model.dynamics import model
-from hexopt.model.params import Design, Params, parameter_vector
-from hexopt.simulation import Simulator, design_touchdown_state
+from hexopt.params import Design, Params, parameter_vector
+from hexopt.sim.simulator import Simulator, design_touchdown_state
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid
 

@@ -9,8 +9,8 @@ from hexopt.analysis.bifurcation import half_multipliers
 from hexopt.analysis.continuation import arclength_branch, continue_branch, locate_fold
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.cli import main
-from hexopt.model.params import Design, Params
-from hexopt.problem import load_problem
+from hexopt.params import Design, Params
+from hexopt.app.problem import load_problem
 
 OPTS = SolverOptions()
 

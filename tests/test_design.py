@@ -15,7 +15,7 @@ from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.design.optimize import DesignSpec, _block, optimize_design, spec_from_problem
 from hexopt.model.dynamics import model
-from hexopt.model.params import TABLE1_FEET, Design, Params, parameter_vector
+from hexopt.params import TABLE1_FEET, Design, Params, parameter_vector
 
 BOX = (tuple(map(tuple, np.asarray(TABLE1_FEET) - 0.003)),
        tuple(map(tuple, np.asarray(TABLE1_FEET) + 0.003)))
@@ -152,7 +152,7 @@ def test_min_moment_optimum_is_verified_and_locally_optimal(min_moment, preferre
     assert {"objective", "value", "variables", "feet_body_m", "margin", "moment_cost_N2m2s",
             "solver", "recheck"} <= set(doc)
     assert [v["name"] for v in doc["variables"]] == [f"b{i}_e{j}" for i in (1, 2, 3) for j in (1, 2)]
-    from hexopt.io import to_jsonable
+    from hexopt.results.io import to_jsonable
     json.dumps(to_jsonable(doc), allow_nan=False)
 
 
@@ -183,7 +183,7 @@ def test_epsilon_constraint_and_target_speed(min_moment):
 
 
 def test_shipped_problems_map_to_specs():
-    from hexopt.problem import load_problem
+    from hexopt.app.problem import load_problem
     for name, objective in (("max_margin", "max_margin"), ("min_moment", "min_moment")):
         prob = load_problem(f"problems/{name}.yaml")
         spec = spec_from_problem(prob)
@@ -233,8 +233,8 @@ def test_stance_samples_put_a_node_on_the_kink():
 
 @pytest.mark.slow
 def test_shipped_problems_give_verified_optima():
-    from hexopt.problem import load_problem
-    from hexopt.studies.runner import solver_options
+    from hexopt.app.problem import load_problem
+    from hexopt.app.runner import solver_options
     for name in ("max_margin", "min_moment"):
         prob = load_problem(f"problems/{name}.yaml")
         r = optimize_design(prob.params(), prob.designs(), spec_from_problem(prob),
@@ -246,7 +246,7 @@ def test_shipped_problems_give_verified_optima():
 @pytest.mark.slow
 def test_stacked_speeds_share_a_touchdown_law():
     from hexopt.design.optimize import TouchdownLawTerm
-    from hexopt.studies.protocols import APPENDIX_SLOPES, PROTOCOL_FREQUENCY
+    from hexopt.model.laws import APPENDIX_SLOPES, PROTOCOL_FREQUENCY
     P, law = Params(), PROTOCOL_FREQUENCY[3]
     speeds = (0.3, 0.4)
     term = TouchdownLawTerm(P.feet, speeds, APPENDIX_SLOPES, 0.06)

@@ -16,9 +16,9 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import make_interp_spline
 
 from hexopt.analysis.gait import solve_gait
-from hexopt.io import read_schedules
-from hexopt.model.params import Design, Params
-from hexopt.studies.export import export_gait
+from hexopt.results.io import read_schedules
+from hexopt.params import Design, Params
+from hexopt.app.export import export_gait
 
 
 def _interpolants(table, stance, kink):

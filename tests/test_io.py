@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.io import loadmat
 
-from hexopt import io
-from hexopt.io import (SCHEDULE_COLUMNS, PointStore, point_key, prepare_out_dir, read_json,
+from hexopt.results import io
+from hexopt.results.io import (SCHEDULE_COLUMNS, PointStore, point_key, prepare_out_dir, read_json,
                        read_schedules, to_jsonable, write_json_atomic, write_schedules,
                        write_text_atomic)
 

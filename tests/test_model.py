@@ -12,7 +12,7 @@ from scipy.integrate import quad
 
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import mirror_state, model
-from hexopt.model.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params, parameter_vector
 
 # Table 1 (legs 1-3; legs 4-6 by A_{i+3,x} = -A_{i,x}, A_{i+3,y} = A_{i,y}).
 M, V, OMEGA, K = 0.0025, 0.25, 20 * math.pi, 1.0

@@ -16,9 +16,9 @@ import pytest
 
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.analysis.multistride import solve_orbit
-from hexopt.model.params import Design, Params
-from hexopt.simulation import Simulator, section_to_state
-from hexopt.studies.circling_gap import force_past_kink, long_run
+from hexopt.params import Design, Params
+from hexopt.sim.simulator import Simulator, section_to_state
+from hexopt.analysis.circling_search import force_past_kink, long_run
 
 P = Params()
 
@@ -90,7 +90,7 @@ def test_kicked_protocol3_gait_settles_onto_mirror_circling_gaits():
     the kicked gait settles onto a period-1 circling gait with front/middle liftoff legs.
     Solved from that stride and from its reflection, the two gaits must be mirror images:
     opposite heading changes, equal spectral radii (conjugate maps), mirrored legs."""
-    from hexopt.studies.circling_gap import circling_from_simulation, real_eigenvalue_above_1
+    from hexopt.analysis.circling_search import circling_from_simulation, real_eigenvalue_above_1
     d = Design(0.35, 13.0)
     g = solve_gait(P, d)
     assert real_eigenvalue_above_1(g.to_dict())

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from hexopt.analysis.gait import SolverOptions, solve_gait
-from hexopt.model.params import Design, Params
-from hexopt.studies.parallel import map_points
-from hexopt.studies.protocols import PROTOCOL_FREQUENCY
+from hexopt.params import Design, Params
+from hexopt.app.parallel import map_points
+from hexopt.model.laws import PROTOCOL_FREQUENCY
 
 SPEEDS = [0.20, 0.25, 0.30, 0.35]
 
@@ -42,7 +42,7 @@ def dying_point(V):
 
 
 class DictStore:
-    """Minimal stand-in for hexopt.io.PointStore: done_keys / load / save."""
+    """Minimal stand-in for hexopt.results.io.PointStore: done_keys / load / save."""
 
     def __init__(self, data=None):
         self.data, self.saved = dict(data or {}), []
@@ -133,7 +133,7 @@ def test_bad_arguments():
 
 
 def test_resume_with_point_store_on_disk(tmp_path):
-    io = pytest.importorskip("hexopt.io")
+    io = pytest.importorskip("hexopt.results.io")
     store = io.PointStore(tmp_path)
     keys = [io.point_key(V=V) for V in SPEEDS]
     store.save(keys[0], {"status": "ok", "V_des": -1.0})  # finished before the interruption

@@ -15,10 +15,10 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from hexopt.analysis.gait import SolverOptions, solve_gait
-from hexopt.analysis.verify import section_map
+from hexopt.sim.verify import section_map
 from hexopt.model.dynamics import model
-from hexopt.model.params import Design, Params, parameter_vector
-from hexopt.simulation import RTOL, ATOL, Simulator
+from hexopt.params import Design, Params, parameter_vector
+from hexopt.sim.simulator import RTOL, ATOL, Simulator
 
 P = Params()
 D = Design(V_des=0.25, f_hz=10.0)

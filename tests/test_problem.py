@@ -9,9 +9,9 @@ import yaml
 
 from hexopt.cli import main
 from hexopt.errors import ProblemError
-from hexopt.model.params import Params
-from hexopt.problem import Problem, load_problem
-from hexopt.studies.protocols import APPENDIX_SLOPES
+from hexopt.params import Params
+from hexopt.app.problem import Problem, load_problem
+from hexopt.model.laws import APPENDIX_SLOPES
 
 FULL_DEFAULTS = """
 name: protocol4

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from hexopt.analysis.gait import SolverOptions, solve_gait
-from hexopt.io import to_jsonable
-from hexopt.model.params import Params
+from hexopt.results.io import to_jsonable
+from hexopt.params import Params
 from hexopt.plots.region import region_figure, rho_field
-from hexopt.studies.region import region_column, region_design, stability_region, ColumnTask
+from hexopt.paper.region import region_column, region_design, stability_region, ColumnTask
 
 P = Params()
 FAST = SolverOptions(verify=False)

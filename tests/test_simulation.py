@@ -16,9 +16,9 @@ from scipy.optimize import brentq
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import mirror_state, model
-from hexopt.model.params import Design, Params, parameter_vector
-from hexopt.simulation import Simulator, design_touchdown_state
-from hexopt.studies.simulate import (run_simulate, save_trajectory,
+from hexopt.params import Design, Params, parameter_vector
+from hexopt.sim.simulator import Simulator, design_touchdown_state
+from hexopt.app.simulate import (run_simulate, save_trajectory,
                                      simulate_gait, trajectory_columns)
 
 M, V, OMEGA = 0.0025, 0.25, 20 * math.pi
@@ -253,7 +253,7 @@ def test_save_trajectory_round_trip(run, tmp_path):
 def test_run_simulate_writes_its_files(tmp_path):
     from pathlib import Path
 
-    from hexopt.problem import load_problem
+    from hexopt.app.problem import load_problem
 
     root = Path(__file__).resolve().parents[1]
     problem = load_problem(root / "problems" / "preferred.yaml",
@@ -270,7 +270,7 @@ def test_run_simulate_writes_its_files(tmp_path):
 
 @pytest.mark.slow
 def test_paper_figures(tmp_path):
-    from hexopt.studies.simulate import paper_figures
+    from hexopt.paper.simulation_figures import paper_figures
 
     facts = paper_figures(tmp_path, perturb_strides=10)
     for name in ("fig05_design_path.png", "fig06_inputs.png", "fig07_steady_gait.png",

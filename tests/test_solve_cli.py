@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from hexopt.cli import main
-from hexopt.io import SCHEDULE_COLUMNS, read_json
+from hexopt.results.io import SCHEDULE_COLUMNS, read_json
 
 PREFERRED = Path(__file__).resolve().parents[1] / "problems" / "preferred.yaml"
 NUMBER = (int, float)
@@ -81,8 +81,8 @@ def test_solve_preferred_writes_the_solution_document(preferred_run):
 
 
 def test_solve_preferred_writes_schedules(preferred_run):
-    if importlib.util.find_spec("hexopt.studies.export") is None:
-        pytest.skip("hexopt.studies.export is not written yet: hexopt solve writes no schedules")
+    if importlib.util.find_spec("hexopt.app.export") is None:
+        pytest.skip("hexopt.app.export is not written yet: hexopt solve writes no schedules")
     _, out, _, _ = preferred_run
     header = (out / "schedules.csv").read_text().splitlines()[0].split(",")
     assert header[:len(SCHEDULE_COLUMNS)] == list(SCHEDULE_COLUMNS)

@@ -17,10 +17,10 @@ from hexopt.analysis.bifurcation import (REFLECT, circling_at, circling_family, 
                                          half_map_function, half_multipliers,
                                          locate_crossings)
 from hexopt.analysis.gait import SolverOptions, solve_gait
-from hexopt.analysis.stability import stride_map_function
+from hexopt.maps.stability import stride_map_function
 from hexopt.model.dynamics import model
-from hexopt.model.params import N_PARAM, Design, Params, parameter_vector
-from hexopt.simulation import state_to_section
+from hexopt.params import N_PARAM, Design, Params, parameter_vector
+from hexopt.sim.simulator import state_to_section
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid, propagate_function
 

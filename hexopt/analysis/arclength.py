@@ -11,7 +11,7 @@ with the exact Jacobian supplied by the caller.  The step length adapts: halved 
 corrector fails or lands further from the predictor than the step itself (a jump to
 another part of the curve), grown after easy steps.  Used for gait branches in V_des
 (:mod:`hexopt.analysis.continuation`) and for bifurcation curves in (V_des, f)
-(:mod:`hexopt.studies.region`).
+(:mod:`hexopt.paper.region`).
 
 >>> circle = lambda y: (np.array([y @ y - 1.0]), 2.0 * y[None, :])
 >>> pts, why = trace(circle, np.array([1.0, 0.0]), np.array([0.0, 1.0]), ds=0.1,

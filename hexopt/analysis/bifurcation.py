@@ -18,10 +18,10 @@ import numpy as np
 from scipy.optimize import brentq
 
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
-from hexopt.analysis.stability import section_to_state_sym, state_to_section_sym
+from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
-from hexopt.model.params import N_PARAM
-from hexopt.simulation import section_to_state
+from hexopt.params import N_PARAM
+from hexopt.sim.simulator import section_to_state
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
 
@@ -46,7 +46,7 @@ def half_map_function(mdl: Model, grid: StanceGrid) -> ca.Function:
 def half_multipliers(gait: Gait) -> np.ndarray:
     """Multipliers mu of DR (heading one, mu = -1, removed), sorted by modulus."""
     from hexopt.model.dynamics import model
-    from hexopt.model.params import parameter_vector
+    from hexopt.params import parameter_vector
     fn = half_map_function(model(gait.params), gait.grids[0])
     e = np.eye(3)[gait.liftoff_legs[0] - 1]
     DR = np.asarray(fn(gait.fixed_point, gait.stance_durations[0],
@@ -174,7 +174,7 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     """
     from hexopt.analysis.gait import _guess
     from hexopt.model.dynamics import model
-    from hexopt.model.params import parameter_vector
+    from hexopt.params import parameter_vector
     mdl = model(pitchfork.params)
     grids = pitchfork.grids[:1] * 2
     nlp = _asymmetry_nlp(mdl, grids)
@@ -269,7 +269,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     Returns ``(family, stop)`` as :func:`circling_family`.
     """
     from hexopt.model.dynamics import model
-    from hexopt.model.params import parameter_vector
+    from hexopt.params import parameter_vector
     mdl, params = model(pitchfork.params), pitchfork.params
     grids = pitchfork.grids[:1] * 2
     lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]

@@ -52,11 +52,11 @@ import numpy as np
 from hexopt.analysis.arclength import gait_equations, tangent, trace
 from hexopt.analysis.bifurcation import half_map_function, half_multipliers
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
-from hexopt.analysis.stability import state_to_section_sym
+from hexopt.maps.stability import state_to_section_sym
 from hexopt.compiled import LazyFunction
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import Model, model
-from hexopt.model.params import N_PARAM, parameter_vector
+from hexopt.params import N_PARAM, parameter_vector
 from hexopt.transcription.shooting import StanceGrid
 
 #: gcc flags of the test functions: -O1 compiles them in ~1 min (-O2: ~4 min) and runs at

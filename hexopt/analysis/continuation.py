@@ -25,8 +25,8 @@ from hexopt.analysis.arclength import CurvePoint, correct, gait_equations, tange
 from hexopt.analysis.bifurcation import half_map_function
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.model.dynamics import model
-from hexopt.model.params import Design, Params, parameter_vector
-from hexopt.simulation import section_to_state, state_to_section
+from hexopt.params import Design, Params, parameter_vector
+from hexopt.sim.simulator import section_to_state, state_to_section
 
 
 @dataclass

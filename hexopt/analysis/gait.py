@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexopt.analysis.stability import Spectrum, spectrum, stride_map_numeric
-from hexopt.analysis.verify import compiled_simulator, verify_gait
+from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
+from hexopt.sim.verify import compiled_simulator, verify_gait
 from hexopt.model.dynamics import Model, model
-from hexopt.model.params import Design, Params, parameter_vector
-from hexopt.simulation import Simulator, design_touchdown_state, section_to_state, state_to_section
+from hexopt.params import Design, Params, parameter_vector
+from hexopt.sim.simulator import Simulator, design_touchdown_state, section_to_state, state_to_section
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.shooting import StanceGrid, propagate_function
 

@@ -1,14 +1,14 @@
 """Periodic orbits of several strides (period-k gaits), solved and checked like gaits.
 
 Between protocol I's circling families the straight gait is unstable and no period-1
-circling gait exists (:mod:`hexopt.studies.circling_gap`); what the simulation settles to
+circling gait exists (:mod:`hexopt.analysis.circling_search`); what the simulation settles to
 there is a period-3 orbit whose stances lift different legs, some after the kink.  This
 module solves such an orbit exactly: the ``full`` shooting equations of
 :func:`~hexopt.transcription.periodic.condensed_function` over 2k stances (left, right, ...,
 the liftoff leg and kink node of each stance taken from a simulated seed), solved by
 Newton's method with the exact Jacobian, with theta0 = 0 as gauge.  The exact Jacobian of
 the k-stride map is the product of the k one-stride Jacobians
-(:func:`~hexopt.analysis.stability.stride_map_numeric`, event times included), and the
+(:func:`~hexopt.maps.stability.stride_map_numeric`, event times included), and the
 result is checked against the independent event-detecting simulation: return to the
 start, the same legs and durations, and a finite-difference Jacobian of the simulated
 k-stride map.
@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hexopt.analysis.gait import SolverOptions
-from hexopt.analysis.stability import Spectrum, spectrum, stride_map_numeric
-from hexopt.analysis.verify import compiled_simulator
+from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
+from hexopt.sim.verify import compiled_simulator
 from hexopt.model.dynamics import model
-from hexopt.model.params import Design, Params, parameter_vector
-from hexopt.simulation import Simulator, section_to_state, state_to_section
+from hexopt.params import Design, Params, parameter_vector
+from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
 from hexopt.transcription.periodic import newton_function
 from hexopt.transcription.shooting import StanceGrid
 

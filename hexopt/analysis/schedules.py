@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from hexopt.model.dynamics import model
-from hexopt.model.params import mirror_feet, parameter_vector
+from hexopt.params import mirror_feet, parameter_vector
 
 
 def stance_samples(T, kink_tau, n):

@@ -38,11 +38,11 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from hexopt.analysis.stability import spectrum, stride_map_function
-from hexopt.analysis.verify import verify_gait
+from hexopt.maps.stability import spectrum, stride_map_function
+from hexopt.sim.verify import verify_gait
 from hexopt.model.inputs import P, design_forces, design_path
-from hexopt.model.params import N_PARAM, Design, Params, parameter_vector
-from hexopt.simulation import Simulator, design_touchdown_state, section_to_state, state_to_section
+from hexopt.params import N_PARAM, Design, Params, parameter_vector
+from hexopt.sim.simulator import Simulator, design_touchdown_state, section_to_state, state_to_section
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid, propagate_function
 
@@ -287,7 +287,7 @@ def _force_mismatch(mdl, sim, x, p, samples=101):
 def fixed_duration_jacobian(params: Params, gait: AltGait) -> np.ndarray:
     """Jacobian (4x4, section coordinates) of the stride map with the stance durations held
     at the gait's (clock-driven switching instead of liftoff at F_a = 0)."""
-    from hexopt.analysis.stability import section_to_state_sym, state_to_section_sym
+    from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
     from hexopt.transcription.shooting import propagate_stance
     mdl = alt_model(params.harmonics, params.feet_convention, gait.kind, gait.k_t)
     grid = gait.grid

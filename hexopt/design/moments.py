@@ -15,8 +15,8 @@ import numpy as np
 from scipy.integrate import simpson
 
 from hexopt.model.dynamics import model
-from hexopt.model.params import parameter_vector
-from hexopt.simulation import Simulator
+from hexopt.params import parameter_vector
+from hexopt.sim.simulator import Simulator
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ Half-stride Jacobian
     with ``A_k`` the derivative of the interval map with respect to its start state and
     ``c_k`` its derivative with respect to T through the interval start time and length --
     the multiple-shooting form of the implicit function theorem of
-    :mod:`hexopt.analysis.stability`.  The Y_k are *lifted*: NLP variables tied by the
+    :mod:`hexopt.maps.stability`.  The Y_k are *lifted*: NLP variables tied by the
     recursion as equality constraints, which keeps the Hessian sparse.  The guard
     F_j(s_end, T) = 0 gives dT/dv0 = -g_v / g_T, the event-time (saltation) correction.
 
@@ -37,9 +37,9 @@ import functools
 import casadi as ca
 import numpy as np
 
-from hexopt.analysis.stability import section_to_state_sym, state_to_section_sym
+from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
-from hexopt.model.params import N_PARAM
+from hexopt.params import N_PARAM
 from hexopt.transcription.shooting import interval_function
 
 #: Reflection about the inertial y axis, the symmetry of a straight gait.

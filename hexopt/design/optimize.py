@@ -35,7 +35,7 @@ numbers of p_k.  The patch to periodic.py that would make this direct is
 Every optimum is re-checked (:func:`recheck`): the gait is solved again at the optimal
 design by :func:`~hexopt.analysis.gait.solve_gait` (with its independent event-detecting
 simulation and finite-difference Jacobian), its eigenvalues come from the full-stride map
-of :mod:`hexopt.analysis.stability`, and its moments from the simulation.
+of :mod:`hexopt.maps.stability`, and its moments from the simulation.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.model.dynamics import model
-from hexopt.model.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params, parameter_vector
 
 OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
 #: Lower bound of the half-stride radius bound rho.
@@ -729,7 +729,7 @@ def recheck(params, design: Design, options: SolverOptions, near: Gait | None = 
 
 def _guess_gait(params, design, nlp, w, lift):
     """A light Gait built from a block's optimal variables, to warm-start the re-check."""
-    from hexopt.simulation import state_to_section
+    from hexopt.sim.simulator import state_to_section
     s0, stances, _ = nlp.unpack(np.concatenate([w, np.zeros(len(nlp.free))]))
     T = stances[0][1]
     return Gait(params, design, True, True, "optimum", fixed_point=state_to_section(s0),

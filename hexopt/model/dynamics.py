@@ -16,7 +16,7 @@ import functools
 import casadi as ca
 
 from hexopt.model.inputs import P, design_forces, design_path, inputs
-from hexopt.model.params import N_PARAM, Params
+from hexopt.params import N_PARAM, Params
 
 
 def _legs(s, tau, td, sigma, p, harmonics, convention):

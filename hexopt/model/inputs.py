@@ -1,7 +1,7 @@
 """Design COM path (eq. 9, generalised) and the actuation inputs d_i, l_i (eqs. 10-11).
 
 Everything here is a CasADi expression in the stance clock ``tau`` (time since touchdown,
-[s]) and the parameter vector ``p`` of :func:`hexopt.model.params.parameter_vector`, so the
+[s]) and the parameter vector ``p`` of :func:`hexopt.params.parameter_vector`, so the
 same definition serves symbolic derivatives and fast numeric evaluation.  Yaw is neglected
 in the derivation (theta = 0), as in Sect. 2.3 of the paper.
 """

@@ -75,7 +75,7 @@ def fig11(docs, laws, titles, path):
 def fig13(doc, sim, path):
     """Upright posture (Fig. 13): delta and |lambda| vs <v>; COM moment and yaw over a stride.
 
-    ``sim`` is a :class:`hexopt.studies.simulate.SimulationResult` of one full stride at
+    ``sim`` is a :class:`hexopt.app.simulate.SimulationResult` of one full stride at
     V_des = 0.25 m/s from the fixed point (or None).
     """
     fig, axes = plt.subplots(2, 2, figsize=(8, 6), constrained_layout=True)
@@ -112,7 +112,7 @@ def fig12(circling_gaits, path):
 def fig12b(doc, path):
     """Between the circling families: heading over long runs, and the force at a family end.
 
-    ``doc`` is the ``circling_gap.json`` document of :mod:`hexopt.studies.circling_gap`.
+    ``doc`` is the ``circling_gap.json`` document of :mod:`hexopt.analysis.circling_search`.
     """
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     for row in doc["speeds"]:

@@ -1,6 +1,6 @@
 """Fig. 14: the stability region in the (V_des, f) plane with the protocols' frequency laws.
 
-Data in, figure out: the functions take :class:`~hexopt.studies.region.RegionResult` objects
+Data in, figure out: the functions take :class:`~hexopt.paper.region.RegionResult` objects
 or their ``to_dict()`` records (as stored in ``region.json``).
 """
 
@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
-from hexopt.studies.protocols import PROTOCOL_FREQUENCY  # noqa: E402
+from hexopt.model.laws import PROTOCOL_FREQUENCY  # noqa: E402
 
 #: Marker of a boundary point by the kind of eigenvalue crossing.
 CROSSING_MARK = {"real +1": "o", "real -1": "s", "complex pair": "^", "jump": "x"}

@@ -1,7 +1,7 @@
 """Figures of simulated and design trajectories (Figs. 5, 6, 7, 9, 10 of the paper).
 
 Every function takes computed data (arrays or a
-:class:`~hexopt.studies.simulate.SimulationResult`, read by attribute only) and returns a
+:class:`~hexopt.app.simulate.SimulationResult`, read by attribute only) and returns a
 :class:`matplotlib.figure.Figure`; nothing here computes physics.  The Agg backend is used
 so that figures can be written without a display.
 """

@@ -53,7 +53,7 @@ import numpy as np
 from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.model.params import N_PARAM
+from hexopt.params import N_PARAM
 from hexopt.transcription.shooting import shoot_forward, shoot_stance
 
 INF = float("inf")

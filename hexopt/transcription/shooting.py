@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from hexopt.model.dynamics import Model
-from hexopt.model.params import N_PARAM
+from hexopt.params import N_PARAM
 
 
 @functools.lru_cache(maxsize=None)

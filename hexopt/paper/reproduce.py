@@ -11,25 +11,25 @@ import time
 import traceback
 from pathlib import Path
 
-from hexopt.io import write_text_atomic
+from hexopt.results.io import write_text_atomic
 
 #: part -> (module, function, what it makes)
 PARTS = {
-    "simulation": ("hexopt.studies.simulate", "paper_figures",
+    "simulation": ("hexopt.paper.simulation_figures", "paper_figures",
                    "Figs. 5, 6, 7, 9, 10 (design path, inputs, steady gait, perturbation recovery), simulation_facts.json"),
-    "paper": ("hexopt.studies.paper", None,
+    "paper": ("hexopt.paper.runs", None,
               "protocol1-4, protocol4_outward, upright, upright_fold solution folders; Figs. 11, 12, "
               "12b, 13; circling_gap.json; claims.md"),
-    "region": ("hexopt.studies.region", "run_region",
+    "region": ("hexopt.paper.region", "run_region",
                "Fig. 14 stability region in the (V_des, f) plane, region.json"),
-    "sect43": ("hexopt.studies.sect43", "run_sect43",
+    "sect43": ("hexopt.paper.sect43", "run_sect43",
                "Fig. 15 moments and the Sect. 4.3 design study, sect43_report.md"),
 }
 
 
 def _paper(out, workers, progress):
-    from hexopt.studies.circling_gap import run_circling_gap
-    from hexopt.studies.paper import claims_table, figures, run_all
+    from hexopt.paper.circling_gap import run_circling_gap
+    from hexopt.paper.runs import claims_table, figures, run_all
     docs = run_all(out, progress=progress)
     figures(docs, out)
     gap = run_circling_gap(out, docs["protocol1"]) if "protocol1" in docs else None

@@ -25,13 +25,13 @@ from hexopt.analysis.continuation import arclength_branch, next_point
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.design.optimize import optimize_design, spec_from_problem
 from hexopt.errors import ProblemError
-from hexopt.io import PointStore, point_key, write_json_atomic
-from hexopt.model.params import V_PREF, Design
-from hexopt.progress import PointProgress
-from hexopt.progress import progress as show_progress
-from hexopt.simulation import section_to_state
-from hexopt.studies.circling_gap import circling_from_simulation, unstable_without_circling
-from hexopt.studies.protocols import touchdown_feet
+from hexopt.results.io import PointStore, point_key, write_json_atomic
+from hexopt.params import V_PREF, Design
+from hexopt.app.progress import PointProgress
+from hexopt.app.progress import progress as show_progress
+from hexopt.sim.simulator import section_to_state
+from hexopt.analysis.circling_search import circling_from_simulation, unstable_without_circling
+from hexopt.model.laws import touchdown_feet
 
 
 def solver_options(problem) -> SolverOptions:
@@ -168,7 +168,7 @@ def _monotone_runs(gaits):
 
 def _solve_chunk(task) -> dict:
     """Worker: continue the straight branch over one chunk of speeds (picklable)."""
-    from hexopt.problem import Problem
+    from hexopt.app.problem import Problem
     problem_dict, speeds = task
     problem = Problem.model_validate(problem_dict)
     params, opts, design_at = problem.params(), solver_options(problem), _design_at(problem)
@@ -189,7 +189,7 @@ def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=F
     (``scheduler``); finished chunks are saved under ``points/`` so a rerun resumes.
     Returns gait dicts in order of speed.
     """
-    from hexopt.studies.parallel import map_points
+    from hexopt.app.parallel import map_points
     speeds = [float(v) for v in problem.speeds()]
     n = max(1, min(len(speeds), 4 * (workers if scheduler is None else 8)))
     chunks = [list(c) for c in np.array_split(speeds, n) if len(c)]
@@ -241,7 +241,7 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
 
     Parameters
     ----------
-    problem : hexopt.problem.Problem
+    problem : hexopt.app.problem.Problem
     out_dir : path
     workers, scheduler :
         With ``workers > 1`` or a dask ``scheduler`` address the speed range is split into
@@ -359,7 +359,7 @@ def _circling_search(params, design_at, gaits, opts, progress=True):
 
     At every straight gait with a real eigenvalue above 1 and no circling gait yet, the
     kicked gait is simulated and, where it settles, the orbit it settles to is solved
-    (:func:`hexopt.studies.circling_gap.circling_from_simulation`): circling gaits with
+    (:func:`hexopt.analysis.circling_search.circling_from_simulation`): circling gaits with
     other liftoff legs, or period-k orbits.  Returns the ``circling_search`` records, the
     ``periodic_orbits`` and the new verified circling gaits (dicts).
     """
@@ -378,7 +378,7 @@ def _circling_search(params, design_at, gaits, opts, progress=True):
 
 def _optimum(problem, out):
     """The ``optimum`` section; the optimal schedules go to ``out/optimum/``."""
-    from hexopt.studies.export import export_gait  # export imports this module
+    from hexopt.app.export import export_gait  # export imports this module
     res = optimize_design(problem.params(), problem.designs(), spec_from_problem(problem),
                           solver_options(problem))
     if res.gaits:
@@ -392,7 +392,7 @@ def _export_reference(problem, gaits, out):
     A point that exists only as a dict (parallel sweep, or loaded on resume) is re-solved
     from its fixed point to get the nodes the schedules are sampled from.
     """
-    from hexopt.studies.export import export_gait  # export imports this module
+    from hexopt.app.export import export_gait  # export imports this module
     ok = [g for g in gaits if _as_dict(g).get("success")]
     if not ok:
         return
@@ -403,10 +403,10 @@ def _export_reference(problem, gaits, out):
 
 
 def run_export(problem, out_dir) -> dict:
-    from hexopt.studies.export import run_export as _run
+    from hexopt.app.export import run_export as _run
     return _run(problem, out_dir)
 
 
 def run_simulate(problem, out_dir, *, strides=None, progress=True) -> dict:
-    from hexopt.studies.simulate import run_simulate as _run
+    from hexopt.app.simulate import run_simulate as _run
     return _run(problem, out_dir, strides=strides, progress=progress)

@@ -13,7 +13,7 @@ Questions answered (numbers in ``sect43_report.md``, data in ``sect43.json``):
       better margins over 0.2-0.4 m/s?
 (vi)  The fixed-hip protocols of Sect. 3.2 (prescribed hip torques; torsional hip springs).
 
-Regenerate with ``python -m hexopt.studies.sect43 results`` (about ten minutes on two cores).
+Regenerate with ``python -m hexopt.paper.sect43 results`` (about ten minutes on two cores).
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from hexopt.design.alternatives import fixed_duration_jacobian, solve_alternativ
 from hexopt.design.moments import cancellation, moment_summary, stance_moments
 from hexopt.design.optimize import (DesignSpec, FrequencyLawTerm, TouchdownLawTerm,
                                     gait_measures, optimize_design)
-from hexopt.io import write_json_atomic, write_text_atomic
-from hexopt.model.params import TABLE1_FEET, V_PREF, Design, Params
-from hexopt.studies.protocols import APPENDIX_SLOPES, PROTOCOL_FREQUENCY, touchdown_feet
+from hexopt.results.io import write_json_atomic, write_text_atomic
+from hexopt.params import TABLE1_FEET, V_PREF, Design, Params
+from hexopt.model.laws import APPENDIX_SLOPES, PROTOCOL_FREQUENCY, touchdown_feet
 
 #: Foot bounds of the one-speed design problems: +-3 mm about Table 1 [m].
 FEET_HALF_WIDTH = 0.003
@@ -333,7 +333,7 @@ def report(doc) -> str:
     mom, mar, peak = doc["min_moment"], doc["max_margin"], doc["min_peak_moment"]
     L += ["# Sect. 4.3 redone: joint moments and passive stability",
           "",
-          "Regenerate: `PYTHONPATH=. python -m hexopt.studies.sect43 results` "
+          "Regenerate: `PYTHONPATH=. python -m hexopt.paper.sect43 results` "
           f"(this run: {doc['time_s']:.0f} s on the build machine).  Data: `sect43.json`.",
           "",
           "Model: Table 1 animal, moving-hip protocol (eqs. 9-11), physical feet.  Coxa-femur "

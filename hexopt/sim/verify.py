@@ -3,7 +3,7 @@
 Two interchangeable simulators do the check, both independent of the transcription
 (fixed-step RK4 with the guard as an equation); they differ only in speed:
 
-``scipy``     :class:`hexopt.simulation.Simulator`: ``solve_ivp`` (DOP853, rtol 1e-12,
+``scipy``     :class:`hexopt.sim.simulator.Simulator`: ``solve_ivp`` (DOP853, rtol 1e-12,
               atol 1e-14) with terminal events; the reference, about 0.5 s per check.
 ``compiled``  :class:`CompiledSimulator`: the same scheme (Dormand-Prince 8(5,3) with
               scipy's coefficients and step-size control) written in C around the model's
@@ -25,8 +25,8 @@ import casadi as ca
 import numpy as np
 
 from hexopt import compiled
-from hexopt.model.params import N_PARAM
-from hexopt.simulation import Simulator, Stance, section_to_state, state_to_section
+from hexopt.params import N_PARAM
+from hexopt.sim.simulator import Simulator, Stance, section_to_state, state_to_section
 
 #: Relative step of the central finite differences, per section coordinate.
 FD_STEP = 1e-5
@@ -417,7 +417,7 @@ static int hx_segment(hx_ctx *c, double t0, double t1, double *y, double rtol, d
 }
 
 /* One stance from touchdown state s0 (feet anchored there) until the first liftoff, with
-   the kink of l_i at tau = half handled as hexopt.simulation.Simulator.stance does.
+   the kink of l_i at tau = half handled as hexopt.sim.simulator.Simulator.stance does.
    Returns 0 (liftoff: s1, out[0] = duration, *leg 0-2), 1 (none before tmax), 2 (failure). */
 CASADI_SYMBOL_EXPORT int hx_stance(const double *s0, double sigma, const double *p,
                                    double half, double tmax, double rtol, double atol,

@@ -33,9 +33,9 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, 
 from pydantic_core import PydanticCustomError
 
 from hexopt.errors import ParameterError, ProblemError
-from hexopt.model.params import (DEFAULT_JOINTS, F_PREF, TABLE1_AMPLITUDES, TABLE1_FEET,
+from hexopt.params import (DEFAULT_JOINTS, F_PREF, TABLE1_AMPLITUDES, TABLE1_FEET,
                                  TABLE1_HARMONICS, V_PREF, Design, Params)
-from hexopt.studies.protocols import (PROTOCOL_FREQUENCY, TOUCHDOWN_LAWS, FrequencyLaw,
+from hexopt.model.laws import (PROTOCOL_FREQUENCY, TOUCHDOWN_LAWS, FrequencyLaw,
                                       touchdown_feet)
 
 __all__ = ["Problem", "load_problem", "apply_overrides", "MIN_FOOT_DISTANCE_M"]
@@ -130,7 +130,7 @@ class ModelSection(_Section):
         return self
 
     def params(self) -> Params:
-        """The validated :class:`~hexopt.model.params.Params` of this section."""
+        """The validated :class:`~hexopt.params.Params` of this section."""
         kwargs = dict(m=self.mass_kg, I=self.inertia_kg_m2, k=self.stiffness_N_per_m,
                       feet=self.feet_body_m, amplitudes=self.force_amplitudes_N,
                       harmonics=self.force_harmonics, joints=self.joints_body_m,
@@ -537,7 +537,7 @@ class Problem(_Section):
         return self.protocol.frequency_law()
 
     def designs(self) -> list[Design]:
-        """One :class:`~hexopt.model.params.Design` per speed, in the order of :meth:`speeds`."""
+        """One :class:`~hexopt.params.Design` per speed, in the order of :meth:`speeds`."""
         params, law = self.params(), self.frequency_law()
         touchdown, breakpoint = self.protocol.touchdown_law()
         return [Design(V_des=float(v), f_hz=float(law(v)),

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from hexopt.model.dynamics import model
-from hexopt.model.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params, parameter_vector
 
 #: Tolerances of the verification integrator.
 RTOL, ATOL = 1e-12, 1e-14

@@ -1,6 +1,6 @@
 """``hexopt export``: the l_i(t), d_i(t) schedules of a gait as CSV, JSON metadata and MAT.
 
-The files are written by :func:`hexopt.io.write_schedules`: ``schedules.csv`` (one header
+The files are written by :func:`hexopt.results.io.write_schedules`: ``schedules.csv`` (one header
 row naming each column with its unit), ``schedules.json`` (metadata to replay the gait,
 see :func:`hexopt.analysis.schedules.schedules`) and ``schedules.mat`` (the same columns
 plus the metadata as JSON text).
@@ -12,9 +12,9 @@ from pathlib import Path
 
 from hexopt.analysis.gait import solve_gait
 from hexopt.analysis.schedules import schedules
-from hexopt.io import point_key, write_json_atomic, write_schedules
-from hexopt.model.params import V_PREF
-from hexopt.studies.runner import solver_options
+from hexopt.results.io import point_key, write_json_atomic, write_schedules
+from hexopt.params import V_PREF
+from hexopt.app.runner import solver_options
 
 
 def export_gait(gait, out_dir, samples_per_stance: int = 100) -> dict:

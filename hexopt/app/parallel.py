@@ -1,6 +1,6 @@
 """Run a sweep point by point: serially, on a local process pool, or on dask.distributed.
 
->>> from hexopt.studies.parallel import map_points
+>>> from hexopt.app.parallel import map_points
 >>> map_points(abs_point, [-1, 2], workers=1, progress=False)           # doctest: +SKIP
 [{'status': 'ok', 'value': 1}, {'status': 'ok', 'value': 2}]
 
@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from hexopt.progress import PointProgress
+from hexopt.app.progress import PointProgress
 
 FAILED = "failed"
 
@@ -81,7 +81,7 @@ def map_points(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence 
         overrides ``workers``.
     store : object, optional
         Has ``done_keys() -> set``, ``load(key) -> dict`` and ``save(key, dict)``
-        (:class:`hexopt.io.PointStore`).  Finished points are saved as they arrive and
+        (:class:`hexopt.results.io.PointStore`).  Finished points are saved as they arrive and
         keys already there are loaded, not recomputed.
     progress : bool
         Show a progress bar on stderr.

@@ -8,7 +8,7 @@ Two steps, the first seeding and cross-checking the second:
    between two neighbours is located by Brent's method on warm-started solves, to
    ``xtol`` Hz, and the gait at the root is solved again with the full verification.
    Columns are independent and run in parallel through
-   :func:`hexopt.studies.parallel.map_points`.
+   :func:`hexopt.app.parallel.map_points`.
 2. Curves.  From each located root whose crossing is an eigenvalue crossing (not a jump of
    rho where the liftoff leg switches), the bifurcation condition is continued in both
    parameters (V_des, f) by pseudo-arclength continuation
@@ -43,12 +43,12 @@ from scipy.optimize import brentq
 from hexopt.analysis.bifurcation import classify, critical_eigenvalue, half_multipliers
 from hexopt.analysis.bifurcation_curves import seed_kind, trace_curve, verify_curve, verify_point
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
-from hexopt.analysis.stability import precompile
+from hexopt.maps.stability import precompile
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import model
-from hexopt.model.params import Design, Params
-from hexopt.studies.parallel import failed_point, map_points
-from hexopt.studies.protocols import PROTOCOL_FREQUENCY, PROTOCOL_TOUCHDOWN, TOUCHDOWN_LAWS, \
+from hexopt.params import Design, Params
+from hexopt.app.parallel import failed_point, map_points
+from hexopt.model.laws import PROTOCOL_FREQUENCY, PROTOCOL_TOUCHDOWN, TOUCHDOWN_LAWS, \
     touchdown_feet
 
 #: Default tolerance [Hz] of a located boundary frequency.
@@ -78,7 +78,7 @@ class ColumnTask:
     freqs : tuple of float
         Increasing grid of stride frequencies [Hz].
     touchdown : str
-        Touchdown law of :func:`~hexopt.studies.protocols.touchdown_feet`.
+        Touchdown law of :func:`~hexopt.model.laws.touchdown_feet`.
     grid_options, boundary_options : SolverOptions
         Settings of the grid and root-finding solves, and of the final solve at each
         boundary point (which must verify).
@@ -476,7 +476,7 @@ class RegionResult:
         return curves
 
     def to_dict(self) -> dict:
-        """JSON-able record (NaN as None when written by hexopt.io)."""
+        """JSON-able record (NaN as None when written by hexopt.results.io)."""
         return {"touchdown": self.touchdown, "speeds": self.speeds.tolist(),
                 "freqs": self.freqs.tolist(), "units": {"V_des": "m/s", "f_hz": "Hz"},
                 "spectral_radius_grid": self.rho.tolist(),
@@ -520,9 +520,9 @@ def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", 
     freqs : array_like
         Increasing stride frequencies [Hz] of the scan in each column.
     touchdown : {"nominal", "appendix", "outward"}
-        Foot placement law (:func:`~hexopt.studies.protocols.touchdown_feet`).
+        Foot placement law (:func:`~hexopt.model.laws.touchdown_feet`).
     workers, scheduler, store, progress
-        As in :func:`~hexopt.studies.parallel.map_points` (one point = one column).
+        As in :func:`~hexopt.app.parallel.map_points` (one point = one column).
     options : SolverOptions, optional
         Settings of the verified boundary solves (default ``SolverOptions()``); the grid
         and root-finding solves use the same without verification.
@@ -611,7 +611,7 @@ def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *
     dict
         ``{law: RegionResult}``.
     """
-    from hexopt.io import write_json_atomic
+    from hexopt.results.io import write_json_atomic
     from hexopt.plots.region import region_figure
 
     params = params or Params()

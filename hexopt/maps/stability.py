@@ -25,7 +25,7 @@ import numpy as np
 
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.model.params import N_PARAM
+from hexopt.params import N_PARAM
 from hexopt.transcription.periodic import GaitNLP, newton_function
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
 

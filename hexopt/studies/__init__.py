@@ -1,1 +1,0 @@
-"""The paper's experiments and the speed protocols built on the analysis layer."""
