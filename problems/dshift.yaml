@@ -2,7 +2,7 @@
 # with the front hips (legs 1, 4) moved forward and the hind hips (legs 3, 6) backward by
 # 2 mm, the middle hips unchanged, and l_i(t) kept as designed for the unshifted hips.
 # The paper reports that every such gait had an eigenvalue outside the unit circle.
-# hexopt.studies.sect43 runs the whole experiment (shifts 1-3 mm, l_i kept and recomputed);
+# hexopt.paper.sect43 runs the whole experiment (shifts 1-3 mm, l_i kept and recomputed);
 # this file gives one case to the command line.
 #
 #   hexopt solve problems/dshift.yaml            # -> results/dshift/

@@ -4,7 +4,7 @@
 # Protocol I inputs at V_des = 0.25 m/s, f = 10 Hz; the foot touchdown points of legs 1-3
 # are free within +-3 mm of Table 1 (as in max_margin.yaml, so the two optima compare).
 # The objective is the stride integral of the summed squared coxa-femur moments, with the
-# joints at the documented defaults of hexopt.model.params.DEFAULT_JOINTS (the paper gives
+# joints at the documented defaults of hexopt.params.DEFAULT_JOINTS (the paper gives
 # none).  The optimum is re-solved, verified and its eigenvalues recomputed from scratch.
 #
 #   hexopt solve problems/min_moment.yaml        # -> results/min_moment/
