@@ -198,6 +198,282 @@ def mirror_feet(feet):
     return tuple((-e1, e2) for e1, e2 in feet)
 
 
+# --- the parameter layout ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Parameter:
+    """One named model or design parameter: an entry, or an array of entries, of ``p``.
+
+    Attributes
+    ----------
+    name : str
+        Name of the parameter, e.g. ``"m_kg"`` or ``"feet"``.
+    unit : str
+        SI unit of every entry.
+    description : str
+        What it is, for people (docs, error messages).
+    shape : tuple of int
+        ``()`` for a scalar, ``(3, 2)`` for a pair per leg of the left tripod.
+    entry : str or None
+        Format of the entry names of an array parameter, with the 1-based indices as
+        ``{0}``, ``{1}`` (``"b{0}_e{1}"`` gives ``b1_e1`` ... ``b3_e2``); None for a scalar,
+        whose one entry is called ``name``.
+    labels : tuple of str or None
+        Names that replace the 1-based index of the last axis in ``entry`` (``("x", "y")``
+        with ``"A{0}_{1}"`` gives ``A1_x``).
+    default : float or nested tuple
+        Value used when neither :class:`Params` nor :class:`Design` supplies one.
+    lower, upper : float
+        Physical bounds of every entry (a design variable may be bounded tighter).
+    mirror : tuple of float or None
+        Signs that map the entries of one leg of the left tripod (legs 1-3) to its mirror
+        image in the right tripod (legs 4-6), along the last axis: ``(-1, 1)`` for body-frame
+        points (e1 changes sign) and for force amplitudes (A_x changes sign).  None: the
+        same for both tripods.
+    read : callable or None
+        ``read(params, design) -> value`` in SI units; None takes ``default``.
+    """
+
+    name: str
+    unit: str
+    description: str
+    shape: tuple = ()
+    entry: str | None = None
+    labels: tuple | None = None
+    default: object = 0.0
+    lower: float = -math.inf
+    upper: float = math.inf
+    mirror: tuple | None = None
+    read: object = None
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape)) if self.shape else 1
+
+    @property
+    def entries(self) -> tuple:
+        """Names of the entries, in the order they take in ``p`` (row major)."""
+        if not self.shape:
+            return (self.name,)
+        names = []
+        for idx in np.ndindex(*self.shape):
+            parts = [str(i + 1) for i in idx]
+            if self.labels is not None:
+                parts[-1] = self.labels[idx[-1]]
+            names.append(self.entry.format(*parts))
+        return tuple(names)
+
+    def value(self, params: "Params", design: "Design") -> np.ndarray:
+        """This parameter's value for ``params`` and ``design``, flattened, SI units."""
+        raw = self.read(params, design) if self.read is not None else self.default
+        arr = np.asarray(raw, dtype=float)
+        if arr.shape != tuple(self.shape):
+            raise ParameterError(self.name, raw, f"shape {self.shape} [{self.unit}]")
+        return arr.ravel()
+
+
+class ParamView:
+    """Named access to a parameter vector (CasADi symbols or numbers) by a layout.
+
+    ``view.m_kg`` is a scalar; ``view.feet`` is a tuple of per-leg tuples, shaped as the
+    parameter.  :meth:`tripod` gives the view that legs 4-6 see.
+    """
+
+    def __init__(self, layout: "ParamLayout", p, sigma=None):
+        self._layout, self._p, self._sigma = layout, p, sigma
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        try:
+            par = self._layout.parameter(name)
+        except KeyError:
+            raise AttributeError(f"no parameter {name!r} in the layout") from None
+        sl = self._layout.slice(name)
+        vals = [self._p[k] for k in range(sl.start, sl.stop)]
+        if self._sigma is not None and par.mirror is not None:
+            signs = list(par.mirror) * (par.size // len(par.mirror))
+            vals = [v if s == 1 else self._sigma * v for s, v in zip(signs, vals)]
+        return vals[0] if not par.shape else _nest(vals, par.shape)
+
+    def tripod(self, sigma) -> "ParamView":
+        """The view of the tripod ``sigma`` (+1 left, legs 1-3; -1 right, legs 4-6).
+
+        ``sigma`` may be symbolic: each mirrored entry with sign -1 is multiplied by
+        ``sigma``; the others are unchanged.
+        """
+        if isinstance(sigma, (int, float)) and sigma == 1:
+            return self
+        return ParamView(self._layout, self._p, sigma)
+
+
+def _nest(vals, shape):
+    if len(shape) == 1:
+        return tuple(vals)
+    step = int(np.prod(shape[1:]))
+    return tuple(_nest(vals[i * step:(i + 1) * step], shape[1:]) for i in range(shape[0]))
+
+
+class ParamLayout:
+    """The named layout of the parameter vector ``p`` of every CasADi model function.
+
+    One object says which parameters there are, their units, shapes, defaults, bounds and
+    right-tripod mirroring, and where each entry sits in ``p``.  Code reads ``p`` through
+    :meth:`view` (symbolic or numeric) and builds it with :meth:`pack`; no module indexes it
+    by number.  A layout is immutable: :meth:`with_parameter` returns an extended copy.
+
+    Parameters
+    ----------
+    parameters : sequence of Parameter
+        In the order they take in ``p``.
+    """
+
+    def __init__(self, parameters):
+        self.parameters = tuple(parameters)
+        names = [q.name for q in self.parameters]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate parameter names in {names}")
+        self._slices, self._entry_index, off = {}, {}, 0
+        for q in self.parameters:
+            self._slices[q.name] = slice(off, off + q.size)
+            for k, e in enumerate(q.entries):
+                if e in self._entry_index:
+                    raise ValueError(f"duplicate entry name {e!r}")
+                self._entry_index[e] = off + k
+            off += q.size
+        self.size = off
+
+    # -- lookup ------------------------------------------------------------------------------
+    def __contains__(self, name) -> bool:
+        return name in self._slices or name in self._entry_index
+
+    def __eq__(self, other):
+        return isinstance(other, ParamLayout) and self.key() == other.key()
+
+    def __hash__(self):
+        return hash(self.key())
+
+    def key(self) -> tuple:
+        """What identifies the layout (names, shapes and mirroring, in order)."""
+        return tuple((q.name, q.shape, q.mirror) for q in self.parameters)
+
+    def parameter(self, name: str) -> Parameter:
+        """The parameter called ``name`` (KeyError if there is none)."""
+        for q in self.parameters:
+            if q.name == name:
+                return q
+        raise KeyError(name)
+
+    @property
+    def names(self) -> tuple:
+        """Names of all entries of ``p``, in order (``V_des``, ..., ``b1_e1``, ...)."""
+        return tuple(e for q in self.parameters for e in q.entries)
+
+    def slice(self, name: str) -> slice:
+        """Where parameter ``name`` (or the single entry ``name``) sits in ``p``."""
+        if name in self._slices:
+            return self._slices[name]
+        if name in self._entry_index:
+            k = self._entry_index[name]
+            return slice(k, k + 1)
+        raise KeyError(f"no parameter or entry {name!r}; the layout has {list(self._slices)}")
+
+    def indices(self, names) -> list:
+        """Positions in ``p`` of the entries named (parameters expand to all their entries)."""
+        out = []
+        for name in ([names] if isinstance(names, str) else names):
+            sl = self.slice(name)
+            out.extend(range(sl.start, sl.stop))
+        return out
+
+    def unit(self, entry: str) -> str:
+        """SI unit of an entry or parameter."""
+        for q in self.parameters:
+            if entry == q.name or entry in q.entries:
+                return q.unit
+        raise KeyError(entry)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Physical lower and upper bounds of every entry, shape (size,) each."""
+        lo = np.concatenate([np.full(q.size, q.lower) for q in self.parameters])
+        hi = np.concatenate([np.full(q.size, q.upper) for q in self.parameters])
+        return lo, hi
+
+    # -- building and reading p --------------------------------------------------------------
+    def pack(self, params: "Params", design: "Design", **values) -> np.ndarray:
+        """The numeric ``p`` (size,) for ``params`` and ``design``.
+
+        ``values`` override parameters or single entries by name, in SI units.
+        """
+        p = np.concatenate([q.value(params, design) for q in self.parameters])
+        for name, v in values.items():
+            p[self.slice(name)] = np.asarray(v, float).ravel()
+        return p
+
+    def unpack(self, p) -> dict:
+        """``{parameter name: value}`` with each value shaped as its parameter."""
+        p = np.asarray(p, float).ravel()
+        if p.size != self.size:
+            raise ValueError(f"p has {p.size} entries, the layout {self.size}")
+        return {q.name: (p[self._slices[q.name]].reshape(q.shape) if q.shape
+                         else float(p[self._slices[q.name]][0])) for q in self.parameters}
+
+    def entry_values(self, p) -> dict:
+        """``{entry name: float}`` for every entry of ``p``."""
+        return dict(zip(self.names, map(float, np.asarray(p, float).ravel())))
+
+    def view(self, p) -> ParamView:
+        """Named access to ``p`` (a CasADi symbol or a numeric vector)."""
+        return ParamView(self, p)
+
+    def sym(self, name: str = "p", kind: str = "SX"):
+        """A fresh CasADi symbol of the layout's size (``kind`` "SX" or "MX")."""
+        import casadi as ca
+        return getattr(ca, kind).sym(name, self.size)
+
+    def with_parameter(self, parameter: Parameter) -> "ParamLayout":
+        """A copy with ``parameter`` appended (the model that uses it reads it by name)."""
+        return ParamLayout(self.parameters + (parameter,))
+
+
+def _feet_of(params, design):
+    return design.feet_of(params)
+
+
+def _shift_l(params, design):
+    return design.d_shift if design.l_follows_shift else (0.0, 0.0, 0.0)
+
+
+#: The layout of Seipel, Holmes & Full's model: the animal (Table 1), the force pattern,
+#: the per-gait design inputs and the Sect. 4.3 joints.  ``LAYOUT.names`` lists the entries.
+LAYOUT = ParamLayout((
+    Parameter("V_des", "m/s", "desired mean forward speed of the design path, eq. (9)",
+              default=V_PREF, read=lambda pr, d: d.V_des),
+    Parameter("f_hz", "Hz", "stride frequency f = Omega / (2 pi)", default=F_PREF,
+              lower=0.0, read=lambda pr, d: d.f_hz),
+    Parameter("m_kg", "kg", "body mass", default=0.0025, lower=0.0, read=lambda pr, d: pr.m),
+    Parameter("I_kg_m2", "kg m^2", "yaw moment of inertia about the COM", default=2.04e-7,
+              lower=0.0, read=lambda pr, d: pr.I),
+    Parameter("k_N_per_m", "N/m", "leg spring stiffness", default=1.0, lower=0.0,
+              read=lambda pr, d: pr.k),
+    Parameter("feet", "m", "foot touchdown points of legs 1-3 in body coordinates (e1, e2)",
+              shape=(3, 2), entry="b{0}_e{1}", default=TABLE1_FEET, mirror=(-1.0, 1.0),
+              read=_feet_of),
+    Parameter("amplitudes", "N", "force amplitudes (A_x, A_y) of legs 1-3, eq. (1)",
+              shape=(3, 2), entry="A{0}_{1}", labels=("x", "y"), default=TABLE1_AMPLITUDES, mirror=(-1.0, 1.0),
+              read=lambda pr, d: pr.amplitudes),
+    Parameter("d_shift", "m", "constant hip shifts of legs 1-3 along e2 (Sect. 4.3)",
+              shape=(3,), entry="d_shift{0}", default=(0.0, 0.0, 0.0),
+              read=lambda pr, d: d.d_shift),
+    Parameter("d_shift_l", "m", "hip shifts that the rest lengths l_i of eq. (11) follow "
+              "(d_shift, or zero when l is kept as designed)", shape=(3,),
+              entry="d_shift_l{0}", default=(0.0, 0.0, 0.0), read=_shift_l),
+    Parameter("joints", "m", "coxa-femur joint points of legs 1-3 in body coordinates (e1, e2)",
+              shape=(3, 2), entry="c{0}_e{1}", default=DEFAULT_JOINTS, mirror=(-1.0, 1.0),
+              read=lambda pr, d: pr.joints),
+))
+
+
 def parameter_vector(params: Params, design: Design) -> np.ndarray:
     """Numeric parameter vector ``p`` of the CasADi model functions.
 
