@@ -2,7 +2,7 @@
 #
 # Protocol I at the animal's preferred speed: V_des = 0.25 m/s, stride frequency f = 10 Hz,
 # Table 1 animal (m = 2.5 g, I = 2.04e-7 kg m^2, k = 1 N/m), nominal foot touchdown points.
-# The paper finds a stable straight gait here; DESIGN.md notes the hind leg of each tripod
+# The paper finds a stable straight gait here; docs/design.md notes the hind leg of each tripod
 # lifts off first, a little before pi/Omega.  Every key not shown takes its default
 # (see `hexopt validate problems/preferred.yaml`).
 #

@@ -1,6 +1,6 @@
 # Speed protocol II of Seipel, Holmes & Full (2004), Sect. 3.2:
 #   the frequency line f = 10 + 30 (V_des - 0.25) Hz over the whole range (13 Hz at
-#   0.35 m/s; the paper gives no numbers, DESIGN.md section 2 fixes them), nominal feet.
+#   0.35 m/s; the paper gives no numbers, docs/design.md (Conventions) fixes them), nominal feet.
 #   Column II of Fig. 11.
 #
 # Gaits over the insect's speed range, V_des = 0.10 to 0.60 m/s in 0.01 m/s steps, with

@@ -162,7 +162,7 @@ def test_max_margin_optimum_beats_its_neighbours():
     check, nlp = r.recheck[0], r.nlp[0]
     # the margin written smoothly in the NLP equals the one recomputed from scratch
     assert nlp["margin"] == pytest.approx(check["margin"], abs=1e-6)
-    assert check["margin"] > 0.5           # the paper design has 0.11 (DESIGN.md numbers)
+    assert check["margin"] > 0.5           # the paper design has 0.11 (docs/design.md numbers)
     for g in _nearby_gaits(r.designs[0].feet, 2e-4, seed=2):
         assert 1 - g.spectral_radius <= check["margin"] + 1e-6
 

@@ -3,7 +3,7 @@ order of the scheme, agreement with the independent event-detecting integrator, 
 spurious later root of the liftoff equation, and the two formulations.
 
 Reference values are the paper's (Sect. 3.1: <v> = 0.26 m/s at V_des = 0.25 m/s, a stable
-gait), DESIGN.md's (hind legs lift off first, a little before pi/Omega), or independent
+gait), docs/design.md's (hind legs lift off first, a little before pi/Omega), or independent
 computations (finer grids, scipy integrations written here).
 """
 
@@ -93,7 +93,7 @@ def test_liftoff_is_the_first_root_not_the_later_one(gait):
 
     F_3 crosses zero downwards at tau_1, turns negative (the leg would pull) and comes back
     through zero at a later root tau_2 beyond pi/Omega: a spurious solution of the guard
-    equation F_3(T) = 0.  DESIGN.md places it near 0.054 s; we find it at about 0.0528 s.
+    equation F_3(T) = 0.  docs/design.md places it near 0.053 s; we find it at about 0.0528 s.
     The event-detecting simulator and the NLP both give tau_1."""
     mdl, p = model(P), parameter_vector(P, D)
     s0 = gait.touchdown_state()

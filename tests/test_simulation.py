@@ -3,7 +3,7 @@ independent integration.
 
 Independent checks here integrate the model's right-hand side with their own
 ``solve_ivp`` calls and find force roots on their own grids; expected values come from the
-paper's equations (1) and (9) or from DESIGN.md, never from the code under test.
+paper's equations (1) and (9) or from docs/design.md, never from the code under test.
 """
 
 import math
@@ -148,7 +148,7 @@ def test_liftoff_is_the_first_crossing_not_a_later_root(gait):
     up = ts[1:][np.flatnonzero((F[1:-1, 2] <= 0) & (F[2:, 2] > 0)) + 1]
     first = brentq(lambda t: force_at(t, 2), down[0] - 1e-5, down[0] + 1e-5, xtol=1e-14)
     print(f"\nhind-leg force roots: down {down}, up {up}; first {first:.6f} s")
-    assert abs(first - 0.0472) < 5e-4          # DESIGN.md: a little before pi/Omega
+    assert abs(first - 0.0472) < 5e-4          # docs/design.md: a little before pi/Omega
     assert len(up) >= 1 and up[0] > first      # F_3 comes back up (a spurious root of F_3 = 0)
     assert len(down) >= 2 and down[1] > up[0]  # and crosses downward again later
     # no leg of the tripod reaches zero before the first crossing

@@ -1,8 +1,8 @@
-"""``hexopt solve`` end to end on the real solver: exit status, solution.json as DESIGN.md
+"""``hexopt solve`` end to end on the real solver: exit status, solution.json as docs/design.md
 section 4 specifies it, the --json copy on stdout, schedules, and a --set override.
 
 Values are checked against the paper or against each other (stride period = sum of the
-stance durations, ...); the keys and types are the contract of DESIGN.md section 4.
+stance durations, ...); the keys and types are the contract of docs/design.md, Contracts.
 """
 
 import contextlib
@@ -26,7 +26,7 @@ def _is_number(x):
 
 
 def check_gait_entry(g):
-    """Every field DESIGN.md section 4 lists for a gait, with its type."""
+    """Every field docs/design.md (Contracts) lists for a gait, with its type."""
     for key in ("V_des", "f_hz", "mean_speed", "stride_period", "delta_theta_per_stride",
                 "spectral_radius", "residual"):
         assert _is_number(g[key]), (key, g[key])

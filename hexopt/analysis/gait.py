@@ -143,7 +143,7 @@ class Gait:
         return section_to_state(self.fixed_point)
 
     def to_dict(self) -> dict:
-        """The gait entry of ``solution.json`` (DESIGN.md section 4), SI units."""
+        """The gait entry of ``solution.json`` (docs/design.md, Contracts), SI units."""
         fp = self.fixed_point
         eig = self.spectrum.eigenvalues if self.spectrum is not None else np.full(4, np.nan)
         out = {

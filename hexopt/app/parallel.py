@@ -7,7 +7,7 @@
 One machine uses a :class:`concurrent.futures.ProcessPoolExecutor` (``spawn`` context, which
 CasADi tolerates where ``fork`` of a process holding compiled functions may not); beyond one
 machine the same sweep goes to any dask.distributed scheduler (for example one started by
-dask-jobqueue) -- never a scheduler of our own (DESIGN.md section 3).
+dask-jobqueue) -- never a scheduler of our own (docs/design.md, Numerical methods).
 
 A point is ``fn(item) -> dict``.  ``fn`` should catch its own errors and return
 ``{"status": "failed", "message": ...}``; an exception that escapes it anyway (or a worker

@@ -237,7 +237,7 @@ class LineFrequency(_Frequency):
 
     law: Literal["line"] = Field("line", description="'line'.")
     f_ref_hz: Num = Field(F_PREF, gt=0, description=f"Frequency at v_ref [Hz], > 0; default {F_PREF}.")
-    slope_hz_per_mps: Num = Field(30.0, description="Slope df/dV_des [Hz per m/s]; default 30 (DESIGN.md: 13 Hz at 0.35 m/s).")
+    slope_hz_per_mps: Num = Field(30.0, description="Slope df/dV_des [Hz per m/s]; default 30 (docs/design.md: 13 Hz at 0.35 m/s).")
     v_ref_mps: Num = Field(V_PREF, gt=0, description=f"Reference speed [m/s], > 0; default {V_PREF}.")
     cap_mps: Optional[Num] = Field(None, gt=0, description="Speed [m/s] above which f stays at its value there (0.35 for protocols III/IV); default null (no cap).")
 
@@ -291,7 +291,7 @@ class TableFrequency(_Frequency):
 
 
 class PaperFrequency(_Frequency):
-    """The frequency law of the paper's protocol I-IV (Sect. 3.2, DESIGN.md section 2)."""
+    """The frequency law of the paper's protocol I-IV (Sect. 3.2, docs/design.md, Conventions)."""
 
     protocol: Literal[1, 2, 3, 4] = Field(description="1: 10 Hz; 2: 10 + 30 (V_des - 0.25) Hz; 3 and 4: that line up to 0.35 m/s, then 13 Hz.")
 

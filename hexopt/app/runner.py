@@ -237,7 +237,7 @@ def _as_dict(g):
 
 def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, progress=True,
               verbose=False) -> dict:
-    """Solve a problem and write ``solution.json`` (DESIGN.md section 4) into ``out_dir``.
+    """Solve a problem and write ``solution.json`` (docs/design.md, Contracts) into ``out_dir``.
 
     Parameters
     ----------

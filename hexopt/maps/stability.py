@@ -10,7 +10,7 @@ The implicit function theorem on them gives dT/ds0 = -(dg/dT)^-1 dg/ds0, and
 
 which carries the event-time (saltation) correction.  All partial derivatives are exact
 derivatives of the discrete RK4 scheme, taken by CasADi's algorithmic differentiation.
-The map acts on section coordinates x = (v, delta, theta, omega) (DESIGN.md section 2).
+The map acts on section coordinates x = (v, delta, theta, omega) (docs/design.md, Conventions).
 """
 
 from __future__ import annotations

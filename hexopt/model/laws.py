@@ -1,6 +1,6 @@
 """Speed protocols of Sect. 3.2: frequency laws f(V_des) and touchdown laws b_i(V_des).
 
-DESIGN.md section 2 fixes the numbers the paper leaves out: the frequency line is
+docs/design.md (Conventions) fixes the numbers the paper leaves out: the frequency line is
 f = 10 + 30 (V_des - 0.25) Hz (13 Hz at 0.35 m/s).  Protocol I: 10 Hz; II: the line;
 III: the line up to 0.35 m/s then 13 Hz; IV: III plus the Appendix touchdown shifts.
 """

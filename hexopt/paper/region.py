@@ -604,7 +604,7 @@ def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *
 
     The shifted touchdown laws equal the nominal one for V_des <= 0.25 m/s, so their regions
     are only computed from 0.25 m/s up (the dash-dotted boundary of Fig. 14 is the
-    Appendix law; ``"outward"`` is the text's "forward and out" reading, DESIGN.md).
+    Appendix law; ``"outward"`` is the text's "forward and out" reading, docs/design.md).
 
     Returns
     -------

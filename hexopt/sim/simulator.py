@@ -2,7 +2,7 @@
 
 It integrates the CasADi right-hand side of :mod:`hexopt.model.dynamics` with an adaptive
 ``solve_ivp`` scheme and finds liftoff as the first downward zero crossing, after
-touchdown, of any force of the stance tripod (DESIGN.md section 2).  The kink of l_i at
+touchdown, of any force of the stance tripod (docs/design.md, Conventions).  The kink of l_i at
 tau = pi/Omega is handled by stopping and restarting the integration there.
 """
 

@@ -1,6 +1,6 @@
 """The periodic-gait NLP: P(x) = x as equality constraints of a multiple-shooting NLP.
 
-Two formulations (DESIGN.md section 2, reduced coordinates: the touchdown COM is at the
+Two formulations (docs/design.md, Conventions; reduced coordinates: the touchdown COM is at the
 origin; translation never enters):
 
 ``symmetric`` (straight gaits): one left stance whose liftoff state, reflected by
