@@ -1,0 +1,220 @@
+"""Golden files of hexopt's outputs, and the comparison that guards refactors.
+
+The files in this folder were frozen from the outputs of commit 3f8ab71 (before the core
+redesign of issue 11) by running every problem file and the region and Sect. 4.3 studies:
+
+    python tests/golden/golden.py freeze            # every problem file + region + sect43
+    python tests/golden/golden.py freeze --quick    # only the cases the test suite runs
+
+``check`` runs the same commands with today's code and compares (the test suite runs the
+quick cases, tests/test_golden.py; the full check takes about 8 minutes on two cores):
+
+    python tests/golden/golden.py check [--quick] [--report results/golden_comparison.md]
+
+Comparison rules (see :func:`compare`):
+- numbers agree to ``RTOL`` = 1e-9 relative to the larger of |golden| and the largest
+  magnitude the same key takes anywhere in the file (so a delta near zero in a branch of
+  deltas of 0.1 rad is held to 1e-10 rad, not to 1e-9 of itself);
+- diagnostics of numerical error (``DIAGNOSTICS``: residuals, verification errors) agree to
+  1e-6 relative or 1e-12 absolute: they measure rounding, and legitimately move with the
+  order of floating-point operations;
+- keys that measure the run, not the answer (``IGNORED``: times, versions, paths) are skipped,
+  and so are messages (``MESSAGES``, text for people, compared and reported but not failing);
+- iteration counts are reported, not failed;
+- new keys in today's output are allowed (additions to the schema); missing keys, different
+  list lengths, different strings, booleans and integers are differences.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+
+RTOL = 1e-9
+DIAG_RTOL, DIAG_ATOL = 1e-6, 1e-12
+IGNORED = {"time_s", "total_time_s", "hexopt_version", "source", "time", "elapsed_s",
+           "schema_version", "compile_s", "build_s", "total_s", "ipopt_s", "newton_s"}
+MESSAGES = {"message", "stopped", "reason", "explanation", "note"}
+DIAGNOSTICS = {"residual", "return_error", "jacobian_fd_error", "duration_error",
+               "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
+COUNTS = {"iterations", "ipopt_iterations", "newton_iterations", "iter_count"}
+
+#: name -> (command arguments after ``hexopt``, output file relative to the out dir).
+QUICK = {
+    "preferred": (["solve", "problems/preferred.yaml"], "solution.json"),
+    "min_moment": (["solve", "problems/min_moment.yaml"], "solution.json"),
+    "max_margin": (["solve", "problems/max_margin.yaml"], "solution.json"),
+    "upright": (["solve", "problems/upright.yaml"], "solution.json"),
+    "protocol1_short": (["solve", "problems/protocol1.yaml", "--set",
+                         "protocol.speeds=[0.19,0.2,0.21,0.22,0.25]"], "solution.json"),
+}
+FULL = {
+    **QUICK,
+    **{name: (["solve", f"problems/{name}.yaml"], "solution.json")
+       for name in ("dshift", "protocol1", "protocol2", "protocol3", "protocol4",
+                    "upright_fold")},
+    "region": (["reproduce", "--only", "region"], "region.json"),
+    "sect43": (["reproduce", "--only", "sect43"], "sect43.json"),
+}
+
+
+def run_case(name: str, args: list, out_file: str, workdir: Path) -> dict:
+    """Run ``hexopt ARGS --out DIR -q`` in a subprocess and return the JSON it wrote."""
+    out = workdir / name
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-m", "hexopt.cli", *args, "--out", str(out), "-q"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}:\n{proc.stderr[-2000:]}")
+    return json.loads((out / out_file).read_text())
+
+
+def _scales(doc, path=(), scales=None) -> dict:
+    """Largest |value| of every key path (list indices folded) in ``doc``."""
+    scales = {} if scales is None else scales
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            _scales(v, path + (k,), scales)
+    elif isinstance(doc, list):
+        for v in doc:
+            _scales(v, path + ("[]",), scales)
+    elif isinstance(doc, (int, float)) and not isinstance(doc, bool) and doc is not None:
+        if math.isfinite(doc):
+            scales[path] = max(scales.get(path, 0.0), abs(float(doc)))
+    return scales
+
+
+def compare(golden, new) -> dict:
+    """Differences of ``new`` from ``golden``.
+
+    Returns
+    -------
+    dict
+        ``failures`` (list of (path, golden, new, what)), ``notes`` (messages and iteration
+        counts that differ), ``worst`` (largest relative difference of a compared number, its
+        path), ``n_numbers`` (numbers compared).
+    """
+    scales = _scales(golden)
+    out = {"failures": [], "notes": [], "worst": (0.0, ""), "n_numbers": 0}
+
+    def fail(path, g, n, what):
+        out["failures"].append((path, g, n, what))
+
+    def walk(g, n, path, folded):
+        key = folded[-1] if folded else ""
+        if key in IGNORED:
+            return
+        if isinstance(g, dict):
+            if not isinstance(n, dict):
+                return fail(path, type(g).__name__, type(n).__name__, "type")
+            for k, v in g.items():
+                if k not in n:
+                    if k not in IGNORED:
+                        fail(f"{path}.{k}", v, None, "missing")
+                    continue
+                walk(v, n[k], f"{path}.{k}", folded + (k,))
+        elif isinstance(g, list):
+            if not isinstance(n, list) or len(g) != len(n):
+                return fail(path, f"list[{len(g)}]",
+                            f"list[{len(n)}]" if isinstance(n, list) else type(n).__name__, "length")
+            for i, (a, b) in enumerate(zip(g, n)):
+                walk(a, b, f"{path}[{i}]", folded + ("[]",))
+        elif isinstance(g, bool) or g is None or isinstance(g, str):
+            if g != n:
+                if key in MESSAGES:
+                    out["notes"].append((path, g, n, "message"))
+                else:
+                    fail(path, g, n, "value")
+        elif isinstance(g, int) and isinstance(n, int) and not isinstance(n, bool):
+            if g != n:
+                (out["notes"] if key in COUNTS else out["failures"]).append(
+                    (path, g, n, "count" if key in COUNTS else "integer"))
+        elif isinstance(g, (int, float)):
+            if not isinstance(n, (int, float)) or isinstance(n, bool):
+                return fail(path, g, n, "type")
+            g, n = float(g), float(n)
+            if math.isnan(g) or math.isnan(n):
+                if not (math.isnan(g) and math.isnan(n)):
+                    fail(path, g, n, "nan")
+                return
+            if math.isinf(g) or math.isinf(n):
+                if g != n:
+                    fail(path, g, n, "inf")
+                return
+            out["n_numbers"] += 1
+            if key in DIAGNOSTICS:
+                if abs(g - n) > max(DIAG_RTOL * max(abs(g), abs(n)), DIAG_ATOL):
+                    fail(path, g, n, "diagnostic")
+                return
+            scale = max(abs(g), scales.get(tuple(folded), 0.0))
+            rel = abs(g - n) / scale if scale > 0 else abs(g - n)
+            if rel > out["worst"][0]:
+                out["worst"] = (rel, path)
+            if rel > RTOL:
+                fail(path, g, n, f"relative difference {rel:.2e}")
+
+    walk(golden, new, "", ())
+    return out
+
+
+def golden_path(name: str) -> Path:
+    return HERE / f"{name}.json"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("action", choices=["freeze", "check"])
+    ap.add_argument("--quick", action="store_true", help="only the cases the test suite runs")
+    ap.add_argument("--only", nargs="+", help="only these cases")
+    ap.add_argument("--from-dir", type=Path,
+                    help="freeze/check from outputs already in DIR/<case>/ instead of running")
+    ap.add_argument("--report", type=Path, help="write a Markdown summary here")
+    args = ap.parse_args(argv)
+    cases = QUICK if args.quick else FULL
+    if args.only:
+        cases = {k: FULL[k] for k in args.only}
+    rows, bad = [], 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (cmd, out_file) in cases.items():
+            if args.from_dir:
+                doc = json.loads((args.from_dir / name / out_file).read_text())
+            else:
+                doc = run_case(name, cmd, out_file, Path(tmp))
+            if args.action == "freeze":
+                golden_path(name).write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+                print(f"froze {golden_path(name).relative_to(ROOT)}")
+                continue
+            res = compare(json.loads(golden_path(name).read_text()), doc)
+            bad += bool(res["failures"])
+            rel, where = res["worst"]
+            rows.append((name, res, rel, where))
+            print(f"{name}: {res['n_numbers']} numbers, worst relative difference {rel:.2e} at "
+                  f"{where or '-'}; {len(res['failures'])} failures, {len(res['notes'])} notes")
+            for f in res["failures"][:20]:
+                print("   FAIL", *f)
+            for n in res["notes"][:5]:
+                print("   note", *n)
+    if args.report and rows:
+        lines = ["# Golden comparison", "",
+                 f"`python tests/golden/golden.py check` against the files frozen from commit "
+                 f"3f8ab71. Rules in `tests/golden/golden.py`.", "",
+                 "| case | numbers | worst relative difference | where | failures | notes |",
+                 "|---|---|---|---|---|---|"]
+        for name, res, rel, where in rows:
+            lines.append(f"| {name} | {res['n_numbers']} | {rel:.2e} | `{where or '-'}` | "
+                         f"{len(res['failures'])} | {len(res['notes'])} |")
+        args.report.write_text("\n".join(lines) + "\n")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
