@@ -43,7 +43,7 @@ RTOL = 1e-9
 DIAG_RTOL, DIAG_ATOL = 1e-6, 1e-12
 IGNORED = {"time_s", "total_time_s", "hexopt_version", "source", "time", "elapsed_s",
            "schema_version", "compile_s", "build_s", "total_s", "ipopt_s", "newton_s",
-           "wall_time_s", "workers", "figure"}
+           "wall_time_s", "workers", "figure", "columns_time_s", "continuation_time_s"}
 MESSAGES = {"message", "stopped", "reason", "explanation", "note"}
 DIAGNOSTICS = {"residual", "return_error", "jacobian_fd_error", "duration_error",
                "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
