@@ -102,7 +102,11 @@ def cmd_export(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from hexopt.paper.reproduce import run_reproduce
+    from hexopt.paper.reproduce import PARTS, run_reproduce
+    unknown = [name for name in args.only or () if name not in PARTS]
+    if unknown:
+        raise ProblemError(f"--only {' '.join(unknown)}: no such part; choose from "
+                           f"{', '.join(PARTS)}")
     doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers,
                         progress=not args.quiet)
     if not args.quiet:

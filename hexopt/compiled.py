@@ -74,15 +74,39 @@ STATS = CompileStats()
 
 
 def cache_dir() -> Path:
-    """The directory of compiled libraries (created on demand)."""
+    """The directory of compiled libraries (created on demand where it can be).
+
+    Whether it can be used is :func:`cache_problem`'s question; where it cannot,
+    :func:`enabled` is False and everything runs uncompiled.
+    """
     env = os.environ.get("HEXOPT_CACHE")
     if env:
         root = Path(env)
     else:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         root = Path(base) / "hexopt"
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        pass  # reported by cache_problem(); compilation is then off
     return root
+
+
+@functools.lru_cache(maxsize=8)
+def _probe(root: str) -> str | None:
+    try:
+        Path(root).mkdir(parents=True, exist_ok=True)
+        # A real write, not os.access: root passes access checks on read-only mounts.
+        with tempfile.NamedTemporaryFile(dir=root, prefix=".probe_"):
+            pass
+    except OSError as exc:
+        return f"{type(exc).__name__}: {exc.strerror or exc}"
+    return None
+
+
+def cache_problem() -> str | None:
+    """Why the cache directory cannot hold libraries (None if it can)."""
+    return _probe(str(cache_dir()))
 
 
 def compiler() -> str | None:
@@ -141,8 +165,20 @@ def compile_after() -> int:
 
 
 def enabled() -> bool:
-    """Whether compilation is allowed and possible here."""
-    return mode() != "off" and compiler() is not None
+    """Whether compilation is allowed and possible here.
+
+    An unusable cache directory (``HEXOPT_CACHE`` unwritable, or not a directory) turns
+    compilation off with one warning: the results are the same, only slower.
+    """
+    if mode() == "off" or compiler() is None:
+        return False
+    problem = cache_problem()
+    if problem is not None:
+        _warn_once(("cache", str(cache_dir())),
+                   f"hexopt: the compile cache {cache_dir()} cannot be written ({problem}); "
+                   f"running uncompiled (set HEXOPT_CACHE to a writable directory)")
+        return False
+    return True
 
 
 def _warn_once(key, message):

@@ -33,3 +33,7 @@ class ProblemError(HexoptError, ValueError):
 
 class SolveError(HexoptError, RuntimeError):
     """A solve failed in a way that leaves no result to report (exit status 1)."""
+
+
+class SchedulerError(ProblemError):
+    """The dask scheduler given on the command line cannot be reached (exit status 2)."""

@@ -24,6 +24,7 @@ fails at start and all points are reported failed, without being stored).
 from __future__ import annotations
 
 import multiprocessing
+import os
 import traceback
 import uuid
 from collections.abc import Callable, Iterable, Sequence
@@ -31,6 +32,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from hexopt.app.progress import PointProgress
+from hexopt.errors import SchedulerError
 
 FAILED = "failed"
 
@@ -164,6 +166,30 @@ def _run_pool(fn, items, todo, workers, record, warm):
                     record(i, _exception_point(exc))
 
 
+#: Seconds to wait for a dask scheduler before giving up (``HEXOPT_SCHEDULER_TIMEOUT``).
+SCHEDULER_TIMEOUT_S = 10.0
+
+
+def connect(address: str, timeout_s: float | None = None):
+    """A ``distributed.Client`` on the scheduler at ``address``.
+
+    Raises
+    ------
+    SchedulerError
+        If no scheduler answers within ``timeout_s`` (default :data:`SCHEDULER_TIMEOUT_S`,
+        or ``HEXOPT_SCHEDULER_TIMEOUT`` [s]); the message names the address.
+    """
+    from distributed import Client
+    if timeout_s is None:
+        timeout_s = float(os.environ.get("HEXOPT_SCHEDULER_TIMEOUT", SCHEDULER_TIMEOUT_S))
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise SchedulerError(f"--scheduler {address}: no dask scheduler answered within "
+                             f"{timeout_s:g} s ({type(exc).__name__}: {exc}); start one with "
+                             f"'dask scheduler' or check the address") from None
+
+
 def _run_dask(fn, items, keys, todo, scheduler, record, warm):
     try:
         from distributed import Client, as_completed
@@ -171,7 +197,7 @@ def _run_dask(fn, items, keys, todo, scheduler, record, warm):
         raise ImportError('scheduler given but dask.distributed is missing: '
                           'pip install "dask[distributed]"') from exc
     own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
+    client = connect(scheduler) if own else scheduler
     try:
         if warm is not None:
             client.run(_init_worker, warm)

@@ -1,0 +1,52 @@
+"""Faults a user can run into end in a clear message and an exit status, never a traceback
+(issue 14): an unusable compile cache, an unreachable dask scheduler, an unknown
+``reproduce`` part.  Each runs the real command in a fresh process, as a user would.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hexopt(*args, env=None, timeout=300):
+    full_env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT), **(env or {}))
+    return subprocess.run([sys.executable, "-m", "hexopt.cli", *args], cwd=ROOT, env=full_env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_an_unwritable_cache_falls_back_to_uncompiled_code(tmp_path):
+    """HEXOPT_CACHE below a regular file cannot be created (even for root): the solve runs
+    uncompiled, says so once, and finds the same gait as the golden file."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    out = tmp_path / "out"
+    proc = hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q",
+                  env={"HEXOPT_CACHE": str(blocker / "cache")})
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.count("cannot be written") == 1
+    gait = json.loads((out / "solution.json").read_text())["gaits"][0]
+    golden = json.loads((ROOT / "tests/golden/preferred.json").read_text())["gaits"][0]
+    assert abs(gait["spectral_radius"] - golden["spectral_radius"]) < 1e-9
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(tmp_path):
+    """Port 1 on loopback has no scheduler: exit 2 within the timeout, the address named."""
+    proc = hexopt("solve", "problems/protocol1.yaml", "--set", "protocol.speeds=[0.2,0.25,0.3]",
+                  "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "out"), "-q",
+                  env={"HEXOPT_SCHEDULER_TIMEOUT": "1"}, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "tcp://127.0.0.1:1" in proc.stderr and "no dask scheduler" in proc.stderr
+
+
+def test_an_unknown_reproduce_part_is_a_clear_error(tmp_path):
+    proc = hexopt("reproduce", "--only", "bogus", "--out", str(tmp_path))
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert "bogus" in proc.stderr and "sect43" in proc.stderr
+    assert not any(tmp_path.iterdir())          # nothing was run or written
