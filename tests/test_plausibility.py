@@ -1,0 +1,39 @@
+"""Plausibility checks before a solve: the two ratios against hand computation from
+Table 1, and the points of issue 14 that took minutes or "succeeded" meaninglessly."""
+
+import math
+
+import pytest
+
+from hexopt.analysis.plausibility import Implausible, check_point
+from hexopt.params import Design, Params
+
+#: Table 1, typed from the paper: feet of legs 1-3 [m], amplitudes [N], mass [kg].
+FEET = [(-0.011, 0.020), (0.013, 0.007), (-0.013, -0.010)]
+AMPS = [(0.0051, -0.0049), (-0.0051, -0.0040), (0.0032, 0.0049)]
+MASS = 0.0025
+
+
+def test_the_ratios_at_the_preferred_gait():
+    fig = check_point(Params(), Design(0.25, 10.0)).figures
+    stance = 1 / (2 * 10.0)                                  # pi / Omega = half a stride
+    leg = max(math.hypot(*b) for b in FEET)
+    assert fig["stride_over_leg"] == pytest.approx(0.25 * stance / leg, rel=1e-12)
+    impulse = stance * sum(math.hypot(*a) for a in AMPS)
+    assert fig["relative_impulse"] == pytest.approx(impulse / (MASS * 0.25), rel=1e-12)
+
+
+@pytest.mark.parametrize("V, f", [(0.1, 10.0), (0.6, 10.0), (0.6, 13.0), (0.6, 6.0), (0.1, 18.0)])
+def test_every_speed_the_paper_studies_is_plausible(V, f):
+    assert check_point(Params(), Design(V, f)).ok
+
+
+@pytest.mark.parametrize("params, design, issue", [
+    (Params(), Design(50.0, 10.0), Implausible.STRIDE_TOO_LONG),       # speeds=[50]
+    (Params(), Design(0.25, 1e6), Implausible.IMPULSE_NEGLIGIBLE),     # frequency=1e6
+    (Params(m=1000.0), Design(0.25, 10.0), Implausible.IMPULSE_NEGLIGIBLE),  # mass_kg=1000
+])
+def test_the_points_of_issue_14_are_implausible(params, design, issue):
+    res = check_point(params, design)
+    assert res.issue is issue and not res.ok
+    assert f"{design.V_des:g} m/s" in res.message
