@@ -50,3 +50,45 @@ def test_an_unknown_reproduce_part_is_a_clear_error(tmp_path):
     assert "Traceback" not in proc.stderr
     assert "bogus" in proc.stderr and "sect43" in proc.stderr
     assert not any(tmp_path.iterdir())          # nothing was run or written
+
+
+SLOW_NLP = """
+import sys, time
+import casadi as ca
+from hexopt.interrupt import interruptible
+x = ca.MX.sym("x", 3000)
+f = ca.sumsqr(ca.sin(3 * x) - 0.3 * ca.cos(x)) + 100 * ca.sumsqr(x[1:] - x[:-1] ** 2)
+opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 100000,
+        "ipopt.tol": 1e-30, "ipopt.acceptable_iter": 100000, "ipopt.acceptable_tol": 1e-40,
+        "ipopt.hessian_approximation": "limited-memory"}
+solver = ca.nlpsol("s", "ipopt", {"x": x, "f": f, "g": ca.sumsqr(x) - 1}, opts)
+print("solving", flush=True)
+t = time.perf_counter()
+try:
+    with interruptible():
+        solver(x0=2, lbg=0, ubg=0)
+    print("finished", flush=True)
+except KeyboardInterrupt:
+    print(f"interrupted {time.perf_counter() - t:.3f}", flush=True)
+    sys.exit(130)
+"""
+
+
+def test_ctrl_c_stops_ipopt_within_a_second(tmp_path):
+    """CasADi swallows SIGINT inside Ipopt; interruptible() turns it back into an interrupt.
+    The NLP would run for minutes (tolerance 1e-30, 100000 iterations)."""
+    import signal
+    import time
+    script = tmp_path / "slow.py"
+    script.write_text(SLOW_NLP)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "solving"
+    time.sleep(1.0)                       # well inside Ipopt's iterations
+    sent = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert out.startswith("interrupted")
+    assert time.perf_counter() - sent < 2.0

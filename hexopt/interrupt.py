@@ -1,0 +1,45 @@
+"""Ctrl-C that stops a solve inside compiled code.
+
+CasADi catches a SIGINT while Ipopt runs: Ipopt stops within an iteration, but the solve
+returns normally (status ``NonIpopt_Exception_Thrown``) and Python never sees the
+``KeyboardInterrupt``, so a sweep would go on to the next point.  :func:`interruptible`
+notes the interrupt while the solver runs and raises ``KeyboardInterrupt`` once it has
+returned:
+
+>>> with interruptible():                      # doctest: +SKIP
+...     sol = solver(x0=w0, ...)               # Ctrl-C here raises after the call returns
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+
+class _Interrupted:
+    def __init__(self):
+        self.seen = False
+
+    def __call__(self, signum, frame):
+        self.seen = True
+        raise KeyboardInterrupt  # CasADi's interrupt check sees this and stops Ipopt
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Raise ``KeyboardInterrupt`` after the block if SIGINT arrived during it.
+
+    Outside the main thread (where no signal handler can be set) the block runs unchanged.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    handler = _Interrupted()
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if handler.seen:
+        raise KeyboardInterrupt
