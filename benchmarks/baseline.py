@@ -310,3 +310,28 @@ def sweep(params: Params, designs, model="port", map="half"):
         gaits.append(g)
         guess = g.fixed_point if g.success else None
     return gaits
+
+
+def main(argv=None) -> int:
+    """``python benchmarks/baseline.py --sweep-protocol1 N``: the baseline as a whole process.
+
+    Sweeps protocol I (10 Hz) over N speeds 0.10-0.60 m/s, warm-started point to point, and
+    prints one line per gait (V_des, success, spectral radius), so that benchmarks/commands.py
+    can time it beside ``hexopt solve``.
+    """
+    import argparse
+    import numpy as np
+    ap = argparse.ArgumentParser(description=main.__doc__.split("\n")[0])
+    ap.add_argument("--sweep-protocol1", type=int, default=26, metavar="N")
+    ap.add_argument("--map", choices=("half", "full"), default="half")
+    args = ap.parse_args(argv)
+    speeds = np.round(np.linspace(0.10, 0.60, args.sweep_protocol1), 10)
+    gaits = sweep(Params(), [Design(float(V), 10.0) for V in speeds], map=args.map)
+    for V, g in zip(speeds, gaits):
+        print(f"{V:.4f} {g.success} {g.spectral_radius if g.success else float('nan'):.6f}")
+    return 0  # failed points are printed; the time is what is measured
+
+
+if __name__ == "__main__":  # run with PYTHONPATH at the repository root
+    import sys
+    sys.exit(main())

@@ -1,0 +1,156 @@
+"""Whole-process times of the commands users run, beside the paper's method (issue 13).
+
+    python benchmarks/commands.py                 # every command, warm cache (~5 min now)
+    python benchmarks/commands.py --only main p1_26_gaits baseline_26
+    python benchmarks/commands.py --reproduce     # also the whole `hexopt reproduce`
+    python benchmarks/commands.py --profile       # cProfile summary of commands over target
+
+Every entry is one fresh ``python -m hexopt.cli ...`` process (imports, problem loading,
+solving, writing, figures: all a user waits for), run ``--repeat`` times after one warm-up
+run that fills the compile cache; the median is reported.  The baseline is the paper's
+method (``baseline.py``: scipy events + finite-difference Newton) on the same 26 protocol-I
+gaits, also as a whole process, in the same run, so the ratio compares like with like.
+Writes ``benchmarks/commands.json`` and ``benchmarks/commands.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import pstats
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+
+#: 26 speeds 0.10-0.60 m/s: the sweep the baseline is compared on.
+SPEEDS_26 = "{start: 0.1, stop: 0.6, num: 26}"
+GAITS_ONLY = ["--set", "analysis.bifurcations=false", "--set", "analysis.circling=false",
+              "--set", "output.figures=false"]
+
+#: name -> (description, argv after ``python``, target [s] or None, compared with)
+COMMANDS = {
+    "main": ("main job: hexopt solve problems/protocol4.yaml (every analysis on)",
+             ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml"], 5.0, None),
+    "p1_51": ("protocol I, 51 speeds, every analysis on",
+              ["-m", "hexopt.cli", "solve", "problems/protocol1.yaml"], 5.0, None),
+    "p1_26_gaits": ("protocol I, 26 speeds, gaits and eigenvalues only",
+                    ["-m", "hexopt.cli", "solve", "problems/protocol1.yaml", "--set",
+                     f"protocol.speeds={SPEEDS_26}", *GAITS_ONLY], None, "baseline_26"),
+    "baseline_26": ("the paper's method (scipy events + FD Newton), the same 26 gaits",
+                    [str(HERE / "baseline.py"), "--sweep-protocol1", "26"], None, None),
+    "max_margin": ("hexopt solve problems/max_margin.yaml",
+                   ["-m", "hexopt.cli", "solve", "problems/max_margin.yaml"], 2.0, None),
+    "preferred": ("hexopt solve problems/preferred.yaml (one gait)",
+                  ["-m", "hexopt.cli", "solve", "problems/preferred.yaml"], None, None),
+    "help": ("hexopt --help", ["-m", "hexopt.cli", "--help"], None, None),
+    "validate": ("hexopt validate problems/protocol4.yaml",
+                 ["-m", "hexopt.cli", "validate", "problems/protocol4.yaml"], None, None),
+    "fig14": ("Fig. 14: hexopt reproduce --only region",
+              ["-m", "hexopt.cli", "reproduce", "--only", "region"], 10.0, None),
+}
+REPRODUCE = ("hexopt reproduce (every part)", ["-m", "hexopt.cli", "reproduce"], 120.0, None)
+#: The ratio target of the gaits-only sweep against the baseline.
+RATIO_TARGET = 50.0
+
+
+def run(argv, out_dir: Path, profile: Path | None = None) -> tuple[float, int, str]:
+    """Wall time [s], exit status and stderr tail of one fresh process."""
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    cmd = [sys.executable]
+    if profile is not None:
+        cmd += ["-m", "cProfile", "-o", str(profile)]  # then "-m module" or a script, as python
+    cmd += argv
+    if "hexopt.cli" in argv and argv[argv.index("hexopt.cli") + 1] in ("solve", "reproduce"):
+        cmd += ["--out", str(out_dir), "-q"]
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    return time.perf_counter() - t, proc.returncode, proc.stderr[-500:]
+
+
+def profile_summary(path: Path, n: int = 12) -> list[str]:
+    """The ``n`` functions with the largest cumulative time, as table rows."""
+    stats = pstats.Stats(str(path))
+    rows = sorted(stats.stats.items(), key=lambda kv: kv[1][3], reverse=True)
+    out = []
+    for (file, line, func), (cc, nc, tt, ct, _) in rows[:n]:
+        where = f"{Path(file).name}:{line}" if line else file
+        out.append(f"| `{func}` | {where} | {nc} | {ct:.2f} s |")
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", nargs="+", choices=list(COMMANDS), help="only these commands")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs per command (median)")
+    ap.add_argument("--reproduce", action="store_true", help="also time `hexopt reproduce`")
+    ap.add_argument("--profile", action="store_true",
+                    help="profile every command that misses its target")
+    ap.add_argument("--out", type=Path, default=HERE / "commands")
+    args = ap.parse_args(argv)
+    cmds = {k: COMMANDS[k] for k in (args.only or COMMANDS)}
+    if args.reproduce:
+        cmds["reproduce"] = REPRODUCE
+    load = os.getloadavg()[0]
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (desc, argv_, target, _) in cmds.items():
+            out = Path(tmp) / name
+            repeat = 1 if name == "reproduce" else args.repeat
+            warm = run(argv_, out)                      # fills the compile cache
+            times, status, err = [], warm[1], warm[2]
+            for _ in range(repeat):
+                t, status, err = run(argv_, out)
+                times.append(t)
+            med = statistics.median(times)
+            res = {"description": desc, "median_s": med, "times_s": times, "status": status,
+                   "warm_up_s": warm[0], "target_s": target,
+                   "met": None if target is None else med <= target}
+            if status != 0:
+                res["stderr"] = err
+            if args.profile and target is not None and med > target:
+                prof = Path(tmp) / f"{name}.prof"
+                run(argv_, out, profile=prof)
+                res["profile"] = profile_summary(prof)
+            results[name] = res
+            print(f"{name:12s} {med:8.2f} s  (status {status}; target {target})", flush=True)
+    for name, res in results.items():
+        ref = cmds[name][3]
+        if ref in results:
+            res["ratio"] = results[ref]["median_s"] / res["median_s"]
+            res["ratio_target"] = RATIO_TARGET
+            res["met"] = res["ratio"] >= RATIO_TARGET
+    doc = {"run": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.machine()} "
+           f"{os.cpu_count()} cores, Python {platform.python_version()}",
+           "load_average_at_start": load, "repeat": args.repeat, "commands": results}
+    args.out.with_suffix(".json").write_text(json.dumps(doc, indent=2) + "\n")
+    lines = [f"Run: {doc['run']}, {doc['machine']}, load average at start {load:.2f}; "
+             f"median of {args.repeat} fresh processes after a warm-up run (warm cache).", "",
+             "| command | time | target | baseline | ratio | met |", "|---|---|---|---|---|---|"]
+    for name, res in results.items():
+        ref = cmds[name][3]
+        base = f"{results[ref]['median_s']:.2f} s" if ref in results else ""
+        ratio = f"{res['ratio']:.1f}x (>= {RATIO_TARGET:g}x)" if "ratio" in res else ""
+        target = f"<= {res['target_s']:g} s" if res["target_s"] else ""
+        met = {None: "", True: "yes", False: "no"}[res["met"]]
+        lines.append(f"| {res['description']} | {res['median_s']:.2f} s | {target} | {base} | "
+                     f"{ratio} | {met} |")
+    for name, res in results.items():
+        if "profile" in res:
+            lines += ["", f"Profile of `{name}` (cumulative time, one run):", "",
+                      "| function | where | calls | cumulative |", "|---|---|---|---|",
+                      *res["profile"]]
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
