@@ -255,8 +255,8 @@ def _one_protocol(args):
     bifs = locate_crossings(problem.params(), _design_at(problem), gaits, solver_options(problem))
     return {"protocol": name, "points": len(gaits), "ok": sum(g.success for g in gaits),
             "sweep_s": t_sweep, "total_s": time.perf_counter() - t,
-            "bifurcations": [{"type": b["type"], "V_des": b["V_des"], "verified": b["verified"]}
-                             for b in bifs],
+            "bifurcations": [{"type": b.crossing.type.value, "V_des": b.crossing.V_des,
+                              "verified": b.crossing.verified} for b in bifs],
             "stable": int(np.sum([g.stable for g in gaits]))}
 
 

@@ -1,11 +1,14 @@
-"""Write docs/problem_reference.md from the pydantic schema of hexopt/app/problem.py.
+"""Write docs/problem_reference.md and docs/solution_reference.md from the code.
 
-Every key of a problem file, its type, its default and the description given in its
-``Field(description=...)``, section by section, so the reference cannot drift from the code
-that validates the files.  Run from anywhere:
+problem_reference.md: every key of a problem file, its type, its default and the
+description given in its ``Field(description=...)`` in the pydantic schema of
+hexopt/app/problem.py, section by section.  solution_reference.md: every key of
+``solution.json``, its type, unit and meaning, from the records of
+hexopt/results/schema.py and hexopt/results/records.py.  So neither reference can drift
+from the code.  Run from anywhere:
 
-    python docs/make_reference.py           # rewrite docs/problem_reference.md
-    python docs/make_reference.py --check   # exit 1 if the file is out of date
+    python docs/make_reference.py           # rewrite both files
+    python docs/make_reference.py --check   # exit 1 if either is out of date
 """
 
 from __future__ import annotations
@@ -23,8 +26,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # document this checkout's schema even if not installed
 
 from hexopt.app.problem import Problem  # noqa: E402
+from hexopt.results.schema import reference_markdown  # noqa: E402
 
 OUTPUT = ROOT / "docs" / "problem_reference.md"
+SOLUTION_OUTPUT = ROOT / "docs" / "solution_reference.md"
 
 HEADER = """\
 # Problem file reference
@@ -159,23 +164,30 @@ def render() -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
+def render_solution() -> str:
+    """The text of docs/solution_reference.md (:func:`hexopt.results.schema.reference_markdown`)."""
+    return reference_markdown()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true",
-                        help="exit 1 if docs/problem_reference.md differs from the schema")
+                        help="exit 1 if a reference differs from the code")
     args = parser.parse_args(argv)
-    text = render()
-    if args.check:
-        current = OUTPUT.read_text(encoding="utf-8") if OUTPUT.exists() else ""
-        if current != text:
-            print(f"{OUTPUT.relative_to(ROOT)} is out of date: run python docs/make_reference.py",
-                  file=sys.stderr)
-            return 1
-        print(f"{OUTPUT.relative_to(ROOT)} is up to date")
-        return 0
-    OUTPUT.write_text(text, encoding="utf-8")
-    print(f"wrote {OUTPUT.relative_to(ROOT)}")
-    return 0
+    status = 0
+    for output, text in ((OUTPUT, render()), (SOLUTION_OUTPUT, render_solution())):
+        name = output.relative_to(ROOT)
+        if args.check:
+            current = output.read_text(encoding="utf-8") if output.exists() else ""
+            if current != text:
+                print(f"{name} is out of date: run python docs/make_reference.py", file=sys.stderr)
+                status = 1
+            else:
+                print(f"{name} is up to date")
+            continue
+        output.write_text(text, encoding="utf-8")
+        print(f"wrote {name}")
+    return status
 
 
 if __name__ == "__main__":

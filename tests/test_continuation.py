@@ -62,14 +62,14 @@ def test_upright_branch_folds_with_half_map_multiplier_one(upright_fold):
     assert len(b.folds) == 1
     fold = b.folds[0]
     # invariant of a fold of straight gaits: the reflected half map has mu = +1
-    assert fold["located"] and abs(complex(*fold["half_map_multiplier"]) - 1.0) < 1e-8
-    assert 0.09 < fold["V_des"] < 0.10
+    assert fold.located and abs(complex(*fold.half_map_multiplier) - 1.0) < 1e-8
+    assert 0.09 < fold.V_des < 0.10
     # both sheets next to it are verified gaits, distinct, with a DR multiplier near +1
-    g1, g2 = fold["sheet_gaits"]
-    assert fold["verified"] and g1.success and g2.success
+    g1, g2 = b.fold_gaits[0]
+    assert fold.verified and g1.success and g2.success
     assert np.max(np.abs(g1.fixed_point - g2.fixed_point)) > 1e-8
     for g in (g1, g2):
-        assert abs(g.design.V_des - fold["V_des"]) < 1e-4
+        assert abs(g.design.V_des - fold.V_des) < 1e-4
         assert np.min(np.abs(half_multipliers(g) - 1.0)) < 0.1
     # past the fold the branch comes back: every reported speed is passed on each sheet
     Vs = [round(g.design.V_des, 9) for g in b.gaits]

@@ -95,8 +95,8 @@ def test_kicked_protocol3_gait_settles_onto_mirror_circling_gaits():
     g = solve_gait(P, d)
     assert real_eigenvalue_above_1(g.to_dict())
     res = circling_from_simulation(P, d, g.fixed_point, SolverOptions())
-    assert res["record"]["period"] == 1
-    assert len(res["gaits"]) == 2, res["record"]["message"]
+    assert res["record"].period == 1
+    assert len(res["gaits"]) == 2, res["record"].message
     a, b = res["gaits"]
     assert a.success and b.success
     assert abs(a.delta_theta) > 0.01

@@ -16,6 +16,7 @@ from scipy.optimize import brentq
 from hexopt.analysis.bifurcation import (REFLECT, circling_at, circling_family, circling_family_law,
                                          half_map_function, half_multipliers,
                                          locate_crossings)
+from hexopt.results.records import BifurcationKind
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.maps.stability import stride_map_function
 from hexopt.model.dynamics import model
@@ -263,15 +264,15 @@ def test_pitchfork_is_located_on_the_unit_circle(pitchfork):
     paper reports about 0.24 m/s in <v>): spectral radius 1 to 1e-6, the critical
     half-stride multiplier at -1 (the symmetry-breaking signature), and independent
     solves (no warm start) at V_des -+ 1e-4 m/s on either side of the unit circle."""
-    b = pitchfork
-    assert b["type"] == "pitchfork" and b["verified"], b["message"]
-    assert 0.20 < b["V_des"] < 0.21
-    g = b["gait"]
+    b = pitchfork.crossing
+    assert b.type is BifurcationKind.PITCHFORK and b.verified, b.message
+    assert 0.20 < b.V_des < 0.21
+    g = pitchfork.gait
     assert abs(g.spectral_radius - 1.0) < 1e-6
     mu = half_multipliers(g)
     assert np.min(np.abs(mu + 1.0)) < 1e-6
-    below = solve_gait(P, design_at(b["V_des"] - 1e-4))
-    above = solve_gait(P, design_at(b["V_des"] + 1e-4))
+    below = solve_gait(P, design_at(b.V_des - 1e-4))
+    above = solve_gait(P, design_at(b.V_des + 1e-4))
     assert below.success and above.success
     assert below.spectral_radius > 1.0 > above.spectral_radius  # unstable below, as in Fig. 11
 
@@ -282,7 +283,7 @@ def circling_pair(pitchfork):
     gaits = []
     V = None
     for da in (0.5, -0.5):
-        family, stop = circling_family(pitchfork["gait"], (0.10, 0.35), da=da, max_points=3)
+        family, stop = circling_family(pitchfork.gait, (0.10, 0.35), da=da, max_points=3)
         assert len(family) == 3, stop
         V = family[-1][1] if V is None else V
         found = circling_at(family, P, design_at, [V], SolverOptions())
@@ -302,7 +303,7 @@ def test_circling_gaits_are_mirror_images(circling_pair):
         assert g.success and g.verification["passed"], g.message
         assert not g.symmetric
         assert abs(g.delta_theta) > 1e-3
-        assert g.design.V_des < pitch["V_des"]
+        assert g.design.V_des < pitch.crossing.V_des
         assert g.stable
     assert abs(g_plus.delta_theta + g_minus.delta_theta) < 1e-8
     assert abs(g_plus.spectral_radius - g_minus.spectral_radius) < 1e-8
@@ -318,8 +319,8 @@ def test_law_following_family_matches_the_ipopt_family(pitchfork):
     """Two independent traces of the same circling family at protocol I's fixed frequency:
     the amplitude-constrained Ipopt NLP (circling_family) and Newton on the condensed
     equations with V_des as unknown (circling_family_law) give the same members."""
-    fam_nlp, _ = circling_family(pitchfork["gait"], (0.10, 0.35), da=0.5, max_points=3)
-    fam_law, _ = circling_family_law(pitchfork["gait"], design_at, (0.10, 0.35), da=0.5,
+    fam_nlp, _ = circling_family(pitchfork.gait, (0.10, 0.35), da=0.5, max_points=3)
+    fam_law, _ = circling_family_law(pitchfork.gait, design_at, (0.10, 0.35), da=0.5,
                                      max_points=3)
     assert len(fam_nlp) == len(fam_law) == 3
     for (a1, V1, z1, T1, _), (a2, V2, z2, T2, _) in zip(fam_nlp, fam_law):

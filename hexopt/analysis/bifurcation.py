@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -21,6 +22,7 @@ from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
 from hexopt.params import N_PARAM
+from hexopt.results.records import BifurcationKind, Crossing, CurveEnd, Stop
 from hexopt.sim.simulator import section_to_state
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
@@ -76,21 +78,42 @@ def classify(gait: Gait) -> str:
     return "fold"
 
 
-def locate_crossings(params, design_at, gaits, options: SolverOptions, xtol=XTOL):
+@dataclass(frozen=True)
+class LocatedCrossing:
+    """A located crossing: its record and, in-process, the gait solved there.
+
+    Attributes
+    ----------
+    crossing : Crossing
+        What ``solution.json`` holds (:class:`~hexopt.results.records.Crossing`).
+    gait : Gait or None
+        The verified-or-not gait solved at the crossing in this process (None where it
+        was only bracketed).  A circling family is continued from it
+        (:func:`circling_family_law` needs its shooting grid and state); it is never
+        written.
+    """
+
+    crossing: Crossing
+    gait: Gait | None = None
+
+
+def locate_crossings(params, design_at, gaits, options: SolverOptions,
+                     xtol=XTOL) -> list[LocatedCrossing]:
     """Locate every unit-circle crossing of the spectral radius between neighbours.
 
     Parameters
     ----------
-    gaits : list of Gait
-        A branch in order of V_des (failed points are skipped).
+    gaits : list of Gait or GaitRecord
+        A branch in order of V_des (failed points are skipped).  Records (points read back
+        from an earlier run) warm-start the root finding from their state.
     design_at : callable
         V_des -> Design.
 
     Returns
     -------
-    list of dict
-        ``type``, ``V_des``, ``mean_speed`` [m/s], ``f_hz``, ``eigenvalue`` [re, im],
-        ``symmetric``, ``gait`` (the Gait at the crossing), ``message``.
+    list of LocatedCrossing
+        The record has ``type``, ``V_des``, ``mean_speed`` [m/s], ``f_hz``, ``eigenvalue``
+        [re, im], ``symmetric``, ``verified``, ``message``; ``gait`` the Gait there.
     """
     ok = [g for g in gaits if g.success]
     found = []
@@ -110,19 +133,20 @@ def locate_crossings(params, design_at, gaits, options: SolverOptions, xtol=XTOL
             return g.spectral_radius - 1.0
 
         try:
-            V = brentq(rho_minus_1, a.design.V_des, b.design.V_des, xtol=xtol, rtol=1e-12)
+            V = brentq(rho_minus_1, a.V_des, b.V_des, xtol=xtol, rtol=1e-12)
             g = solve_gait(params, design_at(V), options, guess=state["guess"],
                            formulation="symmetric" if a.symmetric else "full")
             lam = critical_eigenvalue(g)
-            found.append({"type": classify(g), "V_des": V, "mean_speed": g.mean_speed,
-                          "f_hz": g.design.f_hz, "eigenvalue": [lam.real, lam.imag],
-                          "symmetric": g.symmetric, "verified": bool(g.success),
-                          "gait": g, "message": "located to %.0e m/s" % xtol})
+            found.append(LocatedCrossing(Crossing(
+                type=BifurcationKind(classify(g)), V_des=V, mean_speed=g.mean_speed,
+                f_hz=g.design.f_hz, eigenvalue=(lam.real, lam.imag), symmetric=g.symmetric,
+                verified=bool(g.success), message="located to %.0e m/s" % xtol), g))
         except (RuntimeError, ValueError) as exc:
-            found.append({"type": "unknown", "V_des": 0.5 * (a.design.V_des + b.design.V_des),
-                          "mean_speed": 0.5 * (a.mean_speed + b.mean_speed), "f_hz": a.design.f_hz,
-                          "eigenvalue": None, "symmetric": a.symmetric, "verified": False,
-                          "gait": None, "message": f"bracketed only: {exc}"})
+            found.append(LocatedCrossing(Crossing(
+                type=BifurcationKind.UNKNOWN, V_des=0.5 * (a.V_des + b.V_des),
+                mean_speed=0.5 * (a.mean_speed + b.mean_speed), f_hz=a.f_hz,
+                eigenvalue=None, symmetric=a.symmetric, verified=False,
+                message=f"bracketed only: {exc}")))
     return found
 
 
@@ -169,8 +193,9 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     family : list of (a, V_des, z, durations, lift)
         Members ordered by |a| (da < 0 gives the mirror-image family); z = (xdot0, ydot0,
         thetadot0) at left touchdown with theta0 = 0.
-    stop : str
-        Why the continuation in a ended.
+    stop : Stop
+        Why the continuation in a ended (a message; ``stop.end`` the
+        :class:`~hexopt.results.records.CurveEnd`).
     """
     from hexopt.analysis.gait import _guess
     from hexopt.model.dynamics import model
@@ -184,7 +209,7 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
     w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p), p[0]]
     family, a = [], 0.0
-    stop = "max_points reached"
+    stop = Stop(CurveEnd.MAX_POINTS, "max_points reached")
     half = math.pi / pitchfork.design.omega
     while len(family) < max_points:
         a += da
@@ -196,8 +221,9 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
                        and not grids[k].kink] if family else []
             if not at_kink:
                 last = ", ".join(f"{T / half:.4f}" for T in family[-1][3]) if family else "-"
-                stop = (f"no solution at amplitude a = {a:.3g} rad/s ({res.status}); last stance "
-                        f"durations / (pi/Omega) = {last}")
+                stop = Stop(CurveEnd.CORRECTOR_FAILED,
+                            f"no solution at amplitude a = {a:.3g} rad/s ({res.status}); last "
+                            f"stance durations / (pi/Omega) = {last}")
                 break
             grids = tuple(StanceGrid(g.n, g.kink or k in at_kink, g.substeps) for k, g in enumerate(grids))
             nlp = _asymmetry_nlp(mdl, grids)
@@ -209,12 +235,13 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
         s0, stances, q = nlp.unpack(res.w)
         V = float(q[0])
         if family and (V <= v_range[0] + 1e-9 or V >= v_range[1] - 1e-9):
-            stop = "left the speed range"
+            stop = Stop(CurveEnd.LEFT_BOX, "left the speed range")
             break
         if _jumped(family, V):
-            stop = (f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> {V:.5g} m/s "
-                    f"(another family); last stance durations / (pi/Omega) = "
-                    + ", ".join(f"{T / half:.4f}" for T in family[-1][3]))
+            stop = Stop(CurveEnd.JUMPED,
+                        f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> "
+                        f"{V:.5g} m/s (another family); last stance durations / (pi/Omega) = "
+                        + ", ".join(f"{T / half:.4f}" for T in family[-1][3]))
             break
         family.append((a, V, np.r_[s0[3:6]], [T for _, T in stances], lift))
         w = res.w
@@ -311,7 +338,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     def member(m):
         return np.r_[m[2], m[3], m[1]]
 
-    family, a, stop, h = [], 0.0, "max_points reached", da
+    family, a, stop, h = [], 0.0, Stop(CurveEnd.MAX_POINTS, "max_points reached"), da
     while len(family) < max_points:
         a_prev = family[-1][0] if family else 0.0
         a = a_prev + h
@@ -334,14 +361,16 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
         if new is None:
             last = ", ".join(f"{t * design_at(family[-1][1]).omega / math.pi:.4f}"
                              for t in family[-1][3]) if family else "-"
-            stop = f"no solution at amplitude a = {a:.3g} rad/s; last stance durations / (pi/Omega) = {last}"
+            stop = Stop(CurveEnd.CORRECTOR_FAILED, f"no solution at amplitude a = {a:.3g} rad/s; "
+                        f"last stance durations / (pi/Omega) = {last}")
             break
         V = float(new[5])
         if not v_range[0] < V < v_range[1]:
-            stop = "left the speed range"
+            stop = Stop(CurveEnd.LEFT_BOX, "left the speed range")
             break
         if _jumped(family, V):
-            stop = f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> {V:.5g} m/s"
+            stop = Stop(CurveEnd.JUMPED,
+                        f"jump at amplitude a = {a:.3g} rad/s: V_des {family[-1][1]:.5g} -> {V:.5g} m/s")
             break
         family.append((a, V, new[:3].copy(), list(new[3:5]), lift))
         y, h = new, (min(2 * abs(h), abs(da)) * np.sign(da))

@@ -57,6 +57,7 @@ from hexopt.compiled import LazyFunction
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import Model, model
 from hexopt.params import N_PARAM, parameter_vector
+from hexopt.results.records import CurveEnd, GaitStatus, Stop, stop_end
 from hexopt.transcription.shooting import StanceGrid
 
 #: gcc flags of the test functions: -O1 compiles them in ~1 min (-O2: ~4 min) and runs at
@@ -237,14 +238,16 @@ def _force_violation(forces, lift) -> str:
     return ""
 
 
-#: Prefix of the stop reasons whose last point is not a valid gait (it is dropped).
+#: Prefix of the messages of stop reasons whose last point is not a valid gait (it is
+#: dropped; code reads ``Stop.end.invalid``).
 INVALID = "invalid point: "
 
 
 def _stop(system: CurveSystem, box, start, closure):
     """``stop(y, t, k)`` for :func:`trace`: box, kink, forces, closure of the curve.
 
-    Reasons starting with :data:`INVALID` mean the point found is not a consistent gait
+    Returns a :class:`~hexopt.results.records.Stop` (or ""); ends with
+    ``CurveEnd.invalid`` (kink, force sign) mean the point found is not a consistent gait
     of this grid and lifting leg.
     """
     (v_lo, v_hi), (f_lo, f_hi) = box
@@ -255,16 +258,17 @@ def _stop(system: CurveSystem, box, start, closure):
         ev = system.evaluate(y)
         half = math.pi / ev["omega"]
         if not system.grid.kink and T >= half:
-            return f"{INVALID}stance duration reached pi/Omega {at} (the grid has no kink node)"
+            return Stop(CurveEnd.KINK, f"{INVALID}stance duration reached pi/Omega {at} "
+                                       "(the grid has no kink node)")
         if system.grid.kink and T <= half:
-            return f"{INVALID}stance duration fell below pi/Omega {at}"
+            return Stop(CurveEnd.KINK, f"{INVALID}stance duration fell below pi/Omega {at}")
         why = _force_violation(ev["forces"], system.lift)
         if why:
-            return f"{INVALID}{why} {at}"
+            return Stop(CurveEnd.FORCE_SIGN, f"{INVALID}{why} {at}")
         if not (v_lo <= V <= v_hi and f_lo <= f <= f_hi):
-            return f"left the box {at}"
+            return Stop(CurveEnd.LEFT_BOX, f"left the box {at}")
         if k > 3 and np.linalg.norm((y[5:] - start[5:]) / SCALE[5:]) < closure:
-            return "closed: back at the seed"
+            return Stop(CurveEnd.CLOSED, "closed: back at the seed")
         return ""
     return stop
 
@@ -281,8 +285,9 @@ class BifurcationCurve:
         ``V_des`` [m/s], ``f_hz`` [Hz] of the seed gait.
     points : list of dict
         :func:`point_record` per point, ordered along the curve (the seed inside).
-    stop_reasons : list of 2 str
-        Why each direction ended (backward, forward).
+    stop_reasons : list of 2 Stop
+        Why each direction ended (backward, forward): messages, each with its
+        :class:`~hexopt.results.records.CurveEnd` as ``.end`` (:attr:`ends`).
     lift, grid : int, StanceGrid
         Lifting leg (0-2 in the tripod) and shooting grid along the curve.
     time_s : float
@@ -297,6 +302,11 @@ class BifurcationCurve:
     grid: StanceGrid
     system: CurveSystem = field(repr=False, default=None)
     time_s: float = float("nan")
+
+    @property
+    def ends(self) -> list:
+        """The :class:`~hexopt.results.records.CurveEnd` of each direction."""
+        return [r.end for r in self.stop_reasons]
 
     @property
     def V(self) -> np.ndarray:
@@ -420,11 +430,12 @@ def trace_curve(seed: Gait, design_at: Callable, box, kind: str | None = None, *
     for sign in (-1.0, 1.0):
         pts, why = trace(system, y0, sign * t_start, ds, scale=SCALE, max_points=max_points,
                          ds_max=4 * ds, stop=_stop(system, box, y0, 0.75 * ds))
+        why = Stop(stop_end(why, len(pts), max_points), why)
         ys = [p.y for p in pts]
-        halves.append(ys[:-1] if why.startswith(INVALID) and len(ys) > 1 else ys)
+        halves.append(ys[:-1] if why.end.invalid and len(ys) > 1 else ys)
         reasons.append(why)
-        if why.startswith("closed"):
-            reasons.append("not traced: the curve closed")
+        if why.end is CurveEnd.CLOSED:
+            reasons.append(Stop(CurveEnd.NOT_TRACED, "not traced: the curve closed"))
             break
     ys = halves[0][::-1] + (halves[1][1:] if len(halves) > 1 else [])
     points = [point_record(system, y) for y in ys]
@@ -458,7 +469,7 @@ def verify_point(curve: BifurcationCurve, point: dict, options: SolverOptions | 
         opts = replace(base, intervals=refine * base.intervals)
         g = solve_gait(system.params, system.design_at(V, f), opts,
                        initial_state=np.r_[0.0, 0.0, z[:4]], initial_durations=[z[4]])
-        if g.success or not g.message.startswith("verification failed"):
+        if g.success or g.status is not GaitStatus.VERIFICATION_FAILED:
             break
     out = {"V_des": V, "f_hz": f, "verified": bool(g.success), "intervals": opts.intervals,
            "message": g.message}

@@ -29,6 +29,7 @@ from hexopt.analysis.multistride import solve_orbit
 from hexopt.sim.verify import compiled_simulator
 from hexopt.model.dynamics import mirror_state, model
 from hexopt.params import Design, Params, parameter_vector
+from hexopt.results.records import SearchRecord, SearchStatus
 from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
 
 #: Yaw-rate kick [rad/s] that starts the long runs off the straight gait.
@@ -90,7 +91,7 @@ def family_end(pitchfork_gait, v_range, da: float) -> dict:
     f_hz = pitchfork_gait.design.f_hz  # protocol I: the frequency is fixed
     family, stop = circling_family_law(pitchfork_gait, lambda V: Design(V, f_hz), v_range, da=da)
     if not family:
-        return {"amplitude_step": da, "stopped": stop, "n_family": 0}
+        return {"amplitude_step": da, "stopped": str(stop), "status": stop.end.value, "n_family": 0}
     a, V, z, T, lift = family[-1]
     design = Design(V, f_hz)
     half = math.pi / design.omega
@@ -100,7 +101,8 @@ def family_end(pitchfork_gait, v_range, da: float) -> dict:
         sim = Simulator(pitchfork_gait.params, design)
         s0 = sim.stance(s0, 1).s1
     leg = lift[k] + 1 + 3 * k
-    return {"amplitude_step": da, "stopped": stop, "n_family": len(family),
+    return {"amplitude_step": da, "stopped": str(stop), "status": stop.end.value,
+            "n_family": len(family),
             "last_amplitude_rad_s": a, "last_V_des": V,
             "durations_over_half": [t / half for t in T], "stance": "left" if k == 0 else "right",
             "force": force_past_kink(pitchfork_gait.params, design, s0, 1 if k == 0 else -1, leg)}
@@ -162,7 +164,8 @@ def seeded_search(params: Params, design: Design, run: dict, n_seeds: int,
 
     Seeds are spread over the run, plus up to ``n_seeds`` strides that have a stance past
     the kink (spread over those too).  Returns the number of solves, the verified gaits
-    found (straight ones counted separately), and a tally of the failure messages.
+    found (straight ones counted separately), and a tally of the failures by
+    :class:`~hexopt.results.records.GaitStatus` value.
     """
     X, T = run["section_states"], run["durations_over_half"]
     half = math.pi / design.omega
@@ -177,7 +180,7 @@ def seeded_search(params: Params, design: Design, run: dict, n_seeds: int,
         g = solve_gait(params, design, options, formulation="full",
                        initial_state=section_to_state(x), initial_durations=list(T[k] * half))
         if not g.success:
-            key = g.message.split(":")[0]
+            key = g.status.value
             failures[key] = failures.get(key, 0) + 1
         elif abs(g.delta_theta) < 1e-6:
             straight += 1
@@ -218,22 +221,23 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
     Returns
     -------
     dict
-        ``record`` (JSON-able: what the run did, ``period``, ``mean_turn_rad_per_stride``,
-        liftoff legs), ``gaits`` (verified circling :class:`Gait` objects, 0-2) and
-        ``orbit`` (a period-k record, or None).
+        ``record`` (a :class:`~hexopt.results.records.SearchRecord`: what the run did,
+        ``period``, ``mean_turn_rad_per_stride``, liftoff legs, ``status``), ``gaits``
+        (verified circling :class:`Gait` objects, 0-2) and ``orbit`` (a period-k record,
+        or None).
     """
+    base = {"V_des": design.V_des, "f_hz": design.f_hz, "strides": strides, "kick_rad_s": KICK}
     try:
         run = kicked_run(params, design, straight_fixed_point, strides)
     except RuntimeError as exc:  # the simulator found a stance with no liftoff
-        return {"record": {"V_des": design.V_des, "f_hz": design.f_hz, "strides": strides,
-                           "kick_rad_s": KICK, "period": None, "mean_turn_rad_per_stride": None,
-                           "liftoff_patterns": [], "n_stances_past_kink": None,
-                           "message": f"the simulated motion breaks down: {exc}"},
+        return {"record": SearchRecord(**base, period=None, mean_turn_rad_per_stride=None,
+                                       liftoff_patterns=(), n_stances_past_kink=None,
+                                       status=SearchStatus.BREAKS_DOWN,
+                                       message=f"the simulated motion breaks down: {exc}"),
                 "gaits": [], "orbit": None}
-    rec = {"V_des": design.V_des, "f_hz": design.f_hz, "strides": strides, "kick_rad_s": KICK,
-           "period": run["period"], "mean_turn_rad_per_stride": run["mean_turn_rad_per_stride"],
-           "liftoff_patterns": [list(p) for p in run["liftoff_patterns"]],
-           "n_stances_past_kink": run["n_past_kink"]}
+    rec = dict(base, period=run["period"], mean_turn_rad_per_stride=run["mean_turn_rad_per_stride"],
+               liftoff_patterns=tuple(tuple(p) for p in run["liftoff_patterns"]),
+               n_stances_past_kink=run["n_past_kink"])
     gaits, orbit = [], None
     if run["period"] == 1:
         left, right = run["last_stances"]
@@ -249,14 +253,22 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
             if g.success and abs(g.delta_theta) > 1e-6 and \
                     not any(abs(g.delta_theta - h.delta_theta) < 1e-6 for h in gaits):
                 gaits.append(g)
-        rec["message"] = (f"settled to a period-1 orbit; {len(gaits)} verified circling gait(s)"
-                          if gaits else "settled to a period-1 orbit, but no verified circling gait")
+        if gaits:
+            status = SearchStatus.CIRCLING
+            msg = f"settled to a period-1 orbit; {len(gaits)} verified circling gait(s)"
+        else:
+            status = SearchStatus.NO_VERIFIED_GAIT
+            msg = "settled to a period-1 orbit, but no verified circling gait"
     elif run["period"]:
         orbit = settled_orbit(params, design, run, options)
-        rec["message"] = f"settled to a period-{run['period']} orbit ({orbit['message']})"
+        status = SearchStatus.PERIODIC_ORBIT
+        msg = f"settled to a period-{run['period']} orbit ({orbit['message']})"
     elif run["durations_over_half"][-10:].max() < 0.05:
-        rec["message"] = ("the simulated motion breaks down: stances shrink to nothing (a leg "
-                          "force is already negative at touchdown)")
+        status = SearchStatus.BREAKS_DOWN
+        msg = ("the simulated motion breaks down: stances shrink to nothing (a leg "
+               "force is already negative at touchdown)")
     else:
-        rec["message"] = f"no period <= 12 strides after {strides} strides"
-    return {"record": rec, "gaits": gaits, "orbit": orbit}
+        status = SearchStatus.NO_PERIOD
+        msg = f"no period <= 12 strides after {strides} strides"
+    return {"record": SearchRecord(**rec, status=status, message=msg), "gaits": gaits,
+            "orbit": orbit}

@@ -14,7 +14,7 @@ point is re-solved and verified by :func:`~hexopt.analysis.gait.solve_gait`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import casadi as ca
@@ -26,6 +26,8 @@ from hexopt.analysis.bifurcation import half_map_function
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.model.dynamics import model
 from hexopt.params import Design, Params, parameter_vector
+from hexopt.results.records import (BifurcationKind, CurveEnd, Fold, FoldSheet, GaitStatus, Stop,
+                                    stop_end)
 from hexopt.sim.simulator import section_to_state, state_to_section
 
 
@@ -40,16 +42,16 @@ class Branch:
         order of V_des.  Arclength: in order of arclength (the parameter turns at folds).
     symmetric : bool
     ended : str
-        Why continuation stopped early ("" if it reached every speed).
+        Why continuation stopped early ("" if it reached every speed); arclength: a
+        :class:`~hexopt.results.records.Stop` whose ``end`` says why.
     method : {"natural", "arclength"}
     parameter : str
         Name of the continuation parameter (``"V_des"``, ``"f_hz"``, ...).
-    folds : list of dict
-        Arclength only: located folds (``type`` "fold", the parameter's value, ``V_des``,
-        ``f_hz``, ``mean_speed``, ``eigenvalue`` (of DP nearest 1, next to the fold),
-        ``half_map_multiplier`` (of DR nearest +1, at the fold), ``verified``, ``state``
-        (z at the fold), ``sheets`` (summaries of the gaits re-solved on both sides),
-        ``sheet_gaits`` (those Gait objects), ``gait`` (the first), ``message``).
+    folds : list of Fold
+        Arclength only: located folds (:class:`~hexopt.results.records.Fold`).
+    fold_gaits : list of tuple of Gait
+        Arclength only, in-process: the Gait objects re-solved on both sheets of each fold
+        (the records' ``sheets``), for callers that go on from them.
     events : list of dict
         Arclength only: changes of lifting legs or kink grid along the branch.
     """
@@ -60,6 +62,7 @@ class Branch:
     method: str = "natural"
     parameter: str = "V_des"
     folds: list = field(default_factory=list)
+    fold_gaits: list = field(default_factory=list)
     events: list = field(default_factory=list)
 
     @property
@@ -210,20 +213,22 @@ class _Equations:
         return r, J
 
     def violation(self, y) -> str:
-        """Why y is not a gait of this segment's structure ("" if it is one)."""
+        """Why y is not a gait of this segment's structure (a :class:`Stop`; "" if it is
+        one)."""
         z, c = y[:-1], float(y[-1])
         try:
             half = math.pi / self.design_at(c).omega
         except ValueError as exc:
-            return f"no design at c = {c:.6g}: {exc}"
+            return Stop(CurveEnd.OUT_OF_DOMAIN, f"no design at c = {c:.6g}: {exc}")
         for k, grid in enumerate(self.seg.grids):
             T = z[len(z) - self.n_st + k]
             if not grid.kink and T > half:
-                return f"kink: stance {k + 1} passes pi/Omega (T = {T:.6g} s)"
+                return Stop(CurveEnd.KINK, f"kink: stance {k + 1} passes pi/Omega (T = {T:.6g} s)")
             if grid.kink and T < half:
-                return f"kink: stance {k + 1} ends before pi/Omega (T = {T:.6g} s)"
+                return Stop(CurveEnd.KINK, f"kink: stance {k + 1} ends before pi/Omega (T = {T:.6g} s)")
             if T < 0.2 * half or T > 2 * half:
-                return f"stance {k + 1} duration {T:.6g} s out of [0.2, 2] pi/Omega"
+                return Stop(CurveEnd.DURATION,
+                            f"stance {k + 1} duration {T:.6g} s out of [0.2, 2] pi/Omega")
         _, _, F = self.evaluate(y)
         guard = np.zeros(F.shape, bool)
         col = 0
@@ -233,7 +238,7 @@ class _Equations:
         bad = np.argwhere((F < 0.0) & ~guard)
         if len(bad):
             legs = sorted({int(i) + 1 for i, _ in bad})
-            return f"force: F < 0 before liftoff for tripod leg(s) {legs}"
+            return Stop(CurveEnd.FORCE_SIGN, f"force: F < 0 before liftoff for tripod leg(s) {legs}")
         return ""
 
 
@@ -331,11 +336,11 @@ def arclength_branch(params: Params, design_at: Callable[[float], Design], c_ran
         scale = _scales(z, form, step)
         piece, why, bad = _trace_piece(eq, np.r_[z, c0], sign, scale, (lo, hi), max_points, name)
         pieces.append(piece)
-        if why.startswith("corrector failed") and piece.points:
+        if why.end is CurveEnd.CORRECTOR_FAILED and piece.points:
             # the curve may go on with another structure: try one step ahead
             last = piece.points[-1]
             why, bad = _describe_end(eq, last.y, why), last.y + last.tangent * scale
-        elif not why.startswith(("kink", "force")) or not piece.points:
+        elif why.end not in (CurveEnd.KINK, CurveEnd.FORCE_SIGN) or not piece.points:
             branch.ended = why
             break
         # Structure change: let the simulation pick legs and grids at the offending point.
@@ -345,8 +350,9 @@ def arclength_branch(params: Params, design_at: Callable[[float], Design], c_ran
                        initial_durations=list(bad[len(bad) - len(seg.grids):-1]))
         new = _segment_of(g, form)[0] if g.success else None
         if new is None or new == seg:
-            branch.ended = f"{why} at {name} = {c_bad:.6g}; no gait of another structure " \
-                           f"there ({g.message})"
+            branch.ended = Stop(CurveEnd.NO_OTHER_STRUCTURE,
+                                f"{why} at {name} = {c_bad:.6g}; no gait of another structure "
+                                f"there ({g.message})")
             break
         branch.events.append({"type": "structure", name: c_bad, "reason": why,
                               "liftoff_legs": list(g.liftoff_legs),
@@ -354,9 +360,11 @@ def arclength_branch(params: Params, design_at: Callable[[float], Design], c_ran
         sign = int(np.sign(piece.points[-1].tangent[-1])) or sign
         gait, c0 = g, c_bad
     else:
-        branch.ended = f"more than {max_switches} structure changes"
+        branch.ended = Stop(CurveEnd.TOO_MANY_SWITCHES, f"more than {max_switches} structure changes")
     for piece in pieces:
-        branch.folds += _folds(piece, params, design_at, options, name)
+        for fold, sheets in _folds(piece, params, design_at, options, name):
+            branch.folds.append(fold)
+            branch.fold_gaits.append(sheets)
     for g in _report(pieces, params, design_at, options, report, name):
         branch.gaits.append(g)
         if on_point is not None:
@@ -376,33 +384,34 @@ def _trace_piece(eq, y0, sign, scale, c_range, max_points, name):
             return why
         if not lo - 1e-12 <= y[-1] <= hi + 1e-12:
             state["bad"] = y
-            return "range"
+            return Stop(CurveEnd.LEFT_BOX, "range")
         return ""
 
     t0 = np.zeros(len(y0))
     t0[-1] = sign
     points, why = trace(eq, y0, t0, 1.0, scale=scale, max_points=max_points,
                         ds_min=1.0 / 256, ds_max=1.0, stop=stop)
+    why = Stop(stop_end(why, len(points), max_points), why)
     if state["bad"] is not None:
         points = points[:-1]  # the offending point is not a gait of this segment
-    if why == "range" and points:
+    if why.end is CurveEnd.LEFT_BOX and points:
         c_end = hi if state["bad"][-1] > hi else lo
         y_end = _pin(eq, _lerp(points[-1].y, state["bad"], c_end), c_end, scale)
         if y_end is not None and not eq.violation(y_end):
             _, J = eq(y_end)
             points.append(CurvePoint(y_end, tangent(J, scale, points[-1].tangent), 0.0, 0, 0.0))
-        why = f"{name} left [{lo:.6g}, {hi:.6g}]"
+        why = Stop(CurveEnd.LEFT_BOX, f"{name} left [{lo:.6g}, {hi:.6g}]")
     return _Piece(eq.seg, eq, points, scale), why, state["bad"]
 
 
 def _describe_end(eq, y, why):
-    """``why`` with the stance durations at the last point, naming a kink graze."""
+    """``why`` (a Stop) with the stance durations at the last point, naming a kink graze."""
     half = math.pi / eq.design_at(float(y[-1])).omega
     ratios = y[len(y) - 1 - eq.n_st:-1] / half
     msg = f"{why}; T / (pi/Omega) = " + ", ".join(f"{r:.5f}" for r in ratios)
     if np.any(np.abs(ratios - 1.0) < 1e-3):
         msg += " (liftoff grazes the kink at pi/Omega, where every design force touches zero)"
-    return msg
+    return Stop(why.end, msg)
 
 
 def _lerp(ya, yb, c):
@@ -412,7 +421,8 @@ def _lerp(ya, yb, c):
 
 
 def _folds(piece, params, design_at, options, name):
-    """Folds of one piece: sign changes of dc/ds, located along the arc by Brent."""
+    """Folds of one piece: sign changes of dc/ds, located along the arc by Brent; a list of
+    (Fold record, the sheets' Gait objects)."""
     out = []
     for a, b in zip(piece.points, piece.points[1:]):
         if a.tangent[-1] * b.tangent[-1] > 0:
@@ -469,37 +479,35 @@ def _locate_fold(piece, a, b, params, design_at, options, name):
     """The fold between points ``a`` and ``b``: its y, the half-map multiplier mu there,
     and verified gaits on both sheets next to it."""
     eq, scale = piece.eq, piece.scale
+    symmetric = piece.seg.form == "symmetric"
     try:
         y = locate_fold(eq, a, b, scale)
     except (RuntimeError, ValueError) as exc:
         c = 0.5 * (a.y[-1] + b.y[-1])
         d = design_at(c)
-        return {"type": "fold", name: c, "V_des": d.V_des, "f_hz": d.f_hz,
-                "mean_speed": float("nan"), "symmetric": piece.seg.form == "symmetric",
-                "located": False, "verified": False, "gait": None,
-                "message": f"bracketed only: {exc}"}
+        return Fold(type=BifurcationKind.FOLD, V_des=d.V_des, f_hz=d.f_hz,
+                    mean_speed=float("nan"), symmetric=symmetric, located=False,
+                    verified=False, message=f"bracketed only: {exc}"), ()
     c_f = float(y[-1])
     design = design_at(c_f)
-    mu = _half_multipliers(params, design, piece.seg, y) if piece.seg.form == "symmetric" else None
+    mu = _half_multipliers(params, design, piece.seg, y) if symmetric else None
     sheets = [_verified_near(eq, params, design_at, options, p.y, scale, y)
               for p in (a, b)]
     near = [g for g in sheets if g.success]
     lam = None
     if near:
         lam = complex(near[0].spectrum.nontrivial[np.argmin(np.abs(near[0].spectrum.nontrivial - 1))])
-    entry = {"type": "fold", name: c_f, "V_des": design.V_des, "f_hz": design.f_hz,
-             "mean_speed": float(np.mean([g.mean_speed for g in near])) if near else float("nan"),
-             "symmetric": piece.seg.form == "symmetric", "located": True,
-             "verified": len(near) == 2,
-             "eigenvalue": None if lam is None else [lam.real, lam.imag],
-             "half_map_multiplier": None if mu is None else [mu.real, mu.imag],
-             "state": [float(v) for v in y[:-1]], "gait": near[0] if near else None,
-             "sheets": [{"f_hz": g.design.f_hz, "V_des": g.design.V_des, "verified": g.success,
-                         "spectral_radius": g.spectral_radius, "message": g.message}
-                        for g in sheets],
-             "sheet_gaits": sheets,
-             "message": "located by Brent on dc/ds to 1e-12 in arclength"}
-    return entry
+    fold = Fold(type=BifurcationKind.FOLD, V_des=design.V_des, f_hz=design.f_hz,
+                mean_speed=float(np.mean([g.mean_speed for g in near])) if near else float("nan"),
+                symmetric=symmetric, located=True, verified=len(near) == 2,
+                eigenvalue=None if lam is None else (lam.real, lam.imag),
+                half_map_multiplier=None if mu is None else (mu.real, mu.imag),
+                state=tuple(float(v) for v in y[:-1]),
+                sheets=tuple(FoldSheet(f_hz=g.design.f_hz, V_des=g.design.V_des,
+                                       verified=g.success, spectral_radius=g.spectral_radius,
+                                       message=g.message) for g in sheets),
+                message="located by Brent on dc/ds to 1e-12 in arclength")
+    return fold, tuple(sheets)
 
 
 def _half_multipliers(params, design, seg, y):
@@ -531,12 +539,12 @@ def _verify_point(eq, params, design_at, options, y, scale):
     if g.success and pinned is not None:
         seg_g, z_g = _segment_of(g, seg.form)
         dist = float(np.max(np.abs((z_g - z) / scale[:-1]))) if seg_g == seg else float("inf")
-    g.solver["continuation"] = {"method": "arclength", "distance_to_trace": dist}
+    solver = {**g.solver, "continuation": {"method": "arclength", "distance_to_trace": dist}}
     if g.success and not dist < SAME_TOL:
-        g.success = False
-        g.message = ("the traced point could not be pinned to c" if pinned is None else
-                     f"re-solved gait is not the traced one (scaled distance {dist:.3g})")
-    return g
+        return replace(g, success=False, status=GaitStatus.OFF_TRACE, solver=solver,
+                       message=("the traced point could not be pinned to c" if pinned is None else
+                                f"re-solved gait is not the traced one (scaled distance {dist:.3g})"))
+    return replace(g, solver=solver)
 
 
 def _solve_between(params, design_at, options, form, ya, yb, c):
@@ -545,9 +553,9 @@ def _solve_between(params, design_at, options, form, ya, yb, c):
     n_st = 1 if form == "symmetric" else 2
     g = solve_gait(params, design_at(c), options, formulation=form,
                    initial_state=_state(y[:-1], form), initial_durations=list(y[-1 - n_st:-1]))
-    g.solver["continuation"] = {"method": "arclength", "distance_to_trace": None,
-                                "note": "between two structures: solved from the chord"}
-    return g
+    return replace(g, solver={**g.solver, "continuation": {
+        "method": "arclength", "distance_to_trace": None,
+        "note": "between two structures: solved from the chord"}})
 
 
 def _report(pieces, params, design_at, options, report, name):

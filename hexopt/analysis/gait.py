@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -19,6 +20,7 @@ from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
 from hexopt.sim.verify import compiled_simulator, verify_gait
 from hexopt.model.dynamics import Model, model
 from hexopt.params import Design, Params, parameter_vector
+from hexopt.results.records import GaitRecord, GaitStatus
 from hexopt.sim.simulator import Simulator, design_touchdown_state, section_to_state, state_to_section
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.shooting import StanceGrid, propagate_function
@@ -73,15 +75,23 @@ class SolverOptions:
             raise ValueError(f"formulation = {self.formulation!r}: 'symmetric' or 'full'")
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Gait:
     """A periodic gait and its analysis.  ``success`` False means no gait was found.
+
+    Frozen: a changed gait is a new object (:func:`dataclasses.replace`).  Its JSON form
+    is :meth:`record` (a :class:`~hexopt.results.records.GaitRecord`).
 
     Attributes
     ----------
     params, design : Params, Design
     symmetric : bool
         Found with the symmetric half-stride formulation (a straight gait).
+    success : bool
+    message : str
+        What happened, for people.
+    status : GaitStatus
+        The outcome code reads (default: FOUND if ``success`` else NO_CONVERGENCE).
     fixed_point : ndarray, shape (4,)
         (v [m/s], delta [rad], theta [rad], omega [rad/s]) at left touchdown.
     stance_durations : ndarray, shape (2,)
@@ -118,6 +128,22 @@ class Gait:
     grids: tuple = ()
     nlp_result: NLPResult | None = None
     s_end: np.ndarray | None = None
+    status: GaitStatus | None = None
+
+    def __post_init__(self):
+        if self.status is None:
+            object.__setattr__(self, "status",
+                               GaitStatus.FOUND if self.success else GaitStatus.NO_CONVERGENCE)
+
+    @property
+    def V_des(self) -> float:
+        """Desired speed [m/s] of the design."""
+        return self.design.V_des
+
+    @property
+    def f_hz(self) -> float:
+        """Stride frequency [Hz] of the design."""
+        return self.design.f_hz
 
     @property
     def stride_period(self) -> float:
@@ -142,32 +168,40 @@ class Gait:
     def touchdown_state(self) -> np.ndarray:
         return section_to_state(self.fixed_point)
 
-    def to_dict(self) -> dict:
-        """The gait entry of ``solution.json`` (DESIGN.md section 4), SI units."""
+    def record(self) -> GaitRecord:
+        """The gait entry of ``solution.json`` as a record (SI units)."""
         fp = self.fixed_point
         eig = self.spectrum.eigenvalues if self.spectrum is not None else np.full(4, np.nan)
-        out = {
-            "V_des": self.design.V_des, "f_hz": self.design.f_hz, "symmetric": self.symmetric,
-            "success": self.success, "message": self.message,
-            "fixed_point": dict(zip(("v", "delta", "theta", "omega"), map(float, fp))),
-            "mean_speed": self.mean_speed, "stride_period": self.stride_period,
-            "stance_durations": [float(t) for t in self.stance_durations],
-            "liftoff_legs": list(self.liftoff_legs),
-            "delta_theta_per_stride": self.delta_theta,
-            "turning_radius_m": self.turning_radius,
-            "eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
-            "trivial_eigenvalue_index": None if self.spectrum is None else self.spectrum.trivial,
-            "invariance_error": None if self.spectrum is None else self.spectrum.invariance_error,
-            "spectral_radius": self.spectral_radius,
-            "stability_margin": 1.0 - self.spectral_radius,
-            "stable": self.stable, "residual": self.residual,
-            "verification": self.verification, "solver": self.solver,
-            "feet_body_m": [list(b) for b in self.design.feet_of(self.params)],
-            "units": {"V_des": "m/s", "f_hz": "Hz", "v": "m/s", "delta": "rad", "theta": "rad",
-                      "omega": "rad/s", "mean_speed": "m/s", "stride_period": "s",
-                      "stance_durations": "s", "delta_theta_per_stride": "rad"},
-        }
-        return out
+        return GaitRecord(
+            V_des=self.design.V_des, f_hz=self.design.f_hz, symmetric=self.symmetric,
+            success=self.success, status=self.status, message=self.message,
+            fixed_point=tuple(map(float, fp)),
+            mean_speed=self.mean_speed, stride_period=self.stride_period,
+            stance_durations=tuple(float(t) for t in self.stance_durations),
+            liftoff_legs=tuple(self.liftoff_legs),
+            delta_theta_per_stride=self.delta_theta, turning_radius_m=self.turning_radius,
+            eigenvalues=tuple((float(z.real), float(z.imag)) for z in eig),
+            trivial_eigenvalue_index=None if self.spectrum is None else self.spectrum.trivial,
+            invariance_error=None if self.spectrum is None else self.spectrum.invariance_error,
+            spectral_radius=self.spectral_radius, stability_margin=1.0 - self.spectral_radius,
+            stable=self.stable, residual=self.residual, verification=self.verification,
+            solver=self.solver,
+            feet_body_m=tuple(tuple(b) for b in self.design.feet_of(self.params)))
+
+    def to_dict(self) -> dict:
+        """The gait entry of ``solution.json`` (:class:`~hexopt.results.records.GaitRecord`)."""
+        return self.record().to_dict()
+
+    @classmethod
+    def from_record(cls, record: GaitRecord, params: Params, design: Design) -> "Gait":
+        """A gait from its record, without solving: the fields a record holds (no spectrum,
+        grids or NLP result), enough for its schedules or as a continuation guess."""
+        return cls(params, design, record.symmetric, record.success, record.message,
+                   fixed_point=np.asarray(record.fixed_point, float),
+                   stance_durations=np.asarray(record.stance_durations, float),
+                   liftoff_legs=list(record.liftoff_legs), mean_speed=record.mean_speed,
+                   delta_theta=record.delta_theta_per_stride, residual=record.residual,
+                   verification=record.verification, solver=record.solver, status=record.status)
 
 
 # --- NLP cache ---------------------------------------------------------------------------
@@ -204,8 +238,9 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     params : Params
     design : Design
     options : SolverOptions, optional
-    guess : Gait, optional
-        A neighbouring solution to warm-start from (continuation).
+    guess : Gait or GaitRecord, optional
+        A neighbouring solution to warm-start from (continuation); a record (read back
+        from disk) gives its state, durations and legs, a Gait also its NLP solution.
     formulation : {"symmetric", "full"}, optional
         Overrides ``options.formulation``.
     initial_state : array_like, shape (6,), optional
@@ -230,9 +265,10 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     half = math.pi / design.omega
     n_st = 1 if form == "symmetric" else 2
     if guess is not None and guess.success:
-        s0 = guess.touchdown_state()
+        s0 = section_to_state(np.asarray(guess.fixed_point, float))  # Gait or GaitRecord
         durations = list(guess.stance_durations[:n_st])
-        kinks = [g.kink for g in guess.grids[:n_st]] if guess.grids else [d > half for d in durations]
+        grids = getattr(guess, "grids", ())
+        kinks = [g.kink for g in grids[:n_st]] if grids else [d > half for d in durations]
         lift = [(leg - 1) % 3 for leg in guess.liftoff_legs[:n_st]]
     else:
         s0 = np.asarray(initial_state, float) if initial_state is not None \
@@ -248,7 +284,8 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         tried.add(key)
         nlp = gait_nlp(mdl, form, _grids(opts, kinks), opts.tol, opts.max_iter, opts.method)
         w0 = _guess(nlp, mdl, s0, [min(max(T, 0.2 * half), 2 * half) for T in durations], p)
-        warm = guess is not None and guess.nlp_result is not None and guess.grids == nlp.grids \
+        warm = guess is not None and getattr(guess, "nlp_result", None) is not None \
+            and guess.grids == nlp.grids \
             and guess.symmetric == (form == "symmetric") and not attempts
         res = nlp.solve(p, lift, guess.nlp_result.w if warm else w0,
                         guess.nlp_result.lam_g if warm else None,
@@ -308,11 +345,11 @@ def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_sta
     solver = {"status": res.status if res else "not run", "method": res.method if res else None,
               "iterations": res.iterations if res else 0,
               "time_s": res.time_s if res else 0.0, "attempts": attempts}
-    gait = Gait(params, design, symmetric, False, "", solver=solver, grids=nlp.grids, nlp_result=res)
     if res is None or not res.success:
-        gait.message = f"NLP failed: {solver['status']}"
         solver["total_time_s"] = time.perf_counter() - t_start
-        return gait
+        return Gait(params, design, symmetric, False, f"NLP failed: {solver['status']}",
+                    solver=solver, grids=nlp.grids, nlp_result=res,
+                    status=GaitStatus.NO_CONVERGENCE)
     s0, stances, _ = nlp.unpack(res.w)
     x = state_to_section(s0)
     T = [st[1] for st in stances]
@@ -325,24 +362,21 @@ def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_sta
     x_next, DP, guards, _, _, s_end = (np.asarray(v) for v in
                                        fn(x, T[0], T[1], p, e[legs[0] - 1], e[legs[1] - 4]))
     x_next = x_next.ravel()
-    gait.fixed_point, gait.stance_durations, gait.liftoff_legs = x, np.asarray(T), legs
-    gait.s_end = s_end.ravel()
-    gait.delta_theta = float(x_next[2] - x[2])
+    s_end = s_end.ravel()
     d = np.abs(x_next - x)
     d[2] = 0.0
-    gait.residual = float(max(d.max(), np.abs(guards).max() / max(np.abs(params.amplitudes).max(), 1e-30)))
-    chord = math.hypot(gait.s_end[0], gait.s_end[1])
-    gait.mean_speed = chord / sum(T)
-    gait.spectrum = spectrum(DP)
-    gait.grids = grids
-    gait.success = True
-    gait.message = "gait found"
+    residual = float(max(d.max(), np.abs(guards).max() / max(np.abs(params.amplitudes).max(), 1e-30)))
+    chord = math.hypot(s_end[0], s_end[1])
+    success, message, status, verification = True, "gait found", GaitStatus.FOUND, None
     if opts.verify:
         # sim_stances: the stride from this very x, simulated by the loop above
-        gait.verification = verify_gait(sim, x, T, legs, DP, fd=opts.fd_jacobian,
-                                        stances=sim_stances)
-        if not gait.verification["passed"]:
-            gait.success = False
-            gait.message = "verification failed: " + gait.verification["message"]
+        verification = verify_gait(sim, x, T, legs, DP, fd=opts.fd_jacobian, stances=sim_stances)
+        if not verification["passed"]:
+            success, status = False, GaitStatus.VERIFICATION_FAILED
+            message = "verification failed: " + verification["message"]
     solver["total_time_s"] = time.perf_counter() - t_start
-    return gait
+    return Gait(params, design, symmetric, success, message, fixed_point=x,
+                stance_durations=np.asarray(T), liftoff_legs=legs, mean_speed=chord / sum(T),
+                delta_theta=float(x_next[2] - x[2]), spectrum=spectrum(DP), residual=residual,
+                verification=verification, solver=solver, grids=grids, nlp_result=res,
+                s_end=s_end, status=status)

@@ -10,11 +10,19 @@ branch passes a requested speed, so past a fold a speed appears once per sheet, 
 of arclength; folds are located and reported with the bifurcations.  The trace runs in
 one process; points are saved as they are verified, but ``--resume`` is refused (the
 trace is recomputed from the start, a matter of seconds).
+
+The document is a :class:`hexopt.results.schema.Solution`.  Points are handled as the
+:class:`~hexopt.analysis.gait.Gait` just solved in this process or, where they come from
+disk (``--resume``) or from a worker, as :class:`~hexopt.results.records.GaitRecord`
+read back with ``from_dict``; every step downstream (bifurcation location, circling
+families and search, schedules, figures) works from either, and no finished point is
+solved again to get an object.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +30,13 @@ import numpy as np
 from hexopt import __version__
 from hexopt.analysis.bifurcation import circling_at, circling_family_law, locate_crossings
 from hexopt.analysis.continuation import arclength_branch, next_point
-from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.design.optimize import optimize_design, spec_from_problem
 from hexopt.errors import ProblemError
 from hexopt.results.io import PointStore, point_key, write_json_atomic
+from hexopt.results.records import (BifurcationKind, CirclingFamily, GaitRecord, GaitStatus,
+                                    PeriodicOrbitRecord)
+from hexopt.results.schema import SCHEMA_VERSION, Solution, Summary, upgrade_gait
 from hexopt.params import V_PREF, Design
 from hexopt.app.progress import PointProgress
 from hexopt.app.progress import progress as show_progress
@@ -65,8 +76,8 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
 
     Returns
     -------
-    gaits : list of Gait or dict
-        In order of speed; a dict where the point was loaded from an earlier run.
+    gaits : list of Gait or GaitRecord
+        In order of speed; a record where the point was read back from an earlier run.
     """
     params, opts = problem.params(), solver_options(problem)
     speeds = list(problem.speeds())
@@ -86,9 +97,9 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
             prev, init = None, None
             for V in part:
                 if key(V) in done:  # finished by an earlier run: reuse, warm-start from it
-                    old = store.load(key(V))
+                    old = GaitRecord.from_dict(upgrade_gait(store.load(key(V))))
                     results[round(V, 12)] = old
-                    bar.advance(ok=bool(old.get("success")))
+                    bar.advance(ok=old.success)
                     prev, init = None, _state_of(old)
                     continue
                 g = next_point(params, design_at, V, opts, prev, initial_state=init)
@@ -154,16 +165,16 @@ def _monotone_runs(gaits):
     fold), each run returned in increasing V_des (what :func:`locate_crossings` expects)."""
     runs, cur = [], []
     for g in gaits:
-        V = _as_dict(g)["V_des"]
+        V = g.V_des
         if cur:
-            d = np.sign(V - _as_dict(cur[-1])["V_des"])
-            last = np.sign(_as_dict(cur[-1])["V_des"] - _as_dict(cur[-2])["V_des"]) if len(cur) > 1 else d
+            d = np.sign(V - cur[-1].V_des)
+            last = np.sign(cur[-1].V_des - cur[-2].V_des) if len(cur) > 1 else d
             if d == 0 or d != last:
                 runs.append(cur)
                 cur = []
         cur.append(g)
     runs.append(cur)
-    return [r if _as_dict(r[0])["V_des"] <= _as_dict(r[-1])["V_des"] else r[::-1] for r in runs]
+    return [r if r[0].V_des <= r[-1].V_des else r[::-1] for r in runs]
 
 
 def _solve_chunk(task) -> dict:
@@ -187,7 +198,8 @@ def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=F
 
     Chunks run on a process pool (``workers``) or a dask.distributed cluster
     (``scheduler``); finished chunks are saved under ``points/`` so a rerun resumes.
-    Returns gait dicts in order of speed.
+    Returns gait records in order of speed (a failed chunk: a failed record per speed,
+    status ``worker_failed``).
     """
     from hexopt.app.parallel import map_points
     speeds = [float(v) for v in problem.speeds()]
@@ -200,10 +212,13 @@ def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=F
     res = map_points(_solve_chunk, [(problem.to_dict(), c) for c in chunks], keys=keys,
                      workers=workers, scheduler=scheduler, store=store, progress=progress,
                      desc=problem.name)
-    gaits = []
+    gaits, params, design_at = [], problem.params(), _design_at(problem)
     for c, r in zip(chunks, res):
-        gaits += r.get("gaits") or [{"V_des": V, "success": False, "symmetric": True,
-                                     "message": r.get("message", "chunk failed")} for V in c]
+        if r.get("gaits"):
+            gaits += [GaitRecord.from_dict(upgrade_gait(g)) for g in r["gaits"]]
+        else:
+            gaits += [Gait(params, design_at(V), True, False, r.get("message", "chunk failed"),
+                           status=GaitStatus.WORKER_FAILED).record() for V in c]
     return gaits
 
 
@@ -223,21 +238,22 @@ class _FreshStore:
         return self.store.load(key)
 
 
-def _state_of(point: dict):
-    """Touchdown state of a stored gait dict (None if it failed)."""
-    if not point.get("success"):
+def _state_of(point: GaitRecord):
+    """Touchdown state of a stored gait record (None if it failed)."""
+    if not point.success:
         return None
-    fp = point["fixed_point"]
-    return section_to_state([fp["v"], fp["delta"], fp["theta"], fp["omega"]])
+    return section_to_state(list(point.fixed_point))
 
 
-def _as_dict(g):
-    return g if isinstance(g, dict) else g.to_dict()
+def _record(g) -> GaitRecord:
+    """The record of a Gait solved here, or the record itself."""
+    return g.record() if isinstance(g, Gait) else g
 
 
 def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, progress=True,
               verbose=False) -> dict:
-    """Solve a problem and write ``solution.json`` (DESIGN.md section 4) into ``out_dir``.
+    """Solve a problem and write ``solution.json`` (:mod:`hexopt.results.schema`) into
+    ``out_dir``.
 
     Parameters
     ----------
@@ -252,7 +268,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     Returns
     -------
     dict
-        The solution document; ``summary`` has ``n_points``, ``n_failed``.
+        The solution document (``Solution.to_dict()``); ``summary`` has ``n_points``,
+        ``n_failed``.
     """
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -272,85 +289,80 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
                                resume=resume, progress=progress)
     else:
         gaits = sweep(problem, out_dir=out, resume=resume, progress=progress)
-    doc = {"problem": problem.name, "description": problem.description,
-           "source": str(problem.source) if problem.source else None,
-           "hexopt_version": __version__, "problem_settings": problem.to_dict(),
-           "gaits": [_as_dict(g) for g in gaits], "bifurcations": [], "circling": [],
-           "continuation": info}
-    bifs = []
+    records = [_record(g) for g in gaits]
+    located = []
     if problem.analysis.bifurcations and len(gaits) > 1:
         for run in _monotone_runs(gaits) if arclength else [gaits]:
             if len(run) > 1:
-                bifs += locate_crossings(params, design_at, _live(problem, run), opts)
-        bifs += folds
+                located += locate_crossings(params, design_at, run, opts)
+    bifurcations = [lc.crossing for lc in located] + list(folds)
+    all_gaits = list(records)
+    circling, search, orbits = (), None, None
     if problem.analysis.circling:
-        doc["circling"], circ = _circling(params, design_at, bifs, problem.speeds(), opts)
-        doc["gaits"] += circ
-        doc["circling_search"], doc["periodic_orbits"], more = _circling_search(
-            params, design_at, doc["gaits"], opts, progress)
-        doc["gaits"] += more
-    for b in bifs:
-        b.pop("gait", None)
-        b.pop("sheet_gaits", None)
-        doc["bifurcations"].append(b)
-    if problem.design.objective != "none":
-        doc["optimum"] = _optimum(problem, out)
-    ok = [g for g in doc["gaits"] if g.get("success")]
-    doc["summary"] = {"n_points": len(gaits), "n_failed": sum(not _as_dict(g).get("success") for g in gaits),
-                      "n_stable": sum(bool(g.get("stable")) for g in ok),
-                      "n_circling": sum(not g.get("symmetric", True) for g in ok),
-                      "n_bifurcations": len(doc["bifurcations"])}
-    failed = [g for g in map(_as_dict, gaits) if not g.get("success")]
-    doc["summary"]["failed_points"] = [{"V_des": g["V_des"], "message": g["message"]} for g in failed]
+        circling, circ = _circling(params, design_at, located, problem.speeds(), opts)
+        all_gaits += circ
+        search, orbits, more = _circling_search(params, design_at, all_gaits, opts, progress)
+        all_gaits += more
+    optimum = _optimum(problem, out) if problem.design.objective != "none" else None
+    ok = [g for g in all_gaits if g.success]
+    failed = [g for g in records if not g.success]
+    summary = Summary(n_points=len(gaits), n_failed=len(failed),
+                      n_stable=sum(bool(g.stable) for g in ok),
+                      n_circling=sum(not g.symmetric for g in ok),
+                      n_bifurcations=len(bifurcations),
+                      failed_points=[{"V_des": g.V_des, "message": g.message} for g in failed],
+                      time_s=float("nan"))
+    solution = Solution(schema_version=SCHEMA_VERSION, problem=problem.name,
+                        description=problem.description,
+                        source=str(problem.source) if problem.source else None,
+                        hexopt_version=__version__, problem_settings=problem.to_dict(),
+                        gaits=tuple(all_gaits), bifurcations=tuple(bifurcations),
+                        circling=tuple(circling), continuation=info,
+                        circling_search=search, periodic_orbits=orbits, optimum=optimum,
+                        summary=summary)
     _export_reference(problem, gaits, out)
     if problem.output.figures:
         from hexopt.plots.bifurcation import protocol_figure
-        protocol_figure(doc, problem.frequency_law(), out / "branch.png")
-    doc["summary"]["time_s"] = time.perf_counter() - t0
+        protocol_figure(solution.to_dict(), problem.frequency_law(), out / "branch.png")
+    solution = replace(solution, summary=replace(summary, time_s=time.perf_counter() - t0))
+    doc = solution.to_dict()
     write_json_atomic(out / "solution.json", doc)
     return doc
 
 
-def _live(problem, gaits):
-    """Gait objects for bracketing; points loaded from disk are re-solved (cheap, no verify)."""
-    params, design_at = problem.params(), _design_at(problem)
-    fast = SolverOptions(**{**solver_options(problem).__dict__, "verify": False})
-    live = []
-    for g in gaits:
-        if isinstance(g, dict):
-            g = solve_gait(params, design_at(g["V_des"]), fast, initial_state=_state_of(g))
-        live.append(g)
-    return live
-
-
-def _circling(params, design_at, bifurcations, speeds, opts):
+def _circling(params, design_at, located, speeds, opts):
     """Circling gaits from every pitchfork: the family in amplitude (with the protocol's own
     design law along it), then verified gaits.
 
-    Returns the ``circling`` section (one entry per pitchfork) and the verified circling
-    gaits (dicts with ``symmetric: false``) at the requested speeds inside each family and
-    at the family's far end.
+    ``located`` are the :class:`~hexopt.analysis.bifurcation.LocatedCrossing` of this run;
+    a family is continued from the Gait solved at its pitchfork in this process (it needs
+    the gait's shooting grid).  Returns the ``circling`` section (a
+    :class:`~hexopt.results.records.CirclingFamily` per pitchfork and direction) and the
+    verified circling gaits (records with ``symmetric`` false) at the requested speeds
+    inside each family and at the family's far end.
     """
     section, gaits = [], []
     lo, hi = float(min(speeds)), float(max(speeds))
-    for b in bifurcations:
-        if b["type"] != "pitchfork" or b.get("gait") is None:
+    for lc in located:
+        b = lc.crossing
+        if b.type is not BifurcationKind.PITCHFORK or lc.gait is None:
             continue
         for da in (0.05, -0.05):  # the two mirror-image branches
-            family, stop = circling_family_law(b["gait"], design_at, (lo, hi), da=da)
+            family, stop = circling_family_law(lc.gait, design_at, (lo, hi), da=da)
             vs = [m[1] for m in family]
-            entry = {"pitchfork_V_des": b["V_des"], "n_family": len(family), "stopped": stop,
-                     "amplitude_range_rad_s": [family[0][0], family[-1][0]] if family else None,
-                     "V_des_range": [min(vs), max(vs)] if vs else None,
-                     # the side of the pitchfork the family grows into (sub-/supercritical)
-                     "side": None if not vs else ("above" if vs[-1] > b["V_des"] else "below"),
-                     "gaits_found": 0}
+            found = []
             if family:
                 inside = [V for V in speeds if min(vs) <= V <= max(vs)] + [family[-1][1]]
                 found = circling_at(family, params, design_at, inside, opts)
-                entry["gaits_found"] = len(found)
-                gaits += [g.to_dict() for g in found]
-            section.append(entry)
+                gaits += [g.record() for g in found]
+            section.append(CirclingFamily(
+                pitchfork_V_des=b.V_des, n_family=len(family), stopped=str(stop),
+                status=stop.end,
+                amplitude_range_rad_s=(family[0][0], family[-1][0]) if family else None,
+                V_des_range=(min(vs), max(vs)) if vs else None,
+                # the side of the pitchfork the family grows into (sub-/supercritical)
+                side=None if not vs else ("above" if vs[-1] > b.V_des else "below"),
+                gaits_found=len(found)))
     return section, gaits
 
 
@@ -361,19 +373,19 @@ def _circling_search(params, design_at, gaits, opts, progress=True):
     kicked gait is simulated and, where it settles, the orbit it settles to is solved
     (:func:`hexopt.analysis.circling_search.circling_from_simulation`): circling gaits with
     other liftoff legs, or period-k orbits.  Returns the ``circling_search`` records, the
-    ``periodic_orbits`` and the new verified circling gaits (dicts).
+    ``periodic_orbits`` and the new verified circling gaits (records).
     """
-    todo = unstable_without_circling(gaits)[1]
+    todo = unstable_without_circling([g.to_dict() for g in gaits])[1]
     records, orbits, found = [], [], []
     for g in show_progress(todo, desc="circling search", enabled=progress and bool(todo)):
         fp = g["fixed_point"]
         res = circling_from_simulation(params, design_at(g["V_des"]),
                                        [fp["v"], fp["delta"], fp["theta"], fp["omega"]], opts)
         records.append(res["record"])
-        found += [h.to_dict() for h in res["gaits"]]
+        found += [h.record() for h in res["gaits"]]
         if res["orbit"] is not None:
-            orbits.append(res["orbit"])
-    return records, orbits, found
+            orbits.append(PeriodicOrbitRecord.from_dict(res["orbit"]))
+    return tuple(records), tuple(orbits), found
 
 
 def _optimum(problem, out):
@@ -383,23 +395,24 @@ def _optimum(problem, out):
                           solver_options(problem))
     if res.gaits:
         export_gait(res.gaits[0], out / "optimum")
-    return res.to_dict()
+    return res.record()
 
 
 def _export_reference(problem, gaits, out):
     """Schedules of the found gait nearest V_pref (one-speed problems: that gait).
 
-    A point that exists only as a dict (parallel sweep, or loaded on resume) is re-solved
-    from its fixed point to get the nodes the schedules are sampled from.
+    A point that exists only as a record (parallel sweep, or read back on resume) gives
+    its schedules directly (:meth:`Gait.from_record`: the design, the stance durations
+    and the touchdown state are all they need); nothing is solved again.
     """
     from hexopt.app.export import export_gait  # export imports this module
-    ok = [g for g in gaits if _as_dict(g).get("success")]
+    ok = [g for g in gaits if g.success]
     if not ok:
         return
-    ref = min(ok, key=lambda g: abs(_as_dict(g)["V_des"] - V_PREF))
-    ref = _live(problem, [ref])[0]
-    if ref.success:
-        export_gait(ref, out)
+    ref = min(ok, key=lambda g: abs(g.V_des - V_PREF))
+    if not isinstance(ref, Gait):
+        ref = Gait.from_record(ref, problem.params(), _design_at(problem)(ref.V_des))
+    export_gait(ref, out)
 
 
 def run_export(problem, out_dir) -> dict:

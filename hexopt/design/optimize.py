@@ -355,6 +355,11 @@ class OptimumResult:
     def feet(self, k=0):
         return self.designs[k].feet if self.designs else None
 
+    def record(self):
+        """The ``optimum`` entry as a :class:`~hexopt.results.records.OptimumRecord`."""
+        from hexopt.results.records import OptimumRecord
+        return OptimumRecord.from_dict(self.to_dict())
+
     def to_dict(self) -> dict:
         """The ``optimum`` entry of ``solution.json`` (SI units)."""
         unit = {"max_margin": "-", "min_moment": "N^2 m^2 s", "min_peak_moment": "N m"}

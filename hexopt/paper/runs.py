@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from hexopt.results.io import read_json, write_text_atomic
+from hexopt.results.records import SearchStatus
+from hexopt.results.schema import upgrade
 from hexopt.plots.bifurcation import fig11, fig12, fig13
 from hexopt.app.problem import load_problem
 from hexopt.paper.circling_gap import speeds_without_circling
@@ -43,7 +45,9 @@ def run_all(out_root="results", progress=True, resume=False, names=None):
 
 
 def load_docs(out_root="results"):
-    return {n: read_json(Path(out_root) / n / "solution.json") for n in RUNS
+    """The ``solution.json`` documents under ``out_root``, each as the current schema
+    version (:func:`hexopt.results.schema.upgrade`: older files gain their ``status`` keys)."""
+    return {n: upgrade(read_json(Path(out_root) / n / "solution.json")) for n in RUNS
             if (Path(out_root) / n / "solution.json").exists()}
 
 
@@ -189,11 +193,11 @@ def claims(docs, gap: dict | None = None) -> list[dict]:
                           f"{c['V_des_range'][0 if c['side'] == 'below' else 1]:.4f} ({c['stopped'].split(';')[0]})"
                           for c in d.get("circling", [])[::2] if c.get("V_des_range"))
         search = d.get("circling_search", [])
-        settled = [r["V_des"] for r in search if r["period"] == 1 and "no verified" not in r["message"]]
-        unsolved = [r["V_des"] for r in search if r["period"] == 1 and "no verified" in r["message"]]
+        settled = [r["V_des"] for r in search if r["status"] == SearchStatus.CIRCLING.value]
+        unsolved = [r["V_des"] for r in search if r["status"] == SearchStatus.NO_VERIFIED_GAIT.value]
         orbits = [f"period {o['period_strides']} at {o['V_des']:.2f}" for o in d.get("periodic_orbits", [])
                   if o["success"]]
-        broken = [r["V_des"] for r in search if "breaks down" in r["message"]]
+        broken = [r["V_des"] for r in search if r["status"] == SearchStatus.BREAKS_DOWN.value]
         others.append(f"{n}: real eigenvalue > 1 at {len(unstable)} speeds, circling gaits at "
                       f"{len(unstable) - len(missing)}; families from the pitchforks (protocol's own "
                       f"design law) {sides or 'none'}; kicked straight gaits settle onto circling gaits "
@@ -353,7 +357,7 @@ def gap_section(gap: dict) -> list[str]:
                       if abs(complex(*z) - 1) > 1e-6) if o["eigenvalues"] else float("nan")
             orbit = (f"period {o['period_strides']}, {'verified' if o['success'] else 'NOT verified'}, "
                      f"heading change {o['delta_theta_per_period']:+.1e} rad, largest nontrivial "
-                     f"\|lambda\| {lam:.3f}, <v> {o['mean_speed']:.4f} m/s")
+                     rf"\|lambda\| {lam:.3f}, <v> {o['mean_speed']:.4f} m/s")
         out.append(f"| {r['V_des']:.2f} | {r['search']['n_solves']} | {len(r['search']['circling_gaits'])} | "
                    f"{run['period'] or 'none <= 12'} | {run['n_stances_past_kink']} of {2 * run['strides']} | "
                    + " ".join(f"({a},{b})" for a, b in run["liftoff_patterns"])
