@@ -1,8 +1,9 @@
-"""``hexopt solve`` end to end on the real solver: exit status, solution.json as DESIGN.md
-section 4 specifies it, the --json copy on stdout, schedules, and a --set override.
+"""``hexopt solve`` end to end on the real solver: exit status, solution.json as
+hexopt/results/schema.py defines it (docs/solution_reference.md), the --json copy on stdout,
+schedules, and a --set override.
 
 Values are checked against the paper or against each other (stride period = sum of the
-stance durations, ...); the keys and types are the contract of DESIGN.md section 4.
+stance durations, ...); the keys and types are the contract of hexopt/results/schema.py.
 """
 
 import contextlib
@@ -26,12 +27,15 @@ def _is_number(x):
 
 
 def check_gait_entry(g):
-    """Every field DESIGN.md section 4 lists for a gait, with its type."""
+    """Every field the schema (GaitRecord) lists for a gait, with its type."""
     for key in ("V_des", "f_hz", "mean_speed", "stride_period", "delta_theta_per_stride",
                 "spectral_radius", "residual"):
         assert _is_number(g[key]), (key, g[key])
     for key in ("symmetric", "stable"):
         assert isinstance(g[key], bool), key
+    assert g["status"] in {"found", "no_convergence", "verification_failed", "off_trace",
+                           "worker_failed"}
+    assert (g["status"] == "found") == g["success"]
     assert set(g["fixed_point"]) >= {"v", "delta", "theta", "omega"}
     assert all(_is_number(g["fixed_point"][k]) for k in ("v", "delta", "theta", "omega"))
     assert isinstance(g["stance_durations"], list) and len(g["stance_durations"]) == 2

@@ -33,7 +33,8 @@ def run_export(problem, out_dir) -> dict:
     Returns
     -------
     dict
-        ``exports`` (per speed: ``V_des``, ``f_hz``, ``success``, ``message``, ``dir``) and
+        ``exports`` (per speed: ``V_des``, ``f_hz``, ``success``, ``status`` (a
+        :class:`~hexopt.results.records.GaitStatus` value), ``message``, ``dir``) and
         ``summary`` (``n_points``, ``n_failed``, ``failed_points``), also written to
         ``out_dir/export.json``.
     """
@@ -52,7 +53,8 @@ def run_export(problem, out_dir) -> dict:
     rows, failed = [], []
     for k, d in enumerate(designs):
         g = gaits[k]
-        row = {"V_des": d.V_des, "f_hz": d.f_hz, "success": g.success, "message": g.message}
+        row = {"V_des": d.V_des, "f_hz": d.f_hz, "success": g.success,
+               "status": g.status.value, "message": g.message}
         if g.success:
             if k == ref:
                 export_gait(g, out)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from hexopt.results.records import BifurcationKind
 from hexopt.analysis.circling_search import (KICK, family_end, kicked_run, seeded_search,
                                              settled_orbit, unstable_without_circling)
 from hexopt.analysis.gait import SolverOptions, solve_gait
@@ -113,8 +114,11 @@ def run_circling_gap(out_dir, protocol1_doc: dict, params: Params | None = None,
     params = params or Params()
     f_hz = next(g["f_hz"] for g in protocol1_doc["gaits"] if g.get("success"))
     speeds = speeds_without_circling(protocol1_doc)[1]
+    # The families are continued from a Gait (its shooting grid and NLP state, which a
+    # record does not hold): the straight gait at each pitchfork is solved here, in this
+    # process, from the design state, as the study always has.
     pf = [solve_gait(params, Design(b["V_des"], b["f_hz"]))
-          for b in protocol1_doc["bifurcations"] if b["type"] == "pitchfork"]
+          for b in protocol1_doc["bifurcations"] if b["type"] == BifurcationKind.PITCHFORK.value]
     res = circling_gap(params, f_hz, pf, speeds, strides=strides, n_seeds=n_seeds)
     doc = _summary(res)
     out = Path(out_dir)
