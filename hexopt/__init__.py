@@ -14,7 +14,8 @@ _LAZY = {
     "solve_gait": "hexopt.analysis.gait", "SolverOptions": "hexopt.analysis.gait",
     "Gait": "hexopt.analysis.gait", "continue_branch": "hexopt.analysis.continuation",
     "locate_crossings": "hexopt.analysis.bifurcation", "load_problem": "hexopt.app.problem",
-    "Simulator": "hexopt.sim.simulator",
+    "Simulator": "hexopt.sim.simulator", "GaitRecord": "hexopt.results.records",
+    "Solution": "hexopt.results.schema",
 }
 __all__ = ["__version__", *_LAZY]
 

@@ -214,11 +214,11 @@ def test_gait_from_record_has_the_fields_schedules_need(preferred):
 
 # ---------------------------------------------------------------------------------------
 # Documents
-def _solve(tmp_path, name, overrides=()):
+def _solve(tmp_path, name, overrides=(), resume=False):
     from hexopt.app.problem import load_problem
     from hexopt.app.runner import run_solve
     problem = load_problem(ROOT / "problems" / f"{name}.yaml", list(overrides))
-    return run_solve(problem, tmp_path / name, progress=False)
+    return run_solve(problem, tmp_path / name, progress=False, resume=resume)
 
 
 def _check_document(doc, path):
@@ -249,6 +249,13 @@ def test_protocol1_short_solution_reads_back(tmp_path):
     assert BifurcationKind.PITCHFORK in kinds
     assert len(sol.circling) == 2 and all(isinstance(c.status, CurveEnd) for c in sol.circling)
     assert all(isinstance(r.status, SearchStatus) for r in sol.circling_search or ())
+    # resumed: the points are read back as records and the crossing is located again from
+    # them (warm starts from the records' states): the same pitchfork to Brent's tolerance
+    from hexopt.analysis.bifurcation import XTOL
+    again = _solve(tmp_path, "protocol1", ["protocol.speeds=[0.2,0.21,0.22]"], resume=True)
+    assert through_json(again["gaits"][:3]) == through_json(doc["gaits"][:3])
+    (b0,), (b1,) = ([b for b in d["bifurcations"] if b["type"] == "pitchfork"] for d in (doc, again))
+    assert abs(b0["V_des"] - b1["V_des"]) < 2 * XTOL
 
 
 def test_version_1_documents_are_upgraded():
@@ -316,6 +323,25 @@ def test_rewording_a_stored_point_keeps_its_outcome(tmp_path):
     assert isinstance(again[0], GaitRecord)
     assert again[0].status is GaitStatus.FOUND and again[0].success
     assert again[0].fixed_point == tuple(first[0].fixed_point)
+
+
+def test_a_resumed_run_solves_nothing_again(tmp_path, monkeypatch):
+    """Every point of a finished sweep is read back as a record; no gait is solved, and
+    the schedules come from the record."""
+    import hexopt.app.runner as runner
+    from hexopt.app.problem import load_problem
+    problem = load_problem(ROOT / "problems" / "preferred.yaml")
+    first = runner.run_solve(problem, tmp_path, progress=False)
+    schedules = (tmp_path / "schedules.csv").read_text()
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("a finished point was solved again")
+
+    monkeypatch.setattr(runner, "next_point", no_solve)
+    monkeypatch.setattr(runner, "solve_gait", no_solve)
+    again = runner.run_solve(problem, tmp_path, resume=True, progress=False)
+    assert through_json(again["gaits"]) == through_json(first["gaits"])
+    assert (tmp_path / "schedules.csv").read_text() == schedules
 
 
 # ---------------------------------------------------------------------------------------

@@ -156,7 +156,8 @@ def arclength_sweep(problem, *, out_dir=None, progress=True):
             legs.append(b.gaits)
             folds += b.folds
             info["legs"].append({"direction": "down" if direction < 0 else "up",
-                                 "ended": b.ended, "events": b.events})
+                                 "ended": b.ended, "status": b.ended.end.value,
+                                 "events": b.events})
     return legs[0][::-1] + [start] + legs[1], folds, info
 
 

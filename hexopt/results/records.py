@@ -320,11 +320,8 @@ class GaitRecord(_Record):
 
     @property
     def eigenvalues_complex(self) -> tuple:
+        """The four eigenvalues as complex numbers."""
         return tuple(complex(re, im) for re, im in self.eigenvalues)
-
-    def touchdown_section(self) -> tuple:
-        """(v, delta, theta, omega) at left touchdown, as :attr:`fixed_point`."""
-        return self.fixed_point
 
 
 # --- bifurcations ----------------------------------------------------------------------------

@@ -78,8 +78,9 @@ class Solution(_Record):
     circling: tuple = fld("", "one circling family per pitchfork and direction",
                           decode=_tuple_of(CirclingFamily), json_type="list of objects")
     continuation: dict = fld("", "`method` (natural or arclength); arclength: `start_V_des` "
-                             "[m/s] and per direction (`legs`) `direction`, `ended`, `events`",
-                             json_type="object")
+                             "[m/s] and per direction (`legs`) `direction`, `ended` (text), "
+                             "`status` (why it ended: a curve end, as for circling families) "
+                             "and `events` (structure changes)", json_type="object")
     circling_search: tuple | None = fld("", "kicked long runs at unstable straight gaits "
                                         "without a circling gait (analysis.circling only)",
                                         decode=_tuple_of(SearchRecord), default=None,
