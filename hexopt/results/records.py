@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import ClassVar
 
 __all__ = ["GaitStatus", "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
            "GaitRecord", "Crossing", "FoldSheet", "Fold", "CirclingFamily", "SearchRecord",
