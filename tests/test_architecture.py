@@ -17,6 +17,7 @@ PACKAGE = ROOT / "hexopt"
 #: Layers from the bottom up (docs/design.md, "Architecture").
 LAYERS = [
     {"errors", "compiled", "interrupt"},
+    {"results"},
     {"params"},
     {"model"},
     {"sim"},
@@ -24,7 +25,6 @@ LAYERS = [
     {"maps"},
     {"analysis"},
     {"design"},
-    {"results"},
     {"plots"},
     {"app"},
     {"paper"},

@@ -206,8 +206,8 @@ def main(argv=None) -> int:
                 print("   note", *n)
     if args.report and rows:
         lines = ["# Golden comparison", "",
-                 f"`python tests/golden/golden.py check` against the files frozen from commit "
-                 f"3f8ab71. Rules in `tests/golden/golden.py`.", "",
+                 "`python tests/golden/golden.py check` against the files frozen from commit "
+                 "3f8ab71. Rules in `tests/golden/golden.py`.", "",
                  "| case | numbers | worst relative difference | where | failures | notes |",
                  "|---|---|---|---|---|---|"]
         for name, res, rel, where in rows:
