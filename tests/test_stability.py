@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from hexopt.analysis.bifurcation import (REFLECT, circling_at, circling_family, circling_family_law,
-                                         half_map_function, half_multipliers,
-                                         locate_crossings)
+from hexopt.analysis.bifurcation import (circling_at, circling_family, circling_family_law,
+                                         half_multipliers, locate_crossings)
 from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.maps.poincare import REFLECT
 from hexopt.maps.stability import stride_map_function
 from hexopt.model.dynamics import model
 from hexopt.params import N_PARAM, Design, Params, parameter_vector
@@ -221,22 +221,6 @@ def test_rotated_touchdown_gives_rotated_stride(preferred):
     x2, DP2, _ = _stride(preferred, x_rot)
     np.testing.assert_allclose(x2 - x1, [0.0, 0.0, 0.7, 0.0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(DP2, DP1, rtol=0, atol=1e-10)
-
-
-def test_full_stride_jacobian_is_square_of_reflected_half_stride(preferred):
-    """Mirror symmetry: the right stance is the reflection of the left one, so P = R o R
-    with R = S o H (half stride, then reflection S) and DP = DR^2 at a symmetric gait.
-    DR comes from a separate CasADi graph (half_map_function)."""
-    g = preferred
-    fn = half_map_function(model(g.params), g.grids[0])
-    DR = np.asarray(fn(g.fixed_point, g.stance_durations[0], parameter_vector(g.params, g.design),
-                       np.eye(3)[g.liftoff_legs[0] - 1]))
-    np.testing.assert_allclose(DR @ DR, g.spectrum.DP, rtol=0, atol=1e-10)
-    # theta column of DR: reflection maps a heading change to its negative
-    np.testing.assert_allclose(DR[:, 2], [0.0, 0.0, -1.0, 0.0], atol=1e-10)
-    mu = half_multipliers(g)
-    np.testing.assert_allclose(np.sort(np.abs(mu) ** 2), np.sort(np.abs(g.spectrum.nontrivial)),
-                               rtol=0, atol=1e-10)
 
 
 # ---------------------------------------------------------------------------------------

@@ -3,7 +3,8 @@
 The curve is followed by its arclength s (in scaled variables y / scale) instead of one
 coordinate, so it passes folds, where a coordinate such as V_des turns back, without
 trouble.  Each step predicts along the unit tangent t (the null vector of dF/dy) and
-corrects by Newton's method on the square system::
+corrects by Newton's method (the tool's one corrector, :mod:`hexopt.numerics.newton`) on
+the square system::
 
     F(y) = 0,    t . (y - y_prev) / scale = ds
 
@@ -32,6 +33,7 @@ import numpy as np
 
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
+from hexopt.numerics.newton import arclength_correct
 from hexopt.transcription.periodic import condensed_function
 
 
@@ -72,30 +74,16 @@ def tangent(J: np.ndarray, scale: np.ndarray, previous: np.ndarray | None = None
 def correct(fun, y_pred, y_prev, t_prev, ds, scale, tol=1e-10, max_iter=12):
     """Newton on F(y) = 0 plus the arclength condition, from the predictor ``y_pred``.
 
-    Returns ``(y, iterations, residual)``, or ``None`` if Newton fails to converge (or
-    ``fun`` raises ``ArithmeticError``/``ValueError``, e.g. outside the model's domain).
+    Full Newton steps (:func:`hexopt.numerics.newton.arclength_correct`), converged when
+    max |dy / scale| <= ``tol`` (the step applied).  Returns ``(y, iterations, residual)``
+    with residual = max |F(y)|, or ``None`` if Newton fails to converge (or ``fun`` raises
+    ``ArithmeticError``/``ValueError``, e.g. outside the model's domain).
     """
-    y = y_pred.copy()
-    for it in range(1, max_iter + 1):
-        try:
-            F, J = fun(y)
-        except (ArithmeticError, ValueError):
-            return None
-        F, J = np.asarray(F, float).ravel(), np.asarray(J, float)
-        h = t_prev @ ((y - y_prev) / scale) - ds
-        res = np.r_[F, h]
-        if not np.all(np.isfinite(res)):
-            return None
-        A = np.vstack([J, t_prev / scale])
-        try:
-            dy = np.linalg.solve(A, -res)
-        except np.linalg.LinAlgError:
-            return None
-        y = y + dy
-        if np.max(np.abs(dy / scale)) < tol:
-            F, _ = fun(y)
-            return y, it, float(np.max(np.abs(F)))
-    return None
+    sol = arclength_correct(fun, y_pred, y_prev, t_prev, ds, scale, tol=tol, max_iter=max_iter,
+                            catch=(ArithmeticError, ValueError))
+    if not sol.converged:
+        return None
+    return sol.z, sol.iterations, float(np.max(np.abs(sol.aux)))
 
 
 def trace(fun: Callable, y0, t0, ds: float, *, scale=None, max_points: int = 200,

@@ -18,40 +18,26 @@ import numpy as np
 from scipy.optimize import brentq
 
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
-from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
+from hexopt.maps.poincare import half_stride_multipliers
 from hexopt.model.dynamics import Model
+from hexopt.numerics.newton import Stop, newton
 from hexopt.params import N_PARAM
 from hexopt.sim.simulator import section_to_state
 from hexopt.transcription.periodic import GaitNLP
-from hexopt.transcription.shooting import StanceGrid, propagate_stance
+from hexopt.transcription.shooting import StanceGrid
 
 #: Tolerance in V_des [m/s] to which crossings are located.
 XTOL = 1e-7
-REFLECT = np.diag([1.0, -1.0, -1.0, -1.0])  # S in section coordinates
-
-
-@functools.lru_cache(maxsize=None)
-def half_map_function(mdl: Model, grid: StanceGrid) -> ca.Function:
-    """``(x[4], T, p, e[3]) -> DR[4,4]``: exact Jacobian of R = S o H at x."""
-    x, p, T, e = ca.MX.sym("x", 4), ca.MX.sym("p", N_PARAM), ca.MX.sym("T"), ca.MX.sym("e", 3)
-    s0 = section_to_state_sym(x)
-    s1 = propagate_stance(mdl, grid, s0, T, 1.0, p)[:, -1]
-    g = ca.dot(e, mdl.forces(s1, T, s0[:3], 1.0, p))
-    x1 = state_to_section_sym(s1)
-    dT = -ca.jacobian(g, x) / ca.jacobian(g, T)
-    DH = ca.jacobian(x1, x) + ca.jacobian(x1, T) @ dT
-    return ca.Function("half_map", [x, T, p, e], [ca.mtimes(ca.DM(REFLECT), DH)])
 
 
 def half_multipliers(gait: Gait) -> np.ndarray:
     """Multipliers mu of DR (heading one, mu = -1, removed), sorted by modulus."""
     from hexopt.model.dynamics import model
     from hexopt.params import parameter_vector
-    fn = half_map_function(model(gait.params), gait.grids[0])
-    e = np.eye(3)[gait.liftoff_legs[0] - 1]
-    DR = np.asarray(fn(gait.fixed_point, gait.stance_durations[0],
-                       parameter_vector(gait.params, gait.design), e))
-    mu = np.linalg.eigvals(DR)
+    mu = half_stride_multipliers(model(gait.params), gait.grids[0], gait.fixed_point,
+                                 gait.stance_durations[0],
+                                 parameter_vector(gait.params, gait.design),
+                                 gait.liftoff_legs[0] - 1)
     mu = np.delete(mu, np.argmin(np.abs(mu + 1.0)))
     return mu[np.argsort(-np.abs(mu))]
 
@@ -264,7 +250,8 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     family (frequency and feet change with V_des as the protocol says), so every member is
     a gait of the protocol.  For each amplitude a of A = omega_R + omega_L the square system
     [r(z, p(V)); A(z) - a] = 0 in (z, V_des) is solved by Newton's method with the exact
-    Jacobian (dp/dV by central differences of the affine design law).
+    Jacobian (dp/dV by central differences of the affine design law): full steps until
+    max |residual| < ``tol``, at most ``max_iter`` steps.
 
     Returns ``(family, stop)`` as :func:`circling_family`.
     """
@@ -283,22 +270,17 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
 
     def solve(y, a, grids):
         fn = _asymmetry_equations(mdl, grids)
-        for _ in range(max_iter):
+
+        def system(y):
             V = float(y[5])
             h = 1e-6
             dp = (p_of(V + h) - p_of(V - h)) / (2 * h)
             r, rz, rV, A, Az, AV = (np.asarray(o, float) for o in fn(y[:5], p_of(V), dp, e))
-            F = np.r_[r.ravel(), A.item() - a]
-            if not np.all(np.isfinite(F)):
-                return None
-            if np.max(np.abs(F)) < tol:
-                return y
-            Jac = np.vstack([np.hstack([rz, rV]), np.r_[Az.ravel(), AV.item()]])
-            try:
-                y = y - np.linalg.solve(Jac, F)
-            except np.linalg.LinAlgError:
-                return None
-        return None
+            return (np.r_[r.ravel(), A.item() - a],
+                    np.vstack([np.hstack([rz, rV]), np.r_[Az.ravel(), AV.item()]]))
+
+        sol = newton(system, y, tol=tol, max_iter=max_iter, stop=Stop.RESIDUAL)
+        return sol.z if sol.converged else None
 
     # The system is singular at the pitchfork itself (both branches cross there): start
     # along the antisymmetric null vector phi of r_z, scaled so that A = da.

@@ -50,12 +50,13 @@ import casadi as ca
 import numpy as np
 
 from hexopt.analysis.arclength import gait_equations, tangent, trace
-from hexopt.analysis.bifurcation import half_map_function, half_multipliers
+from hexopt.analysis.bifurcation import half_multipliers
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
-from hexopt.maps.stability import state_to_section_sym
+from hexopt.maps.poincare import half_stride_jacobian, state_to_section_sym
 from hexopt.compiled import LazyFunction
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import Model, model
+from hexopt.numerics.newton import augmented, newton
 from hexopt.params import N_PARAM, parameter_vector
 from hexopt.transcription.shooting import StanceGrid
 
@@ -111,7 +112,7 @@ def tau_function(mdl: Model, grid: StanceGrid) -> LazyFunction:
     """
     z, p, e = ca.MX.sym("z", 5), ca.MX.sym("p", N_PARAM), ca.MX.sym("e", 3)
     x = state_to_section_sym(ca.vertcat(0, 0, z[:4]))
-    DR = half_map_function(mdl, grid)(x, z[4], p, e)
+    DR = half_stride_jacobian(mdl, grid)(x, z[4], p, e)
     tau = ca.vertcat(*tau_values(DR[BLOCK, BLOCK]))
     return LazyFunction(ca.Function("bifurcation_tests", [z, p, e],
                                     [tau, ca.jacobian(tau, z), ca.jacobian(tau, p), DR],
@@ -350,24 +351,16 @@ class BifurcationCurve:
 
 
 def _fix_speed(system, y, V_des, tol=1e-12, max_iter=12):
-    """Newton on [F(y); y_V - V_des] = 0 (square) from ``y``; None if it fails."""
+    """Newton on [F(y); y_V - V_des] = 0 (square) from ``y`` with y_V = V_des; None if it
+    fails.  Full steps, converged when max |dy / SCALE| <= ``tol`` (the step applied)."""
     y = np.array(y, float)
     y[5] = V_des
     row = np.zeros(7)
     row[5] = 1.0
-    for _ in range(max_iter):
-        try:
-            F, J = system(y)
-        except (ArithmeticError, ValueError):
-            return None
-        try:
-            dy = np.linalg.solve(np.vstack([J, row]), -np.r_[F, 0.0])
-        except np.linalg.LinAlgError:
-            return None
-        y = y + dy
-        if np.max(np.abs(dy / SCALE)) < tol:
-            return y
-    return None
+    # y_V stays at V_des: the added row moves only the other unknowns (its residual is 0)
+    sol = newton(augmented(system, row, lambda _: 0.0), y, tol=tol, max_iter=max_iter,
+                 step_weights=SCALE, take_last_step=True, catch=(ArithmeticError, ValueError))
+    return sol.z if sol.converged else None
 
 
 def seed_vector(gait: Gait) -> np.ndarray:

@@ -22,8 +22,8 @@ import numpy as np
 from scipy.optimize import brentq
 
 from hexopt.analysis.arclength import CurvePoint, correct, gait_equations, tangent, trace
-from hexopt.analysis.bifurcation import half_map_function
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
+from hexopt.maps.poincare import half_stride_multipliers
 from hexopt.model.dynamics import model
 from hexopt.params import Design, Params, parameter_vector
 from hexopt.sim.simulator import section_to_state, state_to_section
@@ -506,9 +506,8 @@ def _half_multipliers(params, design, seg, y):
     """The multiplier of the reflected half map nearest +1 at the fold point y."""
     z = y[:-1]
     x = state_to_section(_state(z, "symmetric"))
-    fn = half_map_function(model(params), seg.grids[0])
-    DR = np.asarray(fn(x, z[-1], parameter_vector(params, design), np.eye(3)[seg.lift[0]]))
-    mu = np.linalg.eigvals(DR)
+    mu = half_stride_multipliers(model(params), seg.grids[0], x, z[-1],
+                                 parameter_vector(params, design), seg.lift[0])
     return complex(mu[np.argmin(np.abs(mu - 1.0))])
 
 

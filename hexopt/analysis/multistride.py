@@ -7,8 +7,8 @@ module solves such an orbit exactly: the ``full`` shooting equations of
 :func:`~hexopt.transcription.periodic.condensed_function` over 2k stances (left, right, ...,
 the liftoff leg and kink node of each stance taken from a simulated seed), solved by
 Newton's method with the exact Jacobian, with theta0 = 0 as gauge.  The exact Jacobian of
-the k-stride map is the product of the k one-stride Jacobians
-(:func:`~hexopt.maps.stability.stride_map_numeric`, event times included), and the
+the k-stride map, event times included, is that of the 2k stances
+(:func:`~hexopt.maps.poincare.map_numeric`), and the
 result is checked against the independent event-detecting simulation: return to the
 start, the same legs and durations, and a finite-difference Jacobian of the simulated
 k-stride map.
@@ -22,9 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hexopt.analysis.gait import SolverOptions
-from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
+from hexopt.maps.poincare import map_numeric
+from hexopt.maps.stability import Spectrum, spectrum
 from hexopt.sim.verify import compiled_simulator
 from hexopt.model.dynamics import model
+from hexopt.numerics.newton import Outcome, Stop, newton
 from hexopt.params import Design, Params, parameter_vector
 from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
 from hexopt.transcription.periodic import newton_function
@@ -118,18 +120,22 @@ def solve_orbit(params: Params, design: Design, s0, durations, legs,
     x = state_to_section(np.asarray(s0, float))
     z = np.r_[section_to_state(np.r_[x[:2], 0.0, x[3]])[3:], durations]
     fail = PeriodicOrbit(design, False, "", k)
-    for it in range(max_iter):
-        r, J, nodes, F = (np.asarray(a) for a in fn(z, p, e))
-        r = r.ravel()
-        if not np.all(np.isfinite(r)):
-            fail.message = "Newton left the model's domain"
-            return fail
-        if np.max(np.abs(r)) < tol:
-            break
-        z = z - np.linalg.solve(J, r)
-    else:
-        fail.message = f"Newton did not converge in {max_iter} iterations (|r| = {np.max(np.abs(r)):.1e})"
+
+    def system(zz):
+        r, J, nodes, F = (np.asarray(a) for a in fn(zz, p, e))
+        return r.ravel(), J, (nodes, F)
+
+    sol = newton(system, z, tol=tol, max_iter=max_iter, stop=Stop.RESIDUAL)
+    if sol.outcome is Outcome.NOT_FINITE:
+        fail.message = "Newton left the model's domain"
         return fail
+    if sol.outcome is Outcome.SINGULAR:
+        fail.message = "Newton stopped at a singular Jacobian"
+        return fail
+    if not sol.converged:
+        fail.message = f"Newton did not converge in {max_iter} iterations (|r| = {sol.residual_norm:.1e})"
+        return fail
+    z, (nodes, F) = sol.z, sol.aux
     T = z[3:]
     if np.any(T <= 0) or any((t > half) != g.kink for t, g in zip(T, grids)):
         fail.message = "a stance moved across pi/Omega: the seed's kink nodes do not fit"
@@ -159,11 +165,7 @@ def _analyse(params, design, mdl, p, grids, z, nodes, legs, e) -> PeriodicOrbit:
     s0 = np.r_[0.0, 0.0, 0.0, z[:3]]
     starts = [s0] + [nodes[:, ends[2 * j - 1]] for j in range(1, k)]
     X = np.array([state_to_section(s) for s in starts])
-    DP = np.eye(4)
-    for j in range(k):
-        fn = stride_map_numeric(mdl, grids[2 * j], grids[2 * j + 1])
-        out = fn(X[j], z[3 + 2 * j], z[4 + 2 * j], p, e[6 * j:6 * j + 3], e[6 * j + 3:6 * j + 6])
-        DP = np.asarray(out[1]) @ DP
+    DP = np.asarray(map_numeric(mdl, tuple(grids))(X[0], z[3:], p, e)[1])
     end = nodes[:, ends[-1]]
     T = z[3:]
     orbit = PeriodicOrbit(design, False, "", k, X, T, list(legs),

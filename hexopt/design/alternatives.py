@@ -38,7 +38,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from hexopt.maps.stability import spectrum, stride_map_function
+from hexopt.maps.poincare import full_stride_function, map_expressions
+from hexopt.maps.stability import spectrum
 from hexopt.sim.verify import verify_gait
 from hexopt.model.inputs import P, design_forces, design_path
 from hexopt.params import N_PARAM, Design, Params, parameter_vector
@@ -247,7 +248,7 @@ def solve_alternative(params: Params, V_des=0.25, f_hz=10.0, kind="torque", hips
             T = stances[0][1]
             x = state_to_section(s_fp)
             legs = [lift + 1, lift + 4]
-            fn = stride_map_function(mdl, grid, grid)
+            fn = full_stride_function(mdl, grid, grid)
             x1, DP, *_rest = fn(x, T, T, p, e[lift], e[lift])
             ver = verify_gait(sim, x, [T, T], legs, np.asarray(DP))
             if not ver["passed"]:
@@ -287,14 +288,10 @@ def _force_mismatch(mdl, sim, x, p, samples=101):
 def fixed_duration_jacobian(params: Params, gait: AltGait) -> np.ndarray:
     """Jacobian (4x4, section coordinates) of the stride map with the stance durations held
     at the gait's (clock-driven switching instead of liftoff at F_a = 0)."""
-    from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
-    from hexopt.transcription.shooting import propagate_stance
     mdl = alt_model(params.harmonics, params.feet_convention, gait.kind, gait.k_t)
     grid = gait.grid
     p = parameter_vector(params, Design(gait.V_des, gait.f_hz, d_shift=gait.hips_m))
-    x = ca.MX.sym("x", 4)
-    s0 = section_to_state_sym(x)
-    s_mid = propagate_stance(mdl, grid, s0, gait.stance_duration, 1.0, p)[:, -1]
-    s_end = propagate_stance(mdl, grid, s_mid, gait.stance_duration, -1.0, p)[:, -1]
-    f = ca.Function("fixed_T", [x], [ca.jacobian(state_to_section_sym(s_end), x)])
-    return np.asarray(f(gait.fixed_point))
+    x, T = ca.MX.sym("x", 4), ca.MX.sym("T")
+    m = map_expressions(mdl, (grid, grid), x, [T, T], p, [ca.DM.zeros(3)] * 2, event_times=False)
+    f = ca.Function("fixed_T", [x, T], [m.DP])
+    return np.asarray(f(gait.fixed_point, gait.stance_duration))

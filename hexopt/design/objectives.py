@@ -20,7 +20,7 @@ Half-stride Jacobian
     with ``A_k`` the derivative of the interval map with respect to its start state and
     ``c_k`` its derivative with respect to T through the interval start time and length --
     the multiple-shooting form of the implicit function theorem of
-    :mod:`hexopt.maps.stability`.  The Y_k are *lifted*: NLP variables tied by the
+    :mod:`hexopt.maps.poincare`, which builds it.  The Y_k are *lifted*: NLP variables tied by the
     recursion as equality constraints, which keeps the Hessian sparse.  The guard
     F_j(s_end, T) = 0 gives dT/dv0 = -g_v / g_T, the event-time (saltation) correction.
 
@@ -32,60 +32,12 @@ Jury conditions
 
 from __future__ import annotations
 
-import functools
 
 import casadi as ca
 import numpy as np
 
-from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
+from hexopt.maps.poincare import lifted_half_stride_jacobian
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
-from hexopt.transcription.shooting import interval_function
-
-#: Reflection about the inertial y axis, the symmetry of a straight gait.
-S_REFLECT = np.diag([-1.0, 1.0, -1.0, -1.0, 1.0, -1.0])
-#: Section coordinates kept in the reduced map: (v, delta, omega).
-REDUCED = (0, 1, 3)
-
-
-@functools.lru_cache(maxsize=None)
-def sensitivity_step(mdl: Model, substeps: int) -> ca.Function:
-    """``(s, Y, tau0, h, td, sigma, p, dtau0_dT, dh_dT) -> Y_next`` (6 x 4).
-
-    One shooting interval of the variational equations: ``Y`` holds the derivatives of the
-    interval's start state with respect to the touchdown velocities (xdot0, ydot0,
-    thetadot0) and the stance duration T; ``Y_next = A Y + c e_T^T`` with ``A`` the exact
-    derivative of :func:`interval_function` with respect to its start state and
-    ``c = dPhi/dtau0 dtau0/dT + dPhi/dh dh/dT``.  The touchdown anchor is not perturbed
-    (only velocities are, see :class:`HalfStrideJacobian`).
-    """
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
-    tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
-    Y, dtau, dh = ca.SX.sym("Y", 6, 4), ca.SX.sym("dtau"), ca.SX.sym("dh")
-    nxt = interval_function(mdl, substeps)(s, tau0, h, td, sigma, p)[0]
-    c = ca.jacobian(nxt, tau0) * dtau + ca.jacobian(nxt, h) * dh
-    e_T = ca.DM([[0, 0, 0, 1]])
-    Yn = ca.jacobian(nxt, s) @ Y + c @ e_T
-    return ca.Function("sens_step", [s, Y, tau0, h, td, sigma, p, dtau, dh], [Yn],
-                       ["s", "Y", "tau0", "h", "td", "sigma", "p", "dtau0_dT", "dh_dT"], ["Y_next"])
-
-
-@functools.lru_cache(maxsize=None)
-def guard_gradient(mdl: Model) -> ca.Function:
-    """``(s, tau, td, sigma, p) -> (dF/ds 3x6, dF/dtau 3x1)`` of the stance leg forces."""
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
-    tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
-    F = mdl.forces(s, tau, td, sigma, p)
-    return ca.Function("guard_grad", [s, tau, td, sigma, p], [ca.jacobian(F, s), ca.jacobian(F, tau)])
-
-
-@functools.lru_cache(maxsize=None)
-def _section_jacobians():
-    x, s = ca.SX.sym("x", 4), ca.SX.sym("s", 6)
-    to_state = ca.Function("dstate_dx", [x], [ca.jacobian(section_to_state_sym(x), x)])
-    to_section = ca.Function("dx_dstate", [s], [ca.jacobian(state_to_section_sym(s), s)])
-    return to_state, to_section
-
 
 def stance_times(nlp, k=0):
     """Interval start times and lengths [s] of stance ``k`` (lists of MX)."""
@@ -94,15 +46,12 @@ def stance_times(nlp, k=0):
 
 
 class HalfStrideJacobian:
-    """Reduced 3x3 Jacobian of G = S H, with lifted sensitivities as extra NLP variables.
+    """Reduced 3x3 Jacobian of G = S H of a symmetric gait NLP, with lifted sensitivities.
 
-    The sensitivities Y_k = d node_k / d(xdot0, ydot0, thetadot0, T) of every node are
-    decision variables (``Y``, shape (6, 4 n)) tied to the nodes by the recursion
-    ``residual`` = 0, so that each constraint couples only neighbouring nodes and the
-    Lagrangian Hessian stays sparse (a nested product of 40 interval Jacobians makes it
-    dense and costs seconds per evaluation).  Only velocities need perturbing: the reduced
-    coordinates (v, delta, omega) move the touchdown velocities, never the anchor
-    (x0, y0, theta0).
+    The NLP face of :func:`hexopt.maps.poincare.lifted_half_stride_jacobian`: the
+    sensitivities Y_k = d node_k / d(xdot0, ydot0, thetadot0, T) of every node are decision
+    variables (``Y``, shape (6, 4 n)) tied to the nodes by the recursion ``residual`` = 0,
+    which keeps the Lagrangian Hessian sparse.
 
     Parameters
     ----------
@@ -123,39 +72,12 @@ class HalfStrideJacobian:
     def __init__(self, nlp, lift: int):
         if nlp.formulation != "symmetric":
             raise ValueError("HalfStrideJacobian needs the 'symmetric' formulation")
-        mdl = nlp.mdl
-        st, grid = nlp.sym["stances"][0], nlp.grids[0]
-        p, s0, nodes, T, sigma = nlp.sym["p"], st["s0"], st["nodes"], st["T"], st["sigma"]
-        n = grid.n_intervals
+        st = nlp.sym["stances"][0]
         taus, hs = stance_times(nlp)
-        dtau = ca.jacobian(ca.vertcat(*taus), T).T
-        dh = ca.jacobian(ca.vertcat(*hs), T).T
-        Y0 = ca.DM.zeros(6, 4)
-        Y0[3, 0] = Y0[4, 1] = Y0[5, 2] = 1.0
-        self.Y = ca.MX.sym("Y", 6, 4 * n)
-        step = sensitivity_step(mdl, grid.substeps)
-        starts = ca.horzcat(s0, nodes[:, :-1])
-        Y_in = ca.horzcat(Y0, self.Y[:, :-4])
-        nxt = step.map(n)(starts, Y_in, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p,
-                          dtau, dh)
-        self.residual = ca.vec(self.Y - nxt)
-        # Sequential recursion (for initial values of Y only; never differentiated).
-        Yk, cols = Y0, []
-        for k in range(n):
-            Yk = step(starts[:, k], Yk, taus[k], hs[k], s0[:3], sigma, p, dtau[k], dh[k])
-            cols.append(Yk)
-        self._Y_sequential = ca.horzcat(*cols)
-        Yn = self.Y[:, -4:]
-        s_end = nodes[:, -1]
-        Fs, Ftau = guard_gradient(mdl)(s_end, T, s0[:3], sigma, p)
-        g = Fs[lift, :] @ Yn + Ftau[lift] * ca.DM([[0, 0, 0, 1]])      # (1, 4)
-        M = Yn[:, :3] - Yn[:, 3] @ (g[0, :3] / g[0, 3])                  # d s_end / d vel0
-        to_state, to_section = _section_jacobians()
-        S = ca.DM(S_REFLECT)
-        idx = list(REDUCED)
-        J_out = to_section(S @ s_end)[idx, :] @ S                       # (3, 6)
-        J_in = to_state(state_to_section_sym(s0))[3:6, idx]            # (3, 3)
-        self.DG = J_out @ M @ J_in
+        lifted = lifted_half_stride_jacobian(nlp.mdl, nlp.grids[0], st["s0"], st["nodes"],
+                                             st["T"], st["sigma"], nlp.sym["p"], lift, taus, hs)
+        self.Y, self.residual, self.DG = lifted.Y, lifted.residual, lifted.DG
+        self._Y_sequential = lifted.Y_sequential
 
     def initial_Y(self, nlp, p_par, w, p):
         """Numeric Y for decision vector ``w`` and parameters ``p`` (forward recursion)."""

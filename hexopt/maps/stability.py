@@ -1,83 +1,29 @@
-"""Exact Jacobian of the full-stride Poincare map and its eigenvalues.
+"""Eigenvalues of the Poincare-map Jacobian, and compiling the functions a sweep calls.
 
-The shooting equations of a full stride are ``G(w, s0) = 0`` with ``w`` the node states
-and the two stance durations.  Their node block is lower triangular (each node follows
-from the previous one), so eliminating the nodes by forward substitution leaves exactly
-the two guard equations ``g_L(s0, T_L) = F_jL = 0`` and ``g_R(s0, T_L, T_R) = F_jR = 0``.
-The implicit function theorem on them gives dT/ds0 = -(dg/dT)^-1 dg/ds0, and
-
-    d s_end / d s0 = del s_end/del s0 + del s_end/del T . dT/ds0,
-
-which carries the event-time (saltation) correction.  All partial derivatives are exact
-derivatives of the discrete RK4 scheme, taken by CasADi's algorithmic differentiation.
-The map acts on section coordinates x = (v, delta, theta, omega) (DESIGN.md section 2).
-"""
+The map and its exact event-corrected Jacobian are built by :mod:`hexopt.maps.poincare`
+(half stride, full stride, k strides); :func:`spectrum` takes the 4x4 Jacobian in section
+coordinates x = (v, delta, theta, omega) (docs/design.md, "Conventions") apart into the
+heading eigenvalue and the three nontrivial ones."""
 
 from __future__ import annotations
 
-import functools
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import product
 
-import casadi as ca
 import numpy as np
 
-from hexopt.compiled import LazyFunction
+from hexopt.maps.poincare import (full_stride_function, full_stride_numeric,  # noqa: F401
+                                  section_to_state_sym, state_to_section_sym)
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
 from hexopt.transcription.periodic import GaitNLP, newton_function
-from hexopt.transcription.shooting import StanceGrid, propagate_stance
+from hexopt.transcription.shooting import StanceGrid
 
 
-def section_to_state_sym(x):
-    a = x[2] + x[1]
-    return ca.vertcat(0, 0, x[2], -x[0] * ca.sin(a), x[0] * ca.cos(a), x[3])
-
-
-def state_to_section_sym(s):
-    heading = ca.atan2(-s[3], s[4])
-    return ca.vertcat(ca.sqrt(s[3] ** 2 + s[4] ** 2), heading - s[2], s[2], s[5])
-
-
-@functools.lru_cache(maxsize=None)
-def stride_map_function(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> ca.Function:
-    """``(x[4], T_L, T_R, p, e_L[3], e_R[3]) -> (x_next, DP, guards, dT_dx, s_mid, s_end)``.
-
-    ``e_L``, ``e_R`` are one-hot selectors of the lifting leg of each stance.  ``x_next``
-    is the section state after the stride with the given durations, ``guards`` the
-    liftoff forces F_jL, F_jR [N] (zero on a consistent stride), ``DP`` the exact
-    Jacobian of the Poincare map with the durations implicitly defined by the guards,
-    ``s_mid`` and ``s_end`` the full states (6,) at right touchdown and after the stride.
-    """
-    x, p = ca.MX.sym("x", 4), ca.MX.sym("p", N_PARAM)
-    TL, TR = ca.MX.sym("TL"), ca.MX.sym("TR")
-    eL, eR = ca.MX.sym("eL", 3), ca.MX.sym("eR", 3)
-    s0 = section_to_state_sym(x)
-    nodes_l = propagate_stance(mdl, grid_l, s0, TL, 1.0, p)
-    s_mid = nodes_l[:, -1]
-    nodes_r = propagate_stance(mdl, grid_r, s_mid, TR, -1.0, p)
-    s_end = nodes_r[:, -1]
-    gL = ca.dot(eL, mdl.forces(s_mid, TL, s0[:3], 1.0, p))
-    gR = ca.dot(eR, mdl.forces(s_end, TR, s_mid[:3], -1.0, p))
-    x_next = state_to_section_sym(s_end)
-    g = ca.vertcat(gL, gR)
-    T = ca.vertcat(TL, TR)
-    dT_dx = -ca.solve(ca.jacobian(g, T), ca.jacobian(g, x))
-    DP = ca.jacobian(x_next, x) + ca.jacobian(x_next, T) @ dT_dx
-    return ca.Function("stride_map", [x, TL, TR, p, eL, eR], [x_next, DP, g, dT_dx, s_mid, s_end],
-                       ["x", "TL", "TR", "p", "eL", "eR"],
-                       ["x_next", "DP", "guards", "dT_dx", "s_mid", "s_end"])
-
-
-@functools.lru_cache(maxsize=None)
-def stride_map_numeric(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> LazyFunction:
-    """:func:`stride_map_function` for numeric use, compiled to C when worthwhile.
-
-    Same inputs and outputs (about 0.5 ms per call compiled, 7 ms uncompiled); no
-    derivatives: build symbolic expressions from :func:`stride_map_function`.
-    """
-    return LazyFunction(stride_map_function(mdl, grid_l, grid_r))
+#: The full-stride map under the names the gait solver has always imported; both are
+#: :mod:`hexopt.maps.poincare`'s builder.
+stride_map_function = full_stride_function
+stride_map_numeric = full_stride_numeric
 
 
 def precompile(mdl: Model, intervals: int = 40, substeps: int = 1, threads: int = 2,

@@ -53,6 +53,7 @@ import numpy as np
 from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
+from hexopt.numerics.newton import Damping, newton
 from hexopt.params import N_PARAM
 from hexopt.transcription.shooting import shoot_forward, shoot_stance
 
@@ -352,11 +353,11 @@ class GaitNLP:
     def _solve_newton(self, p, lift, w0, lbx, ubx, max_iter=30, xtol=1e-12):
         """Root of the condensed equations from ``w0``, or None if it is not the NLP's.
 
-        Damped Newton: backtracking on the scaled residual norm, iterates projected into
-        the (slightly shrunk) bounds of the durations, so a guess on a bound (a neighbour's
-        duration clipped to this frequency's pi/Omega) is no obstacle.  Converged when the
-        Newton correction is below ``xtol`` relative to each unknown, i.e. the error of the
-        returned point is below it.
+        Damped Newton (:func:`hexopt.numerics.newton.newton`): backtracking on the scaled
+        residual norm, iterates projected into the (slightly shrunk) bounds of the
+        durations, so a guess on a bound (a neighbour's duration clipped to this
+        frequency's pi/Omega) is no obstacle.  Converged when the Newton correction is below
+        ``xtol`` relative to each unknown, i.e. the error of the returned point is below it.
         """
         t0 = time.perf_counter()
         fn = newton_function(self.mdl, self.formulation, self.grids)
@@ -377,31 +378,13 @@ class GaitNLP:
 
         def evaluate(zz):
             out = fn.call([ca.DM(zz), pz, ez])
-            r = np.asarray(out[0]).ravel()
-            return r, np.asarray(out[1]), out, float(np.linalg.norm(r * row_scale))
+            return np.asarray(out[0]).ravel(), np.asarray(out[1]), out
 
-        r, J, out, merit = evaluate(z)
-        for it in range(max_iter + 1):
-            if not np.isfinite(merit):
-                return None
-            try:
-                dz = np.linalg.solve(J, -r)
-            except np.linalg.LinAlgError:
-                return None
-            if np.all(np.abs(dz) <= xtol * (1.0 + np.abs(z))):
-                break
-            if it == max_iter:
-                return None
-            alpha = 1.0
-            while True:
-                z_try = np.clip(z + alpha * dz, lo_in, hi_in)
-                r_t, J_t, out_t, merit_t = evaluate(z_try)
-                if np.isfinite(merit_t) and merit_t <= (1.0 - 1e-4 * alpha) * merit:
-                    break
-                alpha *= 0.5
-                if alpha < 1e-6:
-                    return None
-            z, r, J, out, merit = z_try, r_t, J_t, out_t, merit_t
+        sol = newton(evaluate, z, tol=xtol, max_iter=max_iter, relative=True,
+                     damping=Damping(merit_scale=row_scale), bounds=(lo_in, hi_in))
+        if not sol.converged:
+            return None
+        z, r, out, it = sol.z, sol.residual, sol.aux, sol.iterations
         nodes, F = np.asarray(out[2]), np.asarray(out[3])
         # Accept only the NLP's own solution: every non-guard force >= 0, durations in bounds.
         guard = np.zeros(F.shape, bool)

@@ -1,0 +1,1 @@
+"""Pure-numpy numerical tools below every other layer (the Newton corrector)."""
