@@ -26,7 +26,7 @@ from hexopt.numerics.newton import (Damping, Outcome, Stop, arclength_correct, a
 from hexopt.params import N_PARAM, Design, Params, parameter_vector
 from hexopt.sim.simulator import Simulator
 from hexopt.sim.verify import compiled_simulator, section_map
-from hexopt.transcription.periodic import GaitNLP
+from hexopt.transcription.shooting import P_omega, propagate_function
 
 P, DES = Params(), Design(0.25, 10.0)
 
@@ -151,18 +151,20 @@ def test_symbolic_and_numeric_variants_agree(gait):
     xn, DPn = (np.asarray(o) for o in map_numeric(mdl, grids)(gait.fixed_point, T, p, sel)[:2])
     np.testing.assert_allclose(DPs, DPn, rtol=0, atol=1e-13)
     np.testing.assert_allclose(xs, xn, rtol=0, atol=1e-15)
-    # lifted: sensitivities as NLP variables on the gait NLP's nodes
-    nlp = GaitNLP(mdl, "symmetric", gait.grids[:1], newton=False)
-    st, grid = nlp.sym["stances"][0], gait.grids[0]
-    taus, hs = grid.taus_and_steps(st["T"], nlp.sym["p"][1])
-    lifted = lifted_half_stride_jacobian(mdl, grid, st["s0"], st["nodes"], st["T"], st["sigma"],
-                                         nlp.sym["p"], gait.liftoff_legs[0] - 1, taus, hs)
-    p_sym = ca.symvar(nlp.sym["p"])
-    fY = ca.Function("Y", [nlp.w, *p_sym], [lifted.Y_sequential])
-    w = gait.nlp_result.w
-    Y = np.asarray(fY(w, p))
-    fD = ca.Function("DG", [nlp.w, *p_sym, lifted.Y], [lifted.DG, lifted.residual])
-    DG, res = (np.asarray(o) for o in fD(w, p, Y))
+    # lifted: sensitivities as variables on node variables, as in the design NLP
+    grid = gait.grids[0]
+    z0, T_s, p_s = ca.MX.sym("z0", 4), ca.MX.sym("T"), ca.MX.sym("p", N_PARAM)
+    nodes = ca.MX.sym("nodes", 6, grid.n_intervals)
+    s0 = ca.vertcat(0, 0, z0)
+    taus, hs = grid.taus_and_steps(T_s, P_omega(p_s))
+    lifted = lifted_half_stride_jacobian(mdl, grid, s0, nodes, T_s, 1.0, p_s,
+                                         gait.liftoff_legs[0] - 1, taus, hs)
+    args = [z0, nodes, T_s, p_s]
+    s0_num = gait.touchdown_state()
+    vals = [s0_num[2:], np.asarray(propagate_function(mdl, grid)(s0_num, T[0], 1.0, p)), T[0], p]
+    Y = np.asarray(ca.Function("Y", args, [lifted.Y_sequential])(*vals))
+    DG, res = (np.asarray(o) for o in
+               ca.Function("DG", args + [lifted.Y], [lifted.DG, lifted.residual])(*vals, Y))
     assert np.max(np.abs(res)) < 1e-14
     DR = np.asarray(half_stride_jacobian(mdl, grid)(gait.fixed_point, T[0], p, sel[:3]))
     np.testing.assert_allclose(DG, DR[np.ix_(REDUCED, REDUCED)], rtol=0, atol=1e-9)

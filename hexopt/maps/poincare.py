@@ -193,7 +193,7 @@ def map_function(mdl: Model, grids: tuple, reflect: bool = False) -> ca.Function
     T, e = ca.MX.sym("T", n), ca.MX.sym("e", 3 * n)
     Ts = ca.vertsplit(T)
     m = map_expressions(mdl, grids, x, Ts, p, [e[3 * i:3 * i + 3] for i in range(n)], reflect)
-    name = "half_map_seq" if reflect else f"map_{n}_stances"
+    name = f"map_{n}_stances" + ("_reflected" if reflect else "")
     return ca.Function(name, [x, T, p, e], [m.x_next, m.DP, m.guards, m.dT_dx, ca.horzcat(*m.ends)],
                        ["x", "T", "p", "e"], ["x_next", "DP", "guards", "dT_dx", "ends"])
 

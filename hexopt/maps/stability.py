@@ -13,8 +13,7 @@ from itertools import product
 
 import numpy as np
 
-from hexopt.maps.poincare import (full_stride_function, full_stride_numeric,  # noqa: F401
-                                  section_to_state_sym, state_to_section_sym)
+from hexopt.maps.poincare import full_stride_function, full_stride_numeric
 from hexopt.model.dynamics import Model
 from hexopt.transcription.periodic import GaitNLP, newton_function
 from hexopt.transcription.shooting import StanceGrid
