@@ -16,8 +16,7 @@ from scipy.optimize import brentq
 from hexopt.analysis.bifurcation import (circling_at, circling_family, circling_family_law,
                                          half_multipliers, locate_crossings)
 from hexopt.analysis.gait import SolverOptions, solve_gait
-from hexopt.maps.poincare import REFLECT
-from hexopt.maps.stability import stride_map_function
+from hexopt.maps.poincare import REFLECT, full_stride_function, map_function
 from hexopt.model.dynamics import model
 from hexopt.params import N_PARAM, Design, Params, parameter_vector
 from hexopt.sim.simulator import state_to_section
@@ -156,11 +155,11 @@ def test_toy_transcription_finds_the_closed_form_orbit():
 
 
 def test_toy_stride_map_jacobian_matches_analytic_saltation():
-    """stride_map_function (propagation + guard implicit-function theorem) on the toy:
+    """full_stride_function (propagation + guard implicit-function theorem) on the toy:
     the stride returns to the orbit, the guards vanish, and DP and dT/dx equal the
     analytic chain rule (closed-form flow Jacobian plus f(end) dT/dx)."""
     x, T = toy_section_point()
-    fn = stride_map_function(TOY, TOY_GRID, TOY_GRID)
+    fn = full_stride_function(TOY, TOY_GRID, TOY_GRID)
     x_next, DP, guards, dT_dx, _, _ = (np.asarray(v) for v in fn(x, T, T, TOY_P, E_GUARD, E_GUARD))
     np.testing.assert_allclose(x_next.ravel(), x, rtol=0, atol=1e-9)
     assert np.max(np.abs(guards)) < 1e-10
@@ -174,12 +173,30 @@ def test_toy_multipliers_need_the_event_time_correction():
     comment), and lambda_u differs clearly from the flow-only value exp(-2 C_U T), so a
     Jacobian without the saltation term would fail this test."""
     x, T = toy_section_point()
-    DP = np.asarray(stride_map_function(TOY, TOY_GRID, TOY_GRID)(x, T, T, TOY_P, E_GUARD, E_GUARD)[1])
+    DP = np.asarray(full_stride_function(TOY, TOY_GRID, TOY_GRID)(x, T, T, TOY_P, E_GUARD, E_GUARD)[1])
     lam = np.sort(np.linalg.eigvals(DP).real)
     assert np.max(np.abs(np.linalg.eigvals(DP).imag)) < 1e-12
     np.testing.assert_allclose(lam, toy_multipliers(), rtol=0, atol=1e-9)
     flow_only = math.exp(-2 * C_U * T)
     assert abs(toy_multipliers()[0] - flow_only) > 0.05
+
+
+def test_toy_half_and_k_stride_maps_have_the_closed_form_multipliers():
+    """The builder's other sequences on the toy: the reflected half stride R has the
+    multipliers mu with mu^2 = the closed-form lambda (heading: mu = -1), and the map of
+    k = 3 strides (6 stances) has lambda^3, all with the event-time correction."""
+    x, T = toy_section_point()
+    lam = toy_multipliers()
+    half = map_function(TOY, (TOY_GRID,), True)
+    x_half, DR, *_ = (np.asarray(v) for v in half(x, [T], TOY_P, E_GUARD))
+    np.testing.assert_allclose(x_half.ravel()[[0, 1, 3]], x[[0, 1, 3]], rtol=0, atol=1e-9)
+    mu = np.linalg.eigvals(DR)
+    assert np.min(np.abs(mu + 1.0)) < 1e-9
+    np.testing.assert_allclose(np.sort((mu * mu).real), lam, rtol=0, atol=1e-9)
+    three = map_function(TOY, (TOY_GRID,) * 6)
+    _, DP3, guards, *_ = (np.asarray(v) for v in three(x, [T] * 6, TOY_P, np.tile(E_GUARD, 6)))
+    assert np.max(np.abs(guards)) < 1e-10
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(DP3).real), lam ** 3, rtol=0, atol=1e-9)
 
 
 # ---------------------------------------------------------------------------------------
@@ -196,7 +213,7 @@ def preferred():
 
 def _stride(g, x):
     e = np.eye(3)
-    fn = stride_map_function(model(g.params), g.grids[0], g.grids[1])
+    fn = full_stride_function(model(g.params), g.grids[0], g.grids[1])
     out = fn(x, g.stance_durations[0], g.stance_durations[1], parameter_vector(g.params, g.design),
              e[g.liftoff_legs[0] - 1], e[g.liftoff_legs[1] - 4])
     return np.asarray(out[0]).ravel(), np.asarray(out[1]), np.asarray(out[4]).ravel()
