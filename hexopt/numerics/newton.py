@@ -20,9 +20,27 @@ setting                    meaning
                            :attr:`Outcome.OUT_OF_DOMAIN` (e.g. outside the model's domain)
 =========================  ================================================================
 
-``max_iter`` bounds the number of Newton steps; the point after the last one is tested
-too.  Pseudo-arclength correction is this corrector on the system augmented by the
-arclength equation (:func:`augmented`).
+``max_iter`` bounds the number of Newton steps taken (corrections applied); with
+Stop.RESIDUAL the point reached by the last of them is tested too.  Pseudo-arclength
+correction is this corrector on the system augmented by the arclength equation
+(:func:`augmented`, :func:`arclength_correct`).
+
+The callers and their settings (kept from their own loops, so that their results did not
+move):
+
+=======================================  ==========================================
+caller                                   settings
+=======================================  ==========================================
+``GaitNLP._solve_newton`` (condensed     STEP relative, tol 1e-12, 30 steps, damped
+gait equations)                          (guards scaled by the force amplitude),
+                                         projected into the duration bounds
+``arclength.correct`` (pseudo-           STEP on dy / scale, tol 1e-10, 12 steps,
+arclength; also continuation's ``_pin``) last step taken
+``bifurcation_curves._fix_speed``        STEP on dy / SCALE, tol 1e-12, 12 steps,
+                                         last step taken
+``bifurcation.circling_family_law``      RESIDUAL, tol 1e-11, 20 steps
+``multistride.solve_orbit``              RESIDUAL, tol 1e-11, 30 steps
+=======================================  ==========================================
 
 The module is pure numpy and sits below every other layer (docs/design.md,
 "Architecture"), so the transcription layer can use it.
