@@ -16,7 +16,7 @@ PACKAGE = ROOT / "hexopt"
 
 #: Layers from the bottom up (docs/design.md, "Architecture").
 LAYERS = [
-    {"errors", "compiled", "interrupt"},
+    {"errors", "compiled", "interrupt", "numerics"},
     {"results"},
     {"params"},
     {"model"},
