@@ -101,6 +101,25 @@ def cmd_export(args) -> int:
     return _failures(doc)
 
 
+def cmd_animate(args) -> int:
+    from hexopt.app.animate import animate
+    perturb = None
+    if args.perturb is not None:
+        from hexopt.app.simulate import Perturbation
+        perturb = Perturbation(args.perturb_stride, args.perturb, args.perturb_factor)
+    doc = animate(args.file, args.gait, out=args.out, strides=args.strides, slow=args.slow,
+                  fps=args.fps, camera=args.camera, compare=args.compare, perturb=perturb,
+                  fmt=args.format, overrides=args.set, dpi=args.dpi)
+    if not args.quiet:
+        gaits = " beside ".join(g["label"] for g in doc["gaits"])
+        print(f"{gaits}: {doc['strides']} strides, {doc['frames']} frames at {doc['fps']} fps, "
+              f"real time slowed {doc['slow_down']:g}x ({doc['model_time_s'] * 1e3:.1f} ms of "
+              f"motion in {doc['video_s']:.2f} s)")
+        print(f"wrote {doc['path']} ({doc['bytes'] / 1e6:.2f} MB, rendered in "
+              f"{doc['time_s']['total']:.1f} s) and {doc['sidecar']}")
+    return EXIT_OK
+
+
 def cmd_reproduce(args) -> int:
     from hexopt.paper.reproduce import run_reproduce
     doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers,
@@ -172,6 +191,16 @@ def _positive_int(text):
     return value
 
 
+def _positive_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} is not a finite number > 0")
+    return value
+
+
 def _command(sub, name, func, help, example, *, parents):
     parser = sub.add_parser(name, help=help, description=f"{help}.", parents=parents,
                             epilog=f"example:\n  {example}",
@@ -237,6 +266,53 @@ def build_parser() -> argparse.ArgumentParser:
     _command(sub, "export", cmd_export, "write the l_i(t), d_i(t) schedules only (CSV, JSON "
              "metadata, MAT)", "hexopt export problems/preferred.yaml --out schedules/",
              parents=[problem, out, common])
+
+    p = _command(sub, "animate", cmd_animate, "animate a gait over a few strides (top view: "
+                 "body, hips, spring legs to the fixed feet, forces, COM path), alone or beside "
+                 "another",
+                 "hexopt animate problems/preferred.yaml\n"
+                 "  hexopt animate results/protocol4/solution.json --gait circling@0.35 "
+                 "--compare circling-@0.35\n"
+                 "  hexopt animate results/protocol1/solution.json --gait orbit@0.16 --strides 3 "
+                 "--camera fixed\n"
+                 "  hexopt animate problems/max_margin.yaml --gait optimum --compare straight@0.25\n"
+                 "  hexopt animate problems/preferred.yaml --perturb theta --strides 6",
+                 parents=[common])
+    p.add_argument("file", metavar="FILE", help="solution.json written by 'hexopt solve' (or "
+                   "its folder), or a YAML problem file (solved now)")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override one entry of a problem FILE by its dotted path (repeatable)")
+    p.add_argument("--gait", metavar="SELECTOR", default=None,
+                   help="straight@V, circling@V (turning left), circling-@V (right), orbit@V "
+                        "(period-k orbit) or optimum; V = V_des in m/s (default: the optimum "
+                        "if any, else the straight gait nearest 0.25 m/s)")
+    p.add_argument("--strides", type=_positive_int, default=3, metavar="N",
+                   help="strides to draw (default 3)")
+    p.add_argument("--slow", type=_positive_float, default=20.0, metavar="FACTOR",
+                   help="real time slowed by FACTOR: one frame advances the model by "
+                        "1/(fps*FACTOR) s (default 20)")
+    p.add_argument("--fps", type=_positive_int, default=20, metavar="N",
+                   help="video frames per second (default 20)")
+    p.add_argument("--camera", choices=("follow", "fixed"), default="follow",
+                   help="follow the body (default) or stay fixed in the world")
+    p.add_argument("--compare", metavar="SELECTOR|FILE[:SELECTOR]", default=None,
+                   help="draw a second gait beside the first over the same time: a selector in "
+                        "FILE, or another file with an optional selector")
+    p.add_argument("--perturb", metavar="VARIABLE", nargs="?", const="theta", default=None,
+                   choices=("theta", "xdot", "ydot", "thetadot"),
+                   help="multiply this touchdown condition (default theta) at the left "
+                        "touchdown of stride --perturb-stride and draw the recovery (Figs. 9-10)")
+    p.add_argument("--perturb-factor", type=float, default=2.0, metavar="X",
+                   help="factor of --perturb (default 2, as in the paper)")
+    p.add_argument("--perturb-stride", type=int, default=1, metavar="K",
+                   help="stride (0-based) of --perturb (default 1)")
+    p.add_argument("--out", metavar="PATH", default=None,
+                   help="animation file (default results/<name>/animate/<gait>.gif); a JSON "
+                        "sidecar with frames, fps, slow-down and the gaits goes next to it")
+    p.add_argument("--format", choices=("gif", "mp4"), default=None,
+                   help="gif (Pillow, default) or mp4 (needs ffmpeg); default from --out")
+    p.add_argument("--dpi", type=_positive_int, default=72, metavar="N",
+                   help="frame resolution (default 72: 300 x 300 pixels per panel)")
 
     p = _command(sub, "reproduce", cmd_reproduce, "regenerate every figure and table of the "
                  "paper in results/", "hexopt reproduce --only paper --workers 2",

@@ -52,7 +52,7 @@ import json
 import math
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
 
@@ -694,7 +694,7 @@ def sidecar_path(path) -> Path:
 
 def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_SLOW,
             fps=DEFAULT_FPS, camera="follow", compare=None, perturb=None, fmt=None,
-            overrides=(), dpi=72, title=None) -> dict:
+            overrides=(), dpi=72, title=None, labels=None) -> dict:
     """Render an animation of one gait, or of two side by side, and write its sidecar JSON.
 
     Parameters
@@ -726,6 +726,9 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
     dpi : int
         Resolution of the frames.
     title : str, optional
+        Figure title.
+    labels : sequence of str, optional
+        Panel titles instead of the gaits' own labels.
 
     Returns
     -------
@@ -751,6 +754,10 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
     if compare is not None:
         f2, s2 = _compare_target(compare, file)
         panels.append(load_gait(f2, s2, overrides if Path(f2) == Path(file) else ()))
+    if labels is not None:
+        if len(labels) != len(panels):
+            raise ParameterError("labels", labels, f"{len(panels)} panel title(s)")
+        panels = [replace(g, label=str(lab)) for g, lab in zip(panels, labels)]
     t_solved = time.perf_counter()
     frames0, timing = stride_frames(first, strides, fps=fps, slow=slow, perturbation=perturb)
     frames = [frames0] + [stride_frames(g, strides, fps=fps, slow=slow, perturbation=perturb,

@@ -1,0 +1,217 @@
+"""Stride animations (hexopt.app.animate, hexopt.plots.animation, ``hexopt animate``).
+
+The frames must show the trajectory the solver verified, with the model's physics: the
+feet are checked against docs/design.md's rule (Conventions, Feet) from touchdown states of
+an independent simulator run, the forces against the model's CasADi ``forces`` function
+and against k (l - |hip - foot|) from the drawn points, the hips against the model's d_i(tau),
+and the frame count against the timing formula of the module docstring.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexopt.app.animate import (GaitKind, GaitSelector, Timing, animate, load_gait,
+                                stride_frames)
+from hexopt.cli import main
+from hexopt.errors import ParameterError, ProblemError, SolveError
+from hexopt.model.dynamics import model
+from hexopt.params import parameter_vector
+from hexopt.sim.simulator import Simulator
+
+ROOT = Path(__file__).resolve().parents[1]
+PREFERRED = ROOT / "problems" / "preferred.yaml"
+PROTOCOL1 = ROOT / "results" / "protocol1" / "solution.json"
+STRIDES, FPS, SLOW = 2, 20, 10.0
+
+
+@pytest.fixture(scope="module")
+def preferred():
+    gait = load_gait(PREFERRED)
+    frames, timing = stride_frames(gait, STRIDES, fps=FPS, slow=SLOW)
+    # Touchdown states from an independent run of the simulator from the same start.
+    stances = Simulator(gait.params, gait.design).run(gait.touchdown_state, STRIDES)
+    return gait, frames, timing, stances
+
+
+def test_selectors_parse_and_print():
+    assert GaitSelector.parse("straight@0.25") == GaitSelector(GaitKind.STRAIGHT, 0.25, 1)
+    assert GaitSelector.parse("circling-@0.35") == GaitSelector(GaitKind.CIRCLING, 0.35, -1)
+    assert GaitSelector.parse("orbit@.16").V_des == 0.16
+    assert str(GaitSelector.parse("optimum")) == "optimum"
+    for bad in ("straight", "circling@x", "0.25", "orbit@0.16@1"):
+        with pytest.raises(ParameterError):
+            GaitSelector.parse(bad)
+
+
+def test_starts_at_the_verified_fixed_point(preferred):
+    gait, frames, _, stances = preferred
+    assert gait.selector == GaitSelector(GaitKind.STRAIGHT, 0.25)
+    assert gait.info["verification"] == "simulation reproduces the gait"
+    np.testing.assert_array_equal(frames.state[0], gait.touchdown_state)
+    # The simulator's liftoff times are the stance boundaries of the frames.
+    np.testing.assert_allclose(frames.durations[:2 * STRIDES],
+                               [st.duration for st in stances], rtol=0, atol=1e-15)
+    assert frames.return_error is not None and frames.return_error < 1e-6
+
+
+def test_feet_fixed_during_stance_at_the_touchdown_pose(preferred):
+    gait, frames, _, stances = preferred
+    b = np.asarray(gait.design.feet_of(gait.params), float)
+    for k, st in enumerate(stances):
+        sel = frames.stance == k
+        assert sel.sum() >= 5
+        feet = frames.feet[sel]
+        assert np.max(np.abs(feet - feet[0])) <= 1e-12
+        # docs/design.md, Conventions: p_i = r(t_td) + R(theta(t_td)) b_i, legs 4-6 mirrored.
+        x, y, th = st.s0[:3]
+        bb = b if st.sigma > 0 else b * [-1.0, 1.0]
+        R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+        expect = np.array([x, y]) + bb @ R.T
+        assert np.max(np.abs(feet - expect)) <= 1e-12
+        assert set(frames.legs[sel].ravel()) == ({1, 2, 3} if st.sigma > 0 else {4, 5, 6})
+
+
+def test_drawn_forces_are_the_models(preferred):
+    gait, frames, _, stances = preferred
+    mdl, p = model(gait.params), parameter_vector(gait.params, gait.design)
+    k_spring = gait.params.k
+    for j in range(len(frames.t)):
+        st = stances[frames.stance[j]]
+        F = np.asarray(mdl.forces(frames.state[j], frames.tau[j], st.s0[:3], st.sigma, p)).ravel()
+        np.testing.assert_allclose(frames.F[j], F, rtol=0, atol=1e-14)
+        q = frames.hips[j] - frames.feet[j]
+        L = np.hypot(q[:, 0], q[:, 1])
+        np.testing.assert_allclose(frames.F[j], k_spring * (frames.l[j] - L), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(frames.force[j], frames.F[j][:, None] * q / L[:, None],
+                                   rtol=0, atol=1e-14)
+    assert np.nanmax(frames.F) > 1e-3  # forces of a few mN are drawn
+
+
+def test_hips_move_along_the_body_axis_by_d(preferred):
+    gait, frames, _, _ = preferred
+    mdl, p = model(gait.params), parameter_vector(gait.params, gait.design)
+    th = frames.state[:, 2]
+    e1 = np.stack([np.cos(th), np.sin(th)], axis=-1)
+    e2 = np.stack([-np.sin(th), np.cos(th)], axis=-1)
+    rel = frames.hips - frames.com[:, None, :]
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", rel, e1), 0.0, atol=1e-15)
+    d_model = np.array([np.asarray(mdl.design(tau, p)[6]).ravel() for tau in frames.tau])
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", rel, e2), d_model, rtol=0, atol=1e-15)
+    assert np.ptp(frames.d[:, 0]) > 1e-3  # the hips do move
+
+
+def test_frame_count_and_timing(preferred):
+    gait, frames, timing, _ = preferred
+    dt = 1.0 / (FPS * SLOW)
+    n = math.floor(STRIDES * gait.stride_period / dt + 1e-9) + 1
+    assert timing.n_frames == len(frames.t) == n
+    np.testing.assert_allclose(frames.t, np.arange(n) * dt, rtol=0, atol=1e-15)
+    assert timing.video_seconds == pytest.approx(n / FPS)
+    assert frames.t[-1] <= STRIDES * gait.stride_period + 1e-9
+    with pytest.raises(ParameterError):
+        Timing(0, SLOW, 0.1)
+    with pytest.raises(ParameterError):
+        Timing(FPS, -1.0, 0.1)
+
+
+def test_gif_and_sidecar(tmp_path, preferred):
+    gait = preferred[0]
+    fps, slow = 10, 4.0
+    doc = animate(PROTOCOL1, "straight@0.25", out=tmp_path / "a.gif", strides=1, fps=fps,
+                  slow=slow, dpi=30)
+    from PIL import Image
+    n = math.floor(gait.stride_period * fps * slow + 1e-9) + 1
+    with Image.open(tmp_path / "a.gif") as im:
+        assert im.format == "GIF" and im.n_frames == n
+        assert im.info["duration"] == 1000 // fps
+    side = json.loads((tmp_path / "a.json").read_text())
+    assert side["frames"] == n and side["fps"] == fps and side["slow_down"] == slow
+    assert side["strides"] == 1 and side["gaits"][0]["selector"] == "straight@0.25"
+    assert side["bytes"] == (tmp_path / "a.gif").stat().st_size == doc["bytes"]
+
+
+def test_period3_orbit_has_its_liftoff_legs():
+    doc = json.loads(PROTOCOL1.read_text())
+    orbit = next(o for o in doc["periodic_orbits"] if abs(o["V_des"] - 0.16) < 1e-9)
+    gait = load_gait(PROTOCOL1, "orbit@0.16")
+    assert gait.period_strides == 3
+    frames, _ = stride_frames(gait, 3, fps=5, slow=5.0)
+    assert list(frames.liftoff_legs[:6]) == orbit["liftoff_legs"]
+    np.testing.assert_allclose(frames.durations[:6], orbit["stance_durations"], atol=1e-8)
+
+
+def test_circling_pair_turns_both_ways():
+    left = load_gait(PROTOCOL1, "circling@0.13")
+    right = load_gait(PROTOCOL1, "circling-@0.13")
+    fl, _ = stride_frames(left, 1, fps=5, slow=5.0)
+    fr, _ = stride_frames(right, 1, fps=5, slow=5.0)
+    assert left.delta_theta_period > 0 > right.delta_theta_period
+    assert fl.return_error < 1e-6 and fr.return_error < 1e-6
+
+
+def _doc_with(tmp_path, change):
+    doc = json.loads(PROTOCOL1.read_text())
+    change(doc)
+    path = tmp_path / "solution.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _at(doc, V):
+    return next(g for g in doc["gaits"] if g["symmetric"] and abs(g["V_des"] - V) < 1e-9)
+
+
+def test_failed_gait_is_refused(tmp_path, capsys):
+    def fail(doc):
+        g = _at(doc, 0.25)
+        g["success"], g["message"] = False, "NLP failed: test"
+    path = _doc_with(tmp_path, fail)
+    with pytest.raises(SolveError, match="failed"):
+        load_gait(path, "straight@0.25")
+    rc = main(["animate", str(path), "--gait", "straight@0.25", "--out", str(tmp_path / "x.gif")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "NLP failed: test" in err and "Traceback" not in err
+    assert not (tmp_path / "x.gif").exists()
+
+
+def test_gait_not_the_verified_one_is_refused(tmp_path):
+    def nudge(doc):
+        _at(doc, 0.25)["fixed_point"]["v"] += 1e-3
+    with pytest.raises(SolveError, match="does not come back"):
+        stride_frames(load_gait(_doc_with(tmp_path, nudge), "straight@0.25"), 1)
+
+
+def test_bad_requests_exit_2(tmp_path, capsys):
+    cases = [["--gait", "straight@0.33333"], ["--gait", "nonsense"], ["--gait", "optimum"],
+             ["--camera", "sideways"], ["--format", "avi"], ["--slow", "-1"]]
+    for extra in cases:
+        rc = main(["animate", str(PROTOCOL1), *extra, "--out", str(tmp_path / "x.gif")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "Traceback" not in err, (extra, err)
+    main(["animate", str(PROTOCOL1), "--gait", "straight@0.33333"])
+    assert "it has V_des = 0.1, " in capsys.readouterr().err
+    with pytest.raises(ProblemError, match="no such file"):
+        load_gait(tmp_path / "missing.json")
+
+
+def test_mp4_refused_without_ffmpeg(tmp_path, capsys):
+    from hexopt.plots.animation import mp4_available
+    if mp4_available():
+        pytest.skip("ffmpeg is installed here")
+    rc = main(["animate", str(PROTOCOL1), "--format", "mp4", "--out", str(tmp_path / "x.mp4")])
+    assert rc == 2 and "ffmpeg" in capsys.readouterr().err
+
+
+def test_speed_without_a_gait_is_refused(tmp_path, capsys):
+    rc = main(["animate", str(PREFERRED), "--set", "protocol.speeds=[50]",
+               "--out", str(tmp_path / "x.gif")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "no gait at V_des = 50 m/s" in err and "Traceback" not in err
+    assert not (tmp_path / "x.gif").exists()
