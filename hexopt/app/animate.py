@@ -178,7 +178,8 @@ class AnimatedGait:
 
     def identity(self) -> dict:
         """JSON-ready description for the sidecar file."""
-        return {"label": self.label, "source": self.source, "selector": str(self.selector),
+        return {"label": self.label, "source": _shown_path(self.source),
+                "selector": str(self.selector),
                 "V_des_mps": self.design.V_des, "f_hz": self.design.f_hz,
                 "period_strides": self.period_strides, "stride_period_s": self.stride_period,
                 "feet_body_m": [list(b) for b in self.design.feet_of(self.params)],
@@ -186,6 +187,14 @@ class AnimatedGait:
 
 
 # --- which gait -------------------------------------------------------------------------
+
+def _shown_path(path) -> str:
+    """``path`` relative to the working directory when it lies inside it, else as given."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except (ValueError, OSError):
+        return str(path)
+
 
 def _problem_from_doc(doc: dict, where: str):
     from hexopt.app.problem import Problem
@@ -581,11 +590,13 @@ def _feet(params, design, td_state, theta, sigma):
 
 
 def _return_error(res, gait) -> float:
-    sec = res.section_states()
+    """Max abs difference of the section state one period (k strides) on from the start,
+    theta less the period's heading change (the state reached, before any perturbation)."""
+    from hexopt.sim.simulator import state_to_section
     k = gait.period_strides
-    diff = sec[k] - sec[0]
+    diff = state_to_section(res.liftoff_states[2 * k - 1]) - state_to_section(res.touchdown_states[0])
     diff[2] -= gait.delta_theta_period
-    diff[1] = (diff[1] + math.pi) % (2 * math.pi) - math.pi
+    diff[1:3] = (diff[1:3] + math.pi) % (2 * math.pi) - math.pi
     return float(np.max(np.abs(diff)))
 
 
@@ -759,7 +770,7 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
             raise ParameterError("labels", labels, f"{len(panels)} panel title(s)")
         panels = [replace(g, label=str(lab)) for g, lab in zip(panels, labels)]
     t_solved = time.perf_counter()
-    frames0, timing = stride_frames(first, strides, fps=fps, slow=slow, perturbation=perturb)
+    frames0, timing = stride_frames(panels[0], strides, fps=fps, slow=slow, perturbation=perturb)
     frames = [frames0] + [stride_frames(g, strides, fps=fps, slow=slow, perturbation=perturb,
                                         duration=timing.duration)[0] for g in panels[1:]]
     t_framed = time.perf_counter()
@@ -771,7 +782,7 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = render_animation(frames, timing, out, camera=camera, fmt=fmt, dpi=dpi, title=title)
     t_end = time.perf_counter()
-    doc = {"path": str(out), "format": fmt, "bytes": out.stat().st_size, **timing.to_dict(),
+    doc = {"path": _shown_path(out), "format": fmt, "bytes": out.stat().st_size, **timing.to_dict(),
            "strides": int(strides), "camera": camera,
            "perturbation": None if perturb is None else _plain_perturbation(perturb),
            "gaits": [dict(g.identity(), return_error=f.return_error,
@@ -780,7 +791,7 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
            "time_s": {"gaits": t_solved - t_start, "frames": t_framed - t_solved,
                       "render": t_end - t_framed, "total": t_end - t_start}}
     side = sidecar_path(out)
-    doc["sidecar"] = str(side)
+    doc["sidecar"] = _shown_path(side)
     write_json_atomic(side, doc)
     return doc
 

@@ -24,6 +24,10 @@ PARTS = {
                "Fig. 14 stability region in the (V_des, f) plane, region.json"),
     "sect43": ("hexopt.paper.sect43", "run_sect43",
                "Fig. 15 moments and the Sect. 4.3 design study, sect43_report.md"),
+    "animations": ("hexopt.paper.animations", "paper_animations",
+                   "anim_*.gif stride animations (preferred gait, its recovery from a perturbation, "
+                   "a circling pair, the period-3 orbit, the max_margin optimum beside the paper's "
+                   "design), each with a JSON sidecar; needs the paper part's solutions"),
 }
 
 
@@ -108,6 +112,11 @@ FILES = {
     "fig15": ("sect43", "Fig. 15: leg moments about the COM and the coxa-femur joints"),
     "fig_sect43": ("sect43", "Sect. 4.3 study figure (see sect43_report.md)"),
     "sect43": ("sect43", "Sect. 4.3 study: d-shifts, min-moment and max-margin designs, Pareto front"),
+    "anim_preferred": ("animations", "animation of the preferred gait (3 strides, real time slowed 20x)"),
+    "anim_perturb": ("animations", "recovery of the preferred gait after theta is doubled (Fig. 9)"),
+    "anim_circling": ("animations", "the two mirror-image circling gaits at 0.35 m/s, side by side"),
+    "anim_orbit3": ("animations", "the period-3 orbit of protocol I at 0.16 m/s"),
+    "anim_max_margin": ("animations", "the max_margin optimum beside the paper's design at 0.25 m/s"),
 }
 
 
