@@ -9,7 +9,6 @@ and the frame count against the timing formula of the module docstring.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from pathlib import Path
@@ -215,3 +214,25 @@ def test_speed_without_a_gait_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 1 and "no gait at V_des = 50 m/s" in err and "Traceback" not in err
     assert not (tmp_path / "x.gif").exists()
+
+
+def test_compare_and_perturb_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "pair.gif"
+    rc = main(["animate", str(PROTOCOL1), "--gait", "straight@0.25", "--compare", "straight@0.3",
+               "--perturb", "xdot", "--strides", "2", "--fps", "5", "--slow", "4", "--dpi", "30",
+               "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert "wrote" in capsys.readouterr().out
+    side = json.loads(out.with_suffix(".json").read_text())
+    doc = json.loads(PROTOCOL1.read_text())
+    T = _at(doc, 0.25)["stride_period"]
+    assert [g["selector"] for g in side["gaits"]] == ["straight@0.25", "straight@0.3"]
+    assert side["perturbation"] == {"stride": 1, "variable": "xdot", "factor": 2.0}
+    # Both panels span the first gait's two strides; each is perturbed at its own 2nd left
+    # touchdown, one stride period in.
+    assert side["frames"] == math.floor(2 * T * 5 * 4 + 1e-9) + 1
+    for g, V in zip(side["gaits"], (0.25, 0.3)):
+        assert g["perturbation_time_s"] == pytest.approx(_at(doc, V)["stride_period"], abs=1e-8)
+    from PIL import Image
+    with Image.open(out) as im:
+        assert im.n_frames == side["frames"] and im.size[0] > im.size[1]  # two panels

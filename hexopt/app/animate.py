@@ -5,24 +5,11 @@ Matplotlib until :func:`animate` hands the frames to the drawing module.
 
 The pipeline
 ------------
-1. **Which gait** (:func:`load_gait`).  FILE is a ``solution.json`` written by
-   ``hexopt solve`` (or the folder holding it), or a YAML problem file.  A selector
-   (:class:`GaitSelector`) names the gait:
-
-   ========================  ==========================================================
-   ``straight@V``            the straight (symmetric) gait at V_des = V m/s
-   ``circling@V``            the circling gait at V that turns left (heading change per
-                             stride > 0); ``circling-@V`` its mirror image, turning right
-   ``orbit@V``               the period-k orbit at V (``periodic_orbits`` of a solution)
-   ``optimum``               the gait of the optimal design (``optimum`` section, or the
-                             problem's ``design:`` objective solved now)
-   ========================  ==========================================================
-
-   V is matched to the nearest gait within :data:`SPEED_MATCH` m/s.  Without a selector:
-   the optimum if there is one, else the straight gait nearest V_pref = 0.25 m/s.
-   A problem file is solved here (straight gaits, optimum); circling gaits and orbits need
-   the sweep of ``hexopt solve``, so for them the problem's ``results/<name>/solution.json``
-   is read.  A gait that failed is refused (:class:`~hexopt.errors.SolveError`).
+1. **Which gait** (:func:`~hexopt.app.animate_gaits.load_gait`, re-exported here).  FILE is
+   a ``solution.json`` of ``hexopt solve`` (or its folder) or a YAML problem file; a selector
+   ``straight@V``, ``circling@V``, ``circling-@V``, ``orbit@V`` or ``optimum`` names the gait
+   (:mod:`hexopt.app.animate_gaits`).  A gait that failed or did not pass verification is
+   refused with :class:`~hexopt.errors.SolveError`.
 2. **The same trajectory the solver verified** (:func:`stride_frames`).  The simulation
    starts at the gait's fixed point (the touchdown state of its verified section state) and
    runs with the event-detecting simulator (:func:`hexopt.app.simulate.simulate_gait`);
@@ -48,19 +35,21 @@ The pipeline
 
 from __future__ import annotations
 
-import json
 import math
-import re
 import time
-from dataclasses import dataclass, field, replace
-from enum import Enum
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from hexopt.errors import ParameterError, ProblemError, SolveError
-from hexopt.params import V_PREF, Design, Params, mirror_feet
+from hexopt.app.animate_gaits import (SELECTOR_HELP, SPEED_MATCH, AnimatedGait, GaitKind,
+                                      GaitSelector, shown_path, load_gait)
+from hexopt.errors import ParameterError, SolveError
+from hexopt.params import mirror_feet
+
+__all__ = ["AnimatedGait", "GaitKind", "GaitSelector", "SELECTOR_HELP", "SPEED_MATCH",
+           "StrideFrames", "Timing", "animate", "load_gait", "sidecar_path", "stride_frames"]
 
 #: Default number of strides drawn.
 DEFAULT_STRIDES = 3
@@ -68,367 +57,15 @@ DEFAULT_STRIDES = 3
 DEFAULT_SLOW = 20.0
 #: Default video frame rate [frames per second].
 DEFAULT_FPS = 20
-#: A selector's speed matches a gait whose V_des is this close [m/s].
-SPEED_MATCH = 5e-4
-#: The simulation must come back to the gait's section state to this (max abs over
-#: v [m/s], delta [rad], theta less the heading change [rad], omega [rad/s]).
-RETURN_TOL = 1e-6
+#: The simulation must come back to the gait's section state to this: the verification's
+#: measure (max over v, delta, omega and theta less the heading change of |change| / max(1,
+#: |x|)), ten times its tolerance, since the verification may have used the compiled twin of
+#: the simulator while the frames come from scipy.
+RETURN_TOL = 1e-5
 #: Formats the drawing module can write.
 FORMATS = ("gif", "mp4")
 #: Camera modes: "follow" keeps the body centred, "fixed" shows the whole path.
 CAMERAS = ("follow", "fixed")
-
-
-class GaitKind(Enum):
-    """The kinds of gait a selector can name."""
-
-    STRAIGHT = "straight"
-    CIRCLING = "circling"
-    ORBIT = "orbit"
-    OPTIMUM = "optimum"
-
-
-_SELECTOR = re.compile(r"^(straight|circling[+-]?|orbit)@([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)$"
-                       r"|^(optimum)$")
-SELECTOR_HELP = "straight@V, circling@V, circling-@V, orbit@V or optimum (V = V_des in m/s)"
-
-
-@dataclass(frozen=True)
-class GaitSelector:
-    """Which gait of a solution to animate (module docstring, step 1).
-
-    Attributes
-    ----------
-    kind : GaitKind
-    V_des : float or None
-        Desired speed [m/s]; None for the optimum.
-    turn : int
-        Circling gaits: +1 turns left (heading change per stride > 0), -1 right.
-    """
-
-    kind: GaitKind
-    V_des: float | None = None
-    turn: int = 1
-
-    @classmethod
-    def parse(cls, text: str) -> "GaitSelector":
-        """Parse ``straight@0.25``, ``circling@0.35``, ``circling-@0.35``, ``orbit@0.16``,
-        ``optimum``.  Raises :class:`~hexopt.errors.ParameterError` on anything else."""
-        m = _SELECTOR.match(str(text).strip())
-        if m is None:
-            raise ParameterError("--gait", text, SELECTOR_HELP)
-        if m.group(3):
-            return cls(GaitKind.OPTIMUM)
-        name, V = m.group(1), float(m.group(2))
-        kind = GaitKind(name.rstrip("+-"))
-        return cls(kind, V, -1 if name.endswith("-") else 1)
-
-    @staticmethod
-    def matches(text: str) -> bool:
-        """True if ``text`` is a selector (and not, say, a file name)."""
-        return _SELECTOR.match(str(text).strip()) is not None
-
-    def __str__(self):
-        if self.kind is GaitKind.OPTIMUM:
-            return "optimum"
-        sign = "-" if self.kind is GaitKind.CIRCLING and self.turn < 0 else ""
-        return f"{self.kind.value}{sign}@{self.V_des:g}"
-
-    @property
-    def slug(self) -> str:
-        """A file-name friendly form, e.g. ``circling-_0.35``."""
-        return str(self).replace("@", "_")
-
-
-@dataclass(frozen=True)
-class AnimatedGait:
-    """A verified gait to animate: where it came from and where its simulation starts.
-
-    Attributes
-    ----------
-    label : str
-        Short title of its panel.
-    params, design : Params, Design
-    touchdown_state : ndarray, shape (6,)
-        State at the first left touchdown: the gait's verified section state with the COM at
-        the origin.
-    period_strides : int
-        Strides of one period (1, or k for a period-k orbit).
-    stride_period : float
-        Mean stride period [s] (period / k).
-    delta_theta_period : float
-        Heading change over one period [rad].
-    source : str
-        The file it came from.
-    selector : GaitSelector
-    info : dict
-        V_des, f_hz, spectral radius, stable, verification message, fixed point.
-    """
-
-    label: str
-    params: Params
-    design: Design
-    touchdown_state: np.ndarray
-    period_strides: int
-    stride_period: float
-    delta_theta_period: float
-    source: str
-    selector: GaitSelector
-    info: dict = field(default_factory=dict)
-
-    def identity(self) -> dict:
-        """JSON-ready description for the sidecar file."""
-        return {"label": self.label, "source": _shown_path(self.source),
-                "selector": str(self.selector),
-                "V_des_mps": self.design.V_des, "f_hz": self.design.f_hz,
-                "period_strides": self.period_strides, "stride_period_s": self.stride_period,
-                "feet_body_m": [list(b) for b in self.design.feet_of(self.params)],
-                **self.info}
-
-
-# --- which gait -------------------------------------------------------------------------
-
-def _shown_path(path) -> str:
-    """``path`` relative to the working directory when it lies inside it, else as given."""
-    try:
-        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
-    except (ValueError, OSError):
-        return str(path)
-
-
-def _problem_from_doc(doc: dict, where: str):
-    from hexopt.app.problem import Problem
-    settings = doc.get("problem_settings")
-    if not isinstance(settings, dict):
-        raise ProblemError(f"{where}: not a solution document of `hexopt solve` "
-                           "(no problem_settings)")
-    try:
-        return Problem.model_validate(settings)
-    except Exception as err:  # pydantic's ValidationError: say where, not how
-        raise ProblemError(f"{where}: its problem_settings are not valid: {err}") from None
-
-
-def _read_solution(path: Path) -> dict:
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ProblemError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ProblemError(f"{path}: cannot read it as a solution document: {err}") from None
-    if not isinstance(doc, dict):
-        raise ProblemError(f"{path}: not a solution document of `hexopt solve`")
-    return doc
-
-
-def _design_at(problem, V: float) -> Design:
-    """The problem's design at V_des = V (its own speeds first, else its laws at V)."""
-    from hexopt.model.laws import touchdown_feet
-    for d in problem.designs():
-        if abs(d.V_des - V) <= SPEED_MATCH:
-            return d
-    params, (law, bp) = problem.params(), problem.protocol.touchdown_law()
-    return Design(float(V), float(problem.frequency_law()(V)),
-                  touchdown_feet(float(V), params.feet, law, bp),
-                  tuple(problem.protocol.d_shift_m), problem.protocol.l_follows_shift)
-
-
-def _solver_options(problem):
-    from hexopt.app.runner import solver_options
-    return solver_options(problem)
-
-
-def _nearest(entries, V, what, where):
-    """The entry nearest V_des = V within SPEED_MATCH, else a ProblemError listing them."""
-    if not entries:
-        raise ProblemError(f"{where}: has no {what}")
-    best = min(entries, key=lambda e: abs(e["V_des"] - V))
-    if abs(best["V_des"] - V) > SPEED_MATCH:
-        have = ", ".join(sorted({f"{e['V_des']:.4g}" for e in entries}, key=float))
-        raise ProblemError(f"{where}: no {what} at V_des = {V:g} m/s; it has V_des = {have}")
-    return best
-
-
-def _refuse(entry, what, where):
-    if not entry.get("success"):
-        raise SolveError(f"{where}: the {what} at V_des = {entry.get('V_des', float('nan')):g} "
-                         f"m/s failed ({entry.get('message', 'no message')}); there is no gait "
-                         "to animate")
-    ver = entry.get("verification")
-    if isinstance(ver, dict) and ver.get("passed") is False:
-        raise SolveError(f"{where}: the {what} at V_des = {entry['V_des']:g} m/s did not pass "
-                         f"verification ({ver.get('message', '')}); refusing to animate it")
-
-
-def _from_gait(gait, problem, selector, source, label) -> AnimatedGait:
-    """An AnimatedGait from a solved :class:`~hexopt.analysis.gait.Gait`."""
-    from hexopt.sim.simulator import section_to_state
-    if not gait.success:
-        raise SolveError(f"{source}: no gait at V_des = {gait.design.V_des:g} m/s, f = "
-                         f"{gait.design.f_hz:g} Hz ({gait.message}); there is no gait to animate")
-    ver = gait.verification
-    if isinstance(ver, dict) and ver.get("passed") is False:
-        raise SolveError(f"{source}: the gait at V_des = {gait.design.V_des:g} m/s did not pass "
-                         f"verification ({ver.get('message', '')}); refusing to animate it")
-    info = {"fixed_point": dict(zip(("v", "delta", "theta", "omega"), map(float, gait.fixed_point))),
-            "spectral_radius": gait.spectral_radius, "stable": gait.stable,
-            "verification": (ver or {}).get("message", "not verified")}
-    return AnimatedGait(label, gait.params, gait.design, section_to_state(gait.fixed_point), 1,
-                        gait.stride_period, float(gait.delta_theta), source, selector, info)
-
-
-def _entry_design(entry, problem) -> Design:
-    return Design(float(entry["V_des"]), float(entry["f_hz"]),
-                  feet=tuple(map(tuple, entry["feet_body_m"])) if entry.get("feet_body_m") else None,
-                  d_shift=tuple(problem.protocol.d_shift_m),
-                  l_follows_shift=problem.protocol.l_follows_shift)
-
-
-def _from_entry(entry, problem, selector, source, label) -> AnimatedGait:
-    """An AnimatedGait from a gait entry of ``solution.json``."""
-    from hexopt.sim.simulator import section_to_state
-    fp = entry["fixed_point"]
-    x = np.array([fp["v"], fp["delta"], fp["theta"], fp["omega"]], float)
-    info = {"fixed_point": dict(fp), "spectral_radius": entry.get("spectral_radius"),
-            "stable": entry.get("stable"),
-            "verification": (entry.get("verification") or {}).get("message", "not verified")}
-    return AnimatedGait(label, problem.params(), _entry_design(entry, problem), section_to_state(x),
-                        1, float(entry["stride_period"]), float(entry["delta_theta_per_stride"]),
-                        source, selector, info)
-
-
-def _from_orbit(entry, problem, selector, source, label) -> AnimatedGait:
-    """An AnimatedGait from a ``periodic_orbits`` entry (period k strides)."""
-    from hexopt.sim.simulator import section_to_state
-    k = int(entry["period_strides"])
-    design = _design_at(problem, float(entry["V_des"]))
-    if abs(design.f_hz - float(entry["f_hz"])) > 1e-9 * max(1.0, design.f_hz):
-        design = Design(design.V_des, float(entry["f_hz"]), design.feet, design.d_shift,
-                        design.l_follows_shift)
-    x = np.asarray(entry["section_states"][0], float)
-    info = {"fixed_point": dict(zip(("v", "delta", "theta", "omega"), map(float, x))),
-            "spectral_radius": entry.get("spectral_radius"), "stable": entry.get("stable"),
-            "verification": "passed" if (entry.get("verification") or {}).get("passed")
-            else "not verified"}
-    return AnimatedGait(label, problem.params(), design, section_to_state(x), k,
-                        float(np.sum(entry["stance_durations"])) / k,
-                        float(entry["delta_theta_per_period"]), source, selector, info)
-
-
-def _select_in_doc(doc, problem, sel: GaitSelector | None, where: str) -> AnimatedGait:
-    gaits = [g for g in doc.get("gaits", []) if isinstance(g, dict)]
-    opt = doc.get("optimum")
-    if sel is None:
-        if isinstance(opt, dict) and opt.get("success"):
-            sel = GaitSelector(GaitKind.OPTIMUM)
-        else:
-            straight = [g for g in gaits if g.get("symmetric") and g.get("success")] or \
-                [g for g in gaits if g.get("symmetric")]
-            if not straight:
-                raise ProblemError(f"{where}: has no straight gait; choose one with --gait "
-                                   f"({SELECTOR_HELP})")
-            V = min(straight, key=lambda g: abs(g["V_des"] - V_PREF))["V_des"]
-            sel = GaitSelector(GaitKind.STRAIGHT, float(V))
-    if sel.kind is GaitKind.STRAIGHT:
-        entry = _nearest([g for g in gaits if g.get("symmetric")], sel.V_des, "straight gait", where)
-        _refuse(entry, "straight gait", where)
-        label = f"{problem.name}: straight, V_des = {entry['V_des']:.3g} m/s"
-        return _from_entry(entry, problem, sel, where, label)
-    if sel.kind is GaitKind.CIRCLING:
-        turning = [g for g in gaits if not g.get("symmetric") and g.get("success")
-                   and np.sign(g.get("delta_theta_per_stride", 0.0)) == sel.turn]
-        side = "left" if sel.turn > 0 else "right"
-        entry = _nearest(turning, sel.V_des, f"verified circling gait turning {side}", where)
-        _refuse(entry, "circling gait", where)
-        label = f"{problem.name}: circling {side}, V_des = {entry['V_des']:.3g} m/s"
-        return _from_entry(entry, problem, sel, where, label)
-    if sel.kind is GaitKind.ORBIT:
-        orbits = [o for o in doc.get("periodic_orbits", []) or [] if isinstance(o, dict)]
-        entry = _nearest(orbits, sel.V_des, "periodic orbit", where)
-        _refuse(entry, "periodic orbit", where)
-        label = (f"{problem.name}: period-{entry['period_strides']} orbit, "
-                 f"V_des = {entry['V_des']:.3g} m/s")
-        return _from_orbit(entry, problem, sel, where, label)
-    if not isinstance(opt, dict):
-        raise ProblemError(f"{where}: has no optimum section (the problem optimises nothing)")
-    if not opt.get("success"):
-        raise SolveError(f"{where}: the optimisation failed ({opt.get('message', 'no message')});"
-                         " there is no optimum to animate")
-    from hexopt.analysis.gait import solve_gait
-    d = opt["designs"][0]
-    design = Design(float(d["V_des"]), float(d["f_hz"]), tuple(map(tuple, d["feet_body_m"])),
-                    tuple(d["d_shift_m"]), bool(d["l_follows_shift"]))
-    gait = solve_gait(problem.params(), design, _solver_options(problem))
-    label = f"{problem.name}: optimum ({opt.get('objective')}), V_des = {design.V_des:.3g} m/s"
-    return _from_gait(gait, problem, sel, where, label)
-
-
-def _select_in_problem(problem, sel: GaitSelector | None, where: str) -> AnimatedGait:
-    from hexopt.analysis.gait import solve_gait
-    if sel is None:
-        if problem.design.objective != "none":
-            sel = GaitSelector(GaitKind.OPTIMUM)
-        else:
-            speeds = problem.speeds()
-            sel = GaitSelector(GaitKind.STRAIGHT, float(speeds[np.argmin(np.abs(speeds - V_PREF))]))
-    if sel.kind is GaitKind.STRAIGHT:
-        design = _design_at(problem, sel.V_des)
-        gait = solve_gait(problem.params(), design, _solver_options(problem))
-        label = f"{problem.name}: straight, V_des = {design.V_des:.3g} m/s"
-        return _from_gait(gait, problem, sel, where, label)
-    if sel.kind is GaitKind.OPTIMUM:
-        if problem.design.objective == "none":
-            raise ProblemError(f"{where}: design.objective is none, so there is no optimum; "
-                               "choose another --gait or a problem with a design objective")
-        from hexopt.design.optimize import optimize_design, spec_from_problem
-        res = optimize_design(problem.params(), problem.designs(), spec_from_problem(problem),
-                              _solver_options(problem))
-        if not res.success or not res.gaits:
-            raise SolveError(f"{where}: the optimisation failed ({res.message}); there is no "
-                             "optimum to animate")
-        g = res.gaits[0]
-        label = f"{problem.name}: optimum ({res.objective}), V_des = {g.design.V_des:.3g} m/s"
-        return _from_gait(g, problem, sel, where, label)
-    solved = problem.default_out_dir() / "solution.json"
-    if solved.exists():
-        doc = _read_solution(solved)
-        return _select_in_doc(doc, _problem_from_doc(doc, str(solved)), sel, str(solved))
-    raise ProblemError(f"{where}: {sel.kind.value} gaits come from the sweep of `hexopt solve`; "
-                       f"run `hexopt solve {where}` first (it writes {solved}), then animate "
-                       "that solution.json")
-
-
-def load_gait(file, selector=None, overrides=()) -> AnimatedGait:
-    """The verified gait named by ``selector`` in ``file`` (module docstring, step 1).
-
-    Parameters
-    ----------
-    file : str or Path
-        A ``solution.json`` (or the folder holding one) or a YAML problem file.
-    selector : str, GaitSelector or None
-        Which gait; None: the optimum if any, else the straight gait nearest 0.25 m/s.
-    overrides : sequence of str
-        ``KEY=VALUE`` overrides of a problem file (``hexopt --set``).
-
-    Raises
-    ------
-    ProblemError
-        A file that cannot be read, or no gait matching ``selector`` (the message lists what
-        the file has).
-    SolveError
-        The gait failed, did not pass verification, or could not be solved.
-    """
-    path = Path(file)
-    sel = selector if isinstance(selector, GaitSelector) or selector is None \
-        else GaitSelector.parse(selector)
-    if path.is_dir():
-        path = path / "solution.json"
-    if path.suffix.lower() == ".json":
-        if overrides:
-            raise ProblemError(f"{path}: --set applies to problem files, not to a solution")
-        doc = _read_solution(path)
-        return _select_in_doc(doc, _problem_from_doc(doc, str(path)), sel, str(path))
-    from hexopt.app.problem import load_problem
-    return _select_in_problem(load_problem(path, overrides), sel, str(path))
 
 
 # --- timing -----------------------------------------------------------------------------
@@ -520,8 +157,8 @@ class StrideFrames:
     perturbation_time : float or None
         Model time of the perturbed touchdown [s].
     return_error : float or None
-        Max abs difference between the section state one period on and the start
-        (theta less the period's heading change); None when a perturbation comes first.
+        How far one period of the simulation is from closing (the measure of
+        :data:`RETURN_TOL`); None when a perturbation comes first.
     """
 
     gait: AnimatedGait
@@ -590,24 +227,26 @@ def _feet(params, design, td_state, theta, sigma):
 
 
 def _return_error(res, gait) -> float:
-    """Max abs difference of the section state one period (k strides) on from the start,
-    theta less the period's heading change (the state reached, before any perturbation)."""
+    """Return error one period (k strides) on from the start: max over (v, delta, theta less
+    the period's heading change, omega) of |change| / max(1, |x|), from the state reached
+    (before any perturbation at that touchdown)."""
     from hexopt.sim.simulator import state_to_section
     k = gait.period_strides
-    diff = state_to_section(res.liftoff_states[2 * k - 1]) - state_to_section(res.touchdown_states[0])
+    x0 = state_to_section(res.touchdown_states[0])
+    diff = state_to_section(res.liftoff_states[2 * k - 1]) - x0
     diff[2] -= gait.delta_theta_period
     diff[1:3] = (diff[1:3] + math.pi) % (2 * math.pi) - math.pi
-    return float(np.max(np.abs(diff)))
+    return float(np.max(np.abs(diff) / np.maximum(1.0, np.abs(x0))))
 
 
-def stride_frames(gait: AnimatedGait, timing_or_strides=DEFAULT_STRIDES, *, fps=DEFAULT_FPS,
+def stride_frames(gait: AnimatedGait, strides=DEFAULT_STRIDES, *, fps=DEFAULT_FPS,
                   slow=DEFAULT_SLOW, perturbation=None, duration=None) -> tuple[StrideFrames, Timing]:
     """Simulate ``gait`` from its fixed point and sample what to draw at the frame times.
 
     Parameters
     ----------
     gait : AnimatedGait
-    timing_or_strides : int
+    strides : int
         Strides N to draw.
     fps, slow : int, float
         Frame rate and slow-down (:class:`Timing`).
@@ -628,7 +267,6 @@ def stride_frames(gait: AnimatedGait, timing_or_strides=DEFAULT_STRIDES, *, fps=
         :data:`RETURN_TOL` after one period (not the gait the solver verified).
     """
     from hexopt.app.simulate import Perturbation, simulate_gait
-    strides = timing_or_strides
     if isinstance(strides, bool) or int(strides) != strides or strides < 1:
         raise ParameterError("strides", strides, "a whole number >= 1")
     strides = int(strides)
@@ -782,7 +420,7 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = render_animation(frames, timing, out, camera=camera, fmt=fmt, dpi=dpi, title=title)
     t_end = time.perf_counter()
-    doc = {"path": _shown_path(out), "format": fmt, "bytes": out.stat().st_size, **timing.to_dict(),
+    doc = {"path": shown_path(out), "format": fmt, "bytes": out.stat().st_size, **timing.to_dict(),
            "strides": int(strides), "camera": camera,
            "perturbation": None if perturb is None else _plain_perturbation(perturb),
            "gaits": [dict(g.identity(), return_error=f.return_error,
@@ -791,7 +429,7 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
            "time_s": {"gaits": t_solved - t_start, "frames": t_framed - t_solved,
                       "render": t_end - t_framed, "total": t_end - t_start}}
     side = sidecar_path(out)
-    doc["sidecar"] = _shown_path(side)
+    doc["sidecar"] = shown_path(side)
     write_json_atomic(side, doc)
     return doc
 
@@ -827,3 +465,4 @@ def _default_path(file, panels, fmt) -> Path:
         root = load_problem(path).default_out_dir()
     name = "_vs_".join(g.selector.slug for g in panels)
     return root / "animate" / f"{name}.{fmt}"
+

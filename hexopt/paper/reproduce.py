@@ -117,6 +117,8 @@ FILES = {
     "anim_circling": ("animations", "the two mirror-image circling gaits at 0.35 m/s, side by side"),
     "anim_orbit3": ("animations", "the period-3 orbit of protocol I at 0.16 m/s"),
     "anim_max_margin": ("animations", "the max_margin optimum beside the paper's design at 0.25 m/s"),
+    "anim_max_margin_vs_paper_perturbed": ("animations", "the same two designs after xdot is doubled "
+                                                         "at a touchdown (Fig. 10)"),
 }
 
 

@@ -63,7 +63,7 @@ def _spring(foot, hip, coils=6, amp=0.0008):
     L = float(np.hypot(*v))
     if L == 0:
         return np.array([foot, hip])
-    u, nrm = v / L, np.array([-v[1], v[0]]) / L
+    nrm = np.array([-v[1], v[0]]) / L
     s = np.linspace(0.15, 0.85, 2 * coils + 1)
     off = amp * np.array([0.0] + [(-1) ** i for i in range(1, 2 * coils)] + [0.0])
     pts = foot + s[:, None] * v + off[:, None] * nrm
