@@ -236,3 +236,36 @@ def test_compare_and_perturb_from_the_command_line(tmp_path, capsys):
     from PIL import Image
     with Image.open(out) as im:
         assert im.n_frames == side["frames"] and im.size[0] > im.size[1]  # two panels
+
+
+@pytest.mark.parametrize("camera", ["follow", "fixed"])
+def test_artists_show_the_frame_data(preferred, camera):
+    """What the panel draws at frame j is the frame's data, in mm (relative to the COM with
+    the camera following the body)."""
+    import matplotlib.pyplot as plt
+    from hexopt.plots.animation import animation_figure
+    _, frames, timing, _ = preferred
+    fig, (panel,) = animation_figure([frames], timing, camera=camera, dpi=30)
+    try:
+        fig.canvas.draw()
+        for j in (0, len(frames.t) // 3, len(frames.t) - 1):
+            panel.update(j)
+            o = frames.com[j] if camera == "follow" else np.zeros(2)
+            mm = lambda pts: (np.asarray(pts) - o) * 1e3
+            np.testing.assert_allclose(np.column_stack(panel.feet.get_data()), mm(frames.feet[j]),
+                                       atol=1e-12)
+            np.testing.assert_allclose(np.column_stack(panel.hips.get_data()), mm(frames.hips[j]),
+                                       atol=1e-12)
+            for i, spring in enumerate(panel.springs):  # from the foot to the hip
+                xy = np.column_stack(spring.get_data())
+                np.testing.assert_allclose(xy[[0, -1]], mm([frames.feet[j, i], frames.hips[j, i]]),
+                                           atol=1e-12)
+            ticks = np.column_stack(panel.rest.get_data()).reshape(3, 3, 2)[:, :2].mean(axis=1)
+            u = frames.hips[j] - frames.feet[j]
+            u /= np.hypot(u[:, 0], u[:, 1])[:, None]
+            np.testing.assert_allclose(ticks, mm(frames.feet[j] + frames.l[j][:, None] * u),
+                                       atol=1e-9)
+            trail = np.column_stack(panel.trail.get_data())
+            np.testing.assert_allclose(trail, mm(frames.com[:j + 1]), atol=1e-12)
+    finally:
+        plt.close(fig)

@@ -77,8 +77,12 @@ def _ellipse(com, theta, n=40):
     return com + np.outer(BODY_HALF_WIDTH * np.cos(phi), e1) + np.outer(BODY_HALF_LENGTH * np.sin(phi), e2)
 
 
-class _Panel:
-    """The artists of one gait and their update per frame."""
+class AnimationPanel:
+    """The artists of one gait in one axes, and their update per frame (:meth:`update`).
+
+    Attributes ``trail``, ``body``, ``heading``, ``com``, ``springs`` (3), ``hips``, ``feet``,
+    ``rest`` (the rest-length ticks), ``arrows`` (3), ``clock``, ``note`` are the artists, in mm.
+    """
 
     def __init__(self, ax, frames, timing, camera, scale, span):
         self.ax, self.fr, self.timing, self.camera, self.scale = ax, frames, timing, camera, scale
@@ -190,6 +194,28 @@ def _fixed_span(panels) -> float:
     return max(spans) + FOLLOW_HALF_WIDTH * MM * 0.35
 
 
+def animation_figure(panels, timing, *, camera="follow", dpi=72, title=None, panel_inches=4.2):
+    """The figure of an animation, its still parts laid out, before any frame is drawn.
+
+    Call ``fig.canvas.draw()`` once, then ``panel.update(j)`` to draw frame ``j``.
+
+    Returns
+    -------
+    (matplotlib.figure.Figure, list of AnimationPanel)
+    """
+    scale = force_scale(panels)
+    span = _fixed_span(panels) if camera == "fixed" else None
+    fig, axes = plt.subplots(1, len(panels), figsize=(panel_inches * len(panels),
+                                                      panel_inches + (0.3 if title else 0.0)),
+                             squeeze=False)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    drawn = [AnimationPanel(ax, fr, timing, camera, scale, span) for ax, fr in zip(axes[0], panels)]
+    fig.tight_layout()
+    fig.set_dpi(dpi)
+    return fig, drawn
+
+
 def render_animation(panels, timing, path, *, camera="follow", fmt="gif", dpi=72,
                      title=None, panel_inches=4.2) -> dict:
     """Draw ``panels`` side by side over the frame times of ``timing`` and write ``path``.
@@ -220,16 +246,9 @@ def render_animation(panels, timing, path, *, camera="follow", fmt="gif", dpi=72
     n = timing.n_frames
     if any(len(p.t) != n for p in panels):
         raise ValueError("every panel needs timing.n_frames frames")
-    scale = force_scale(panels)
-    span = _fixed_span(panels) if camera == "fixed" else None
-    fig, axes = plt.subplots(1, len(panels), figsize=(panel_inches * len(panels),
-                                                      panel_inches + (0.3 if title else 0.0)),
-                             squeeze=False)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    drawn = [_Panel(ax, fr, timing, camera, scale, span) for ax, fr in zip(axes[0], panels)]
-    fig.tight_layout()
-    fig.set_dpi(dpi)
+    fig, drawn = animation_figure(panels, timing, camera=camera, dpi=dpi, title=title,
+                                  panel_inches=panel_inches)
+    scale = drawn[0].scale
     if fmt == "gif":
         writer = _BlitPillowWriter(fps=timing.fps)
     elif fmt == "mp4":
