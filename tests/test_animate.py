@@ -269,3 +269,11 @@ def test_artists_show_the_frame_data(preferred, camera):
             np.testing.assert_allclose(trail, mm(frames.com[:j + 1]), atol=1e-12)
     finally:
         plt.close(fig)
+
+
+def test_help_lists_the_options_with_examples(capsys):
+    assert main(["animate", "--help"]) == 0
+    text = capsys.readouterr().out
+    for option in ("--gait", "--strides", "--slow", "--fps", "--camera", "--compare", "--perturb",
+                   "--out", "--format", "example:", "hexopt animate problems/preferred.yaml"):
+        assert option in text
