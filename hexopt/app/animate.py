@@ -413,7 +413,7 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
                                         duration=timing.duration)[0] for g in panels[1:]]
     t_framed = time.perf_counter()
     if out is None:
-        out = _default_path(file, panels, fmt)
+        out = _default_path(file, panels, fmt, overrides)
     out = Path(out)
     if out.suffix.lower() != f".{fmt}":
         out = out.with_name(out.name + f".{fmt}")
@@ -454,7 +454,7 @@ def _compare_target(compare, file):
     return Path(text), None
 
 
-def _default_path(file, panels, fmt) -> Path:
+def _default_path(file, panels, fmt, overrides=()) -> Path:
     path = Path(file)
     if path.is_dir():
         root = path
@@ -462,7 +462,7 @@ def _default_path(file, panels, fmt) -> Path:
         root = path.parent
     else:
         from hexopt.app.problem import load_problem
-        root = load_problem(path).default_out_dir()
+        root = load_problem(path, overrides).default_out_dir()
     name = "_vs_".join(g.selector.slug for g in panels)
     return root / "animate" / f"{name}.{fmt}"
 
