@@ -15,7 +15,7 @@ _LAZY = {
     "Gait": "hexopt.analysis.gait", "continue_branch": "hexopt.analysis.continuation",
     "locate_crossings": "hexopt.analysis.bifurcation", "load_problem": "hexopt.app.problem",
     "Simulator": "hexopt.sim.simulator", "GaitRecord": "hexopt.results.records",
-    "Solution": "hexopt.results.schema",
+    "Solution": "hexopt.results.schema", "animate": "hexopt.app.animate",
 }
 __all__ = ["__version__", *_LAZY]
 

@@ -117,7 +117,7 @@ def test_out_is_a_file(runner, problem_file, capsys):
 def test_version_and_help(capsys):
     assert main(["--version"]) == 0
     assert __version__ in capsys.readouterr().out
-    for command in ("solve", "simulate", "validate", "export", "reproduce"):
+    for command in ("solve", "simulate", "validate", "export", "reproduce", "animate"):
         assert main([command, "--help"]) == 0
         assert "example:" in capsys.readouterr().out
 
