@@ -13,7 +13,7 @@ import pytest
 from hexopt.analysis.gait import solve_gait
 from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
-from hexopt.design.optimize import DesignSpec, _block, optimize_design, spec_from_problem
+from hexopt.design.optimize import DesignSpec, gait_block, optimize_design, spec_from_problem
 from hexopt.model.dynamics import model
 from hexopt.params import TABLE1_FEET, Design, Params, parameter_vector
 
@@ -32,13 +32,16 @@ def preferred():
 def block_values(preferred):
     """DG, moment cost and <v> of the NLP expressions at the preferred gait's solution."""
     P, D = Params(), Design(0.25, 10.0)
-    blk = _block(model(P), preferred.grids[0], tuple(range(5, 11)), 2, P.joints)
+    nlp, hsj, out = gait_block(model(P), preferred.grids[0], 2, P.joints, free=("feet",),
+                               margin=True)
     p = parameter_vector(P, D)
-    Y = blk.initial_Y(preferred.nlp_result.w, p[5:11], p)
-    f = ca.Function("f", [blk.nlp.w, blk.p_par, blk.hsj.Y],
-                    [blk.hsj.DG, blk.hsj.residual, blk.exprs["cost"], blk.exprs["v"]])
-    out = f(np.r_[preferred.nlp_result.w, p[5:11]], p, Y.reshape(6, -1, order="F"))
-    return [np.asarray(o) for o in out]
+    feet = np.asarray(D.feet_of(P), float).ravel()
+    w = np.r_[preferred.nlp_result.w, feet]
+    Y = hsj.initial_Y(nlp, nlp.p_par, w, p)
+    f = ca.Function("f", [nlp.w, nlp.p_par, hsj.Y],
+                    [hsj.DG, hsj.residual, out["moment_cost"], out["mean_speed"]])
+    res = f(w, p, Y.reshape(6, -1, order="F"))
+    return [np.asarray(o) for o in res]
 
 
 def test_half_stride_jacobian_squares_to_the_full_stride_map(preferred, block_values):

@@ -22,7 +22,7 @@ from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
 from hexopt.params import N_PARAM
 from hexopt.sim.simulator import section_to_state
-from hexopt.transcription.periodic import GaitNLP
+from hexopt.transcription.periodic import Constraint, GaitNLP, p_read
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
 
 #: Tolerance in V_des [m/s] to which crossings are located.
@@ -126,18 +126,26 @@ def locate_crossings(params, design_at, gaits, options: SolverOptions, xtol=XTOL
     return found
 
 
+def asymmetry(nlp):
+    """A = omega_R + omega_L [rad/s]: the yaw rate at right touchdown (the left liftoff
+    state) plus the one at left touchdown; zero on a straight gait."""
+    return nlp.stance(0).nodes[5, -1] + nlp.touchdown[5]
+
+
+#: The named constraint A = a of the circling family (its bounds are set per solve).
+ASYMMETRY = Constraint("asymmetry", asymmetry, 0.0, 0.0)
+
+
 @functools.lru_cache(maxsize=None)
 def _asymmetry_nlp(mdl: Model, grids: tuple):
     """Full-stride NLP with V_des free and the asymmetry A = omega_R + omega_L fixed.
 
     For a straight gait the right touchdown state mirrors the left one, so A = 0; fixing
-    A = a != 0 excludes the straight gait and traces the circling family born at a
-    pitchfork, parameterised by its amplitude a [rad/s] (V_des follows).
+    A = a != 0 (``bounds={"asymmetry": (a, a)}`` of a solve) excludes the straight gait and
+    traces the circling family born at a pitchfork, parameterised by its amplitude a
+    [rad/s] (V_des follows).  Cached and shared: no solve changes it.
     """
-    def asymmetry(nlp):
-        st = nlp.sym["stances"]
-        return st[0]["nodes"][5, -1] + nlp.sym["s0"][5], [0.0], [0.0]
-    return GaitNLP(mdl, "full", grids, free=(0,), extra=asymmetry)
+    return GaitNLP(mdl, "full", grids, free=("V_des",), constraints=[ASYMMETRY])
 
 
 def _jumped(family, V) -> bool:
@@ -182,14 +190,14 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     x = pitchfork.fixed_point.copy()
     x[2] = 0.0
     lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
-    w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p), p[0]]
+    w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p),
+              p_read(p, "V_des")]
     family, a = [], 0.0
     stop = "max_points reached"
     half = math.pi / pitchfork.design.omega
     while len(family) < max_points:
         a += da
-        res = nlp.solve(p, lift, w, extra_bounds=([a], [a]),
-                        q_bounds=(np.array([v_range[0]]), np.array([v_range[1]])))
+        res = nlp.solve(p, lift, w, bounds={"asymmetry": (a, a), "V_des": tuple(v_range)})
         if not res.success:
             # A stance that reached pi/Omega continues past the kink: add the kink node.
             at_kink = [k for k, T in enumerate(family[-1][3]) if family and T > half * (1 - 2e-3)
@@ -206,8 +214,8 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
             w = np.r_[_guess(nlp, mdl, np.r_[0.0, 0.0, 0.0, z], T, p), V]
             a -= da
             continue
-        s0, stances, q = nlp.unpack(res.w)
-        V = float(q[0])
+        s0, stances, _ = nlp.unpack(res.w)
+        V = float(res.w[nlp.index["V_des"]])
         if family and (V <= v_range[0] + 1e-9 or V >= v_range[1] - 1e-9):
             stop = "left the speed range"
             break

@@ -40,7 +40,9 @@ import numpy as np
 from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
 from hexopt.params import N_PARAM
-from hexopt.transcription.shooting import interval_function
+from hexopt.transcription.periodic import Constraint
+from hexopt.transcription.periodic import mean_speed as _mean_speed
+from hexopt.transcription.shooting import P_omega, interval_function
 
 #: Reflection about the inertial y axis, the symmetry of a straight gait.
 S_REFLECT = np.diag([-1.0, 1.0, -1.0, -1.0, 1.0, -1.0])
@@ -90,7 +92,7 @@ def _section_jacobians():
 def stance_times(nlp, k=0):
     """Interval start times and lengths [s] of stance ``k`` (lists of MX)."""
     st, grid = nlp.sym["stances"][k], nlp.grids[k]
-    return grid.taus_and_steps(st["T"], nlp.sym["p"][1])
+    return grid.taus_and_steps(st["T"], P_omega(nlp.sym["p"]))
 
 
 class HalfStrideJacobian:
@@ -217,6 +219,34 @@ def deflated_root_conditions(rho, a2, a1, a0, lam, b1, b0):
     return eq, ineq
 
 
+def margin_constraints(rho, DG, form="deflated", z=None) -> list:
+    """Named constraint terms "every eigenvalue of the 3x3 ``DG`` in |lambda| <= rho".
+
+    Parameters
+    ----------
+    rho : MX
+        The radius bound (a decision variable).
+    DG : MX (3, 3)
+        E.g. :attr:`HalfStrideJacobian.DG`.
+    form : {"deflated", "jury"}
+        ``deflated``: :func:`deflated_root_conditions` with ``z`` = (lam, b1, b0), decision
+        variables (terms ``root_factor`` = 0 and ``root_bounds`` >= 0); ``jury``:
+        :func:`jury_conditions` (term ``jury`` >= 0).
+
+    Returns
+    -------
+    list of Constraint
+    """
+    a2, a1, a0 = charpoly3(DG)
+    if form == "deflated":
+        eq, ineq = deflated_root_conditions(rho, a2, a1, a0, z[0], z[1], z[2])
+        return [Constraint("root_factor", eq, 0.0, 0.0),
+                Constraint("root_bounds", ineq, 0.0, np.inf)]
+    if form == "jury":
+        return [Constraint("jury", jury_conditions(rho, a2, a1, a0), 0.0, np.inf)]
+    raise ValueError(f"form = {form!r}: 'deflated' or 'jury'")
+
+
 def deflation_start(DG):
     """Initial (lam, b1, b0) for :func:`deflated_root_conditions` from a numeric 3x3 DG."""
     ev = np.linalg.eigvals(np.asarray(DG, float))
@@ -284,6 +314,6 @@ def stride_moment_cost(nlp, joints, k=0):
 
 
 def mean_speed(nlp):
-    """True forward speed <v> [m/s] of the symmetric gait: the half stride advances y_end."""
-    st = nlp.sym["stances"][0]
-    return st["nodes"][1, -1] / st["T"]
+    """True forward speed <v> [m/s] of the gait (:func:`hexopt.transcription.periodic.
+    mean_speed`; symmetric: the half stride advances y_end)."""
+    return _mean_speed(nlp)

@@ -1,8 +1,8 @@
 """Optimal designs: periodic-gait NLPs of one or several speeds stacked into one Ipopt problem.
 
 A design optimisation chooses numbers that are fixed entries of the parameter vector ``p``
-in a gait solve -- foot placements (p[5:11]), the stride frequency (p[1]), hip shifts
-(p[17:23]) -- together with every gait variable, in one NLP:
+in a gait solve -- foot placements (``feet``), the stride frequency (``f_hz``), hip shifts
+(``d_shift``, ``d_shift_l``) -- together with every gait variable, in one NLP:
 
     minimise    J(w_1..w_K, theta, y)
     subject to  the shooting, periodicity, guard and F_i >= 0 constraints of each block k
@@ -26,11 +26,13 @@ The objectives: ``max_margin`` minimises rho (the smallest margin over the speed
 maximised); ``min_moment`` the stride integral of the summed squared coxa-femur moments
 (summed over the speeds); ``min_peak_moment`` the largest |coxa-femur moment| at any node.
 
-GaitNLP has no slot for decision variables other than entries of p, so each block reuses
-the symbolic graph of one GaitNLP: its primitives (z0, nodes, T, q and the NLP parameter p)
-are replaced by ``casadi.graph_substitute`` with fresh variables, ``q = q_k(theta)`` and the
-numbers of p_k.  The patch to periodic.py that would make this direct is
-:data:`GAITNLP_PATCH`.
+Each block is a :class:`~hexopt.transcription.periodic.GaitNLP` built through its public
+API: the design vector theta is its shared ``design_symbol``, each :class:`Term` says
+through a :class:`~hexopt.transcription.periodic.DesignMap` which entries of the block's
+``p`` (by layout name) the variables set at that speed, the sensitivities, margin
+conditions, epigraph and speed constraints are named terms of a
+:class:`~hexopt.transcription.periodic.GaitStack`, and every measure (DG, moment cost,
+<v>, node moments) is an output read by name.
 
 Every optimum is re-checked (:func:`recheck`): the gait is solved again at the optimal
 design by :func:`~hexopt.analysis.gait.solve_gait` (with its independent event-detecting
@@ -53,25 +55,16 @@ from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.model.dynamics import model
 from hexopt.params import Design, Params, parameter_vector
+from hexopt.transcription.periodic import (Constraint, DesignMap, GaitNLP,
+                                           GaitStack, Objective, StackBlock, Variable as
+                                           StackVariable, entry_names, p_read)
 
 OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
 #: Lower bound of the half-stride radius bound rho.
 RHO_MIN = 0.0
 MARGIN_FORMS = ("deflated", "jury")
-
-#: What periodic.py would need so that this module could use GaitNLP directly.
-GAITNLP_PATCH = """\
-GaitNLP.__init__(..., n_aux=0, q_map=None, build_solver=True):
-  * n_aux: append an MX symbol y (n_aux,) to w after q, exposed as nlp.sym["y"], with
-    solve(..., y_bounds=None) passing its bounds;
-  * q_map(q) -> list of p entries, so that one design variable can set several entries
-    (hip shifts in d_shift and d_shift_l) or follow a law across speeds;
-  * expose the NLP parameter symbol as nlp.sym["p_par"] (found here with ca.symvar);
-  * when index 1 (Omega) is free, bound T Omega / pi instead of T (the T bounds are now
-    computed once from the initial Omega);
-  * build_solver=False to get the symbolic NLP without compiling an nlpsol that a
-    stacked problem never uses."""
-
+#: Entry names of the foot placements (b1_e1, b1_e2, ..., b3_e2).
+FEET = entry_names("feet")
 
 # --- design variables ----------------------------------------------------------------------
 
@@ -101,8 +94,9 @@ class Term:
     """A group of design variables and how they set entries of each block's ``p``.
 
     Subclasses define ``variables`` (list of :class:`Variable`) and
-    ``entries(theta, k) -> {p index: expression}`` where ``theta`` holds this term's
-    variables (CasADi or numpy) and ``k`` is the block (speed) index.
+    ``entries(theta, k) -> {entry name: expression}`` where ``theta`` holds this term's
+    variables (CasADi or numpy), ``k`` is the block (speed) index and the names are those
+    of :data:`hexopt.params.LAYOUT` (values in its units: f_hz in Hz).
     """
 
     variables: list
@@ -112,7 +106,7 @@ class Term:
 
 
 class FeetTerm(Term):
-    """Foot touchdown points b_1..b_3 (e1, e2) [m] shared by every speed (p[5:11])."""
+    """Foot touchdown points b_1..b_3 (e1, e2) [m] shared by every speed (``feet``)."""
 
     def __init__(self, initial, lower, upper):
         self.variables = [Variable(f"b{i + 1}_e{j + 1}", "m", float(lower[i][j]),
@@ -120,7 +114,7 @@ class FeetTerm(Term):
                           for i in range(3) for j in range(2)]
 
     def entries(self, theta, k):
-        return {5 + i: theta[i] for i in range(6)}
+        return {name: theta[i] for i, name in enumerate(FEET)}
 
 
 class TouchdownLawTerm(Term):
@@ -138,24 +132,24 @@ class TouchdownLawTerm(Term):
                           for i in range(6)]
 
     def entries(self, theta, k):
-        return {5 + i: self.nominal[i] + theta[i] * self.excess[k] for i in range(6)}
+        return {name: self.nominal[i] + theta[i] * self.excess[k] for i, name in enumerate(FEET)}
 
 
 class FrequencyTerm(Term):
-    """One free stride frequency f_k [Hz] per speed (p[1] = 2 pi f_k)."""
+    """One free stride frequency f_k [Hz] per speed (``f_hz``)."""
 
     def __init__(self, initial, lower, upper):
         self.variables = [Variable(f"f{k + 1}_hz", "Hz", float(lower), float(upper), float(f))
                           for k, f in enumerate(initial)]
 
     def entries(self, theta, k):
-        return {1: 2 * math.pi * theta[k]}
+        return {"f_hz": theta[k]}
 
 
 class FrequencyLawTerm(Term):
     """A piecewise-linear frequency law through free knot frequencies, shared by all speeds.
 
-    Omega_k = 2 pi sum_j w_kj f_j with the linear-interpolation weights w_kj of speed k
+    f_k = sum_j w_kj f_j with the linear-interpolation weights w_kj of speed k
     between the fixed knot speeds (constant beyond the end knots).
     """
 
@@ -169,12 +163,12 @@ class FrequencyLawTerm(Term):
         self.knots = tuple(float(v) for v in knots)
 
     def entries(self, theta, k):
-        return {1: 2 * math.pi * sum(self.weights[k, j] * theta[j]
-                                     for j in range(len(self.variables)))}
+        return {"f_hz": sum(self.weights[k, j] * theta[j] for j in range(len(self.variables)))}
 
 
 class ShiftTerm(Term):
-    """Constant hip shifts along e2 of legs 1-3 [m] (p[17:20]); p[20:23] follow if wanted."""
+    """Constant hip shifts along e2 of legs 1-3 [m] (``d_shift``); ``d_shift_l`` follows
+    if wanted."""
 
     def __init__(self, initial, bounds, l_follows_shift=True):
         self.follows = bool(l_follows_shift)
@@ -182,9 +176,9 @@ class ShiftTerm(Term):
                                    float(bounds[i][1]), float(initial[i])) for i in range(3)]
 
     def entries(self, theta, k):
-        out = {17 + i: theta[i] for i in range(3)}
+        out = {f"d_shift{i + 1}": theta[i] for i in range(3)}
         if self.follows:
-            out.update({20 + i: theta[i] for i in range(3)})
+            out.update({f"d_shift_l{i + 1}": theta[i] for i in range(3)})
         return out
 
 
@@ -377,61 +371,44 @@ class OptimumResult:
 
 # --- the stacked NLP ------------------------------------------------------------------------
 
-class _Block:
-    """Symbolic pieces of one symmetric gait NLP, shared by every speed with its grid.
+def gait_block(mdl, grid, lift, joints, design=None, design_symbol=None, free=(),
+               margin=False):
+    """A symmetric gait NLP with the design measures registered as outputs.
 
-    ``nlp`` is a GaitNLP with the design entries ``free`` of p as its ``q``; the other
-    attributes are MX expressions of its primitives (``prims``: z0, nodes, T, q, the NLP
-    parameter p) and of the lifted sensitivities ``hsj.Y``.
+    Outputs: ``moment_cost`` [N^2 m^2 s] (:func:`~hexopt.design.objectives.
+    stride_moment_cost`), ``mean_speed`` [m/s], ``Mj`` (vec of the (3, n + 1) node
+    coxa-femur moments [N m]) and ``F_end`` (liftoff forces [N]); with ``margin`` also
+    ``DG`` (vec of the 3x3 half-stride Jacobian, column major) and ``sensitivity`` (the
+    lifted recursion's residual), functions of the lifted sensitivities ``hsj.Y`` too.
+
+    Returns
+    -------
+    nlp : GaitNLP
+        Its nlpsol is never built when the block lives in a :class:`GaitStack`.
+    hsj : HalfStrideJacobian or None
     """
-
-    def __init__(self, mdl, grid, free, lift, joints):
-        from hexopt.transcription.periodic import GaitNLP
-        self.nlp = nlp = GaitNLP(mdl, "symmetric", (grid,), free=free)
-        self.grid, self.lift = grid, lift
-        self.p_par = next(s for s in ca.symvar(nlp.sym["p"]) if s.name() == "p")
-        self.w_prims = ca.symvar(nlp.w)            # [z0, nodes0, T0, q] in layout order
-        self.hsj = obj.HalfStrideJacobian(nlp, lift)
-        T = nlp.sym["stances"][0]["T"]
-        self.exprs = dict(g=nlp.g, sens=self.hsj.residual, DG=ca.vec(self.hsj.DG),
-                          cost=obj.stride_moment_cost(nlp, joints),
-                          Mj=ca.vec(obj.node_joint_moments(nlp, joints)),
-                          v=obj.mean_speed(nlp), phase=T * nlp.sym["p"][1] / math.pi,
-                          F_end=nlp.sym["stances"][0]["F"][:, -1])
-        self.n_w = nlp.w.shape[0] - len(free)
-        self.n_Y = self.hsj.Y.numel()
-
-    def instance(self, k, q, p):
-        """Copies of the expressions for block ``k``: fresh gait variables, q = ``q``, p = ``p``."""
-        w = ca.MX.sym(f"w{k}", self.n_w)
-        Y = ca.MX.sym(f"Y{k}", self.n_Y)
-        defs, off = [], 0
-        for prim in self.w_prims[:-1]:
-            m = prim.numel()
-            defs.append(ca.reshape(w[off:off + m], prim.shape[0], prim.shape[1]))
-            off += m
-        keys = list(self.exprs)
-        new = ca.graph_substitute([self.exprs[key] for key in keys],
-                                  self.w_prims + [self.p_par, self.hsj.Y],
-                                  defs + [q, ca.DM(p), ca.reshape(Y, 6, self.n_Y // 6)])
-        return w, Y, dict(zip(keys, new))
-
-    def initial_Y(self, w, q, p):
-        return self.hsj.initial_Y(self.nlp, self.p_par, np.concatenate([w, q]), p).ravel(order="F")
-
-
-@functools.lru_cache(maxsize=32)
-def _block(mdl, grid, free, lift, joints):
-    return _Block(mdl, grid, free, lift, joints)
+    nlp = GaitNLP(mdl, "symmetric", (grid,), free=free, design=design,
+                  design_symbol=design_symbol)
+    hsj = obj.HalfStrideJacobian(nlp, int(lift)) if margin else None
+    out = {"moment_cost": obj.stride_moment_cost(nlp, joints),
+           "mean_speed": obj.mean_speed(nlp),
+           "Mj": ca.vec(obj.node_joint_moments(nlp, joints)),
+           "F_end": nlp.stance(0).F[:, -1]}
+    if hsj is not None:
+        out.update(DG=ca.vec(hsj.DG), sensitivity=hsj.residual)
+    return nlp, hsj, out
 
 
 class DesignNLP:
     """Several symmetric gait NLPs (one per speed) sharing design variables.
 
-    Decision vector: ``[w_1, Y_1, ..., w_K, Y_K, theta, y]`` with ``w_k`` the gait variables
-    of block k (GaitNLP layout without q), ``Y_k`` its lifted sensitivities
-    (:class:`~hexopt.design.objectives.HalfStrideJacobian`, only when the margin enters),
-    ``theta`` the design variables and ``y`` the auxiliary rho and/or peak.
+    Decision vector: ``[w_1, Y_1, z_1, ..., w_K, Y_K, z_K, theta, rho, peak]`` with ``w_k``
+    the gait variables of block k (GaitNLP layout without q), ``Y_k`` its lifted
+    sensitivities (:class:`~hexopt.design.objectives.HalfStrideJacobian`) and ``z_k`` the
+    root factorisation, only when the margin enters, ``theta`` the design variables and
+    ``rho``, ``peak`` the auxiliary bounds, each only when used.  It is a
+    :class:`~hexopt.transcription.periodic.GaitStack` (``stack``) of GaitNLP blocks whose
+    shared design symbol is theta.
 
     Parameters
     ----------
@@ -459,8 +436,8 @@ class DesignNLP:
         Lower bound [N] on the forces of the two non-lifting legs at liftoff.
     margin_form : {"deflated", "jury"}
         How "all nontrivial half-stride eigenvalues in |lambda| <= rho" is written:
-        :func:`~hexopt.design.objectives.deflated_root_conditions` (default) or
-        :func:`~hexopt.design.objectives.jury_conditions`.
+        :func:`~hexopt.design.objectives.margin_constraints` (the deflated root
+        conditions by default, or the Jury conditions).
     """
 
     def __init__(self, params, designs, terms, grids, lifts, objective, scales,
@@ -472,128 +449,94 @@ class DesignNLP:
         self.params, self.designs, self.terms = params, list(designs), list(terms)
         self.objective, self.scales, self.min_margin = objective, scales, min_margin
         mdl = model(params)
-        K = len(self.designs)
         self.variables = [v for t in self.terms for v in t.variables]
+        names = tuple(v.name for v in self.variables)
         theta = ca.MX.sym("theta", len(self.variables))
-        self.free = tuple(sorted({i for t, th in zip(self.terms, self._split(theta))
-                                  for k in range(K) for i in t.entries(th, k)}))
-        self.omega_free = 1 in self.free
         self.use_rho = objective == "max_margin" or min_margin is not None
         use_peak = objective == "min_peak_moment"
         joints = tuple(tuple(j) for j in params.joints)
         rho, peak = ca.MX.sym("rho"), ca.MX.sym("peak")
-        x, g, lbg, ubg, costs = [], [], [], [], []
-        self.blocks, self.p_base, self.w_index, self.out = [], [], [], []
-        self.Y_index, self.z_index = [], []
-        off = 0
-
-        def add(expr, lo, hi):
-            g.append(expr)
-            n = expr.shape[0]
-            lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)))
-            ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)))
-
+        blocks, costs, self.hsj, self.nlps = [], [], [], []
         for k, (design, grid, lift) in enumerate(zip(self.designs, grids, lifts)):
-            blk = _block(mdl, grid, self.free, int(lift), joints)
-            pk = parameter_vector(params, design)
-            wk, Yk, e = blk.instance(k, self.q_expr(theta, k), pk)
-            self.blocks.append(blk)
-            self.p_base.append(pk)
-            x.append(wk)
-            self.w_index.append(slice(off, off + blk.n_w))
-            off += blk.n_w
+            dmap = DesignMap(names, functools.partial(self._entries, k=k))
+            nlp, hsj, out = gait_block(mdl, grid, lift, joints, design=dmap,
+                                       design_symbol=theta, margin=self.use_rho)
+            variables, cons = [], []
             if self.use_rho:
                 nz = 3 if margin_form == "deflated" else 0
                 zk = ca.MX.sym(f"z{k}", nz)            # real root and quadratic factor
-                x += [Yk, zk]
-                self.Y_index.append(slice(off, off + blk.n_Y))
-                self.z_index.append(slice(off + blk.n_Y, off + blk.n_Y + nz))
-                off += blk.n_Y + nz
-            _, _, lg, ug = blk.nlp.bounds(design.omega, [int(lift)], None)
-            add(e["g"], lg, ug)
-            if self.omega_free:
-                # The stance must stay on its side of the kink as Omega moves.
-                add(e["phase"], 1.0 if grid.kink else 0.2, 2.0 if grid.kink else 1.0)
-            if self.use_rho:
-                add(e["sens"], 0.0, 0.0)
-                a2, a1, a0 = obj.charpoly3(ca.reshape(e["DG"], 3, 3))
-                if margin_form == "deflated":
-                    eq, ineq = obj.deflated_root_conditions(rho, a2, a1, a0, zk[0], zk[1], zk[2])
-                    add(eq, 0.0, 0.0)
-                    add(ineq, 0.0, np.inf)
-                else:
-                    add(obj.jury_conditions(rho, a2, a1, a0), 0.0, np.inf)
+                variables += [StackVariable("Y", hsj.Y), StackVariable("z", zk)]
+                cons.append(Constraint("sensitivity", out["sensitivity"], 0.0, 0.0))
+                cons += obj.margin_constraints(rho, hsj.DG, margin_form, zk)
             if use_peak:
-                Ms = e["Mj"] / scales["peak"]
-                add(peak - Ms, 0.0, np.inf)
-                add(peak + Ms, 0.0, np.inf)
+                Ms = out["Mj"] / scales["peak"]
+                cons += [Constraint("peak_upper", peak - Ms, 0.0, np.inf),
+                         Constraint("peak_lower", peak + Ms, 0.0, np.inf)]
             if liftoff_margin > 0:
                 # Keep the other two legs loaded at liftoff: a second force reaching zero
                 # there is a corner of the stride map, where no margin means anything.
                 others = [j for j in range(3) if j != int(lift)]
-                add(e["F_end"][others], liftoff_margin, np.inf)
+                cons.append(Constraint("liftoff_margin", out["F_end"][others],
+                                       liftoff_margin, np.inf))
             if target_speed is not None:
-                add(e["v"], target_speed, target_speed)
-            costs.append(e["cost"])
-            self.out.append(e)
-        x.append(theta)
-        self.theta_index = slice(off, off + len(self.variables))
-        off += len(self.variables)
-        self.rho_index = self.peak_index = None
+                cons.append(Constraint("target_speed", out["mean_speed"], target_speed,
+                                       target_speed))
+            costs.append(out["moment_cost"])
+            blocks.append(StackBlock(nlp, parameter_vector(params, design), (int(lift),),
+                                     design.omega, tuple(variables), tuple(cons),
+                                     {n: e for n, e in out.items() if n != "sensitivity"}))
+            self.hsj.append(hsj)
+            self.nlps.append(nlp)
+        self.lifts = [int(l) for l in lifts]
+        self.p_base = [blk.p for blk in blocks]
+        stack_vars = [StackVariable("theta", theta, [v.lower for v in self.variables],
+                                    [v.upper for v in self.variables])]
         if self.use_rho:
-            x.append(rho)
-            self.rho_index, off = off, off + 1
+            stack_vars.append(StackVariable(
+                "rho", rho, RHO_MIN,
+                math.sqrt(1.0 - min_margin) if min_margin is not None else np.inf))
         if use_peak:
-            x.append(peak)
-            self.peak_index, off = off, off + 1
-        self.x = ca.vertcat(*x)
+            stack_vars.append(StackVariable("peak", peak, 0.0, np.inf))
         f = {"max_margin": rho, "min_moment": sum(costs) / scales["cost"],
              "min_peak_moment": peak}[objective]
-        self.g = ca.vertcat(*g)
-        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9, "ipopt.max_iter": 500, "ipopt.mu_strategy": "adaptive"}
         if hessian != "exact":
             opts["ipopt.hessian_approximation"] = "limited-memory"
         opts.update({f"ipopt.{k}": v for k, v in (ipopt or {}).items()})
-        self.solver = ca.nlpsol("design", "ipopt", {"x": self.x, "f": f, "g": self.g}, opts)
-        self.eval = ca.Function("design_eval", [self.x], [ca.vertcat(*[
-            ca.vertcat(e["DG"] if self.use_rho else ca.DM.zeros(9), e["cost"], e["v"])
-            for e in self.out])] + [e["Mj"] for e in self.out])
+        self.stack = GaitStack(blocks, stack_vars, [Objective(objective, f)], options=opts)
+        st = self.stack
+        self.x, self.g = st.x, st.g
+        self.w_index = [st.block_index[k]["w"] for k in range(len(blocks))]
+        self.Y_index = [st.block_index[k]["Y"] for k in range(len(blocks))] if self.use_rho else []
+        self.z_index = [st.block_index[k]["z"] for k in range(len(blocks))] if self.use_rho else []
+        self.theta_index = st.index["theta"]
+        self.rho_index = st.index["rho"].start if self.use_rho else None
+        self.peak_index = st.index["peak"].start if use_peak else None
         self.build_s = time.perf_counter() - t0
 
-    def _split(self, theta):
-        out, off = [], 0
-        for t in self.terms:
-            out.append(theta[off:off + len(t.variables)])
-            off += len(t.variables)
-        return out
-
-    def q_expr(self, theta, k):
-        """Free entries of block k's ``p`` (in ``self.free`` order) from the design vector."""
+    def _entries(self, v, k):
+        """Entries of block k's ``p`` (by name) from the design variables ``v`` (by name)."""
         ent = {}
-        for t, th in zip(self.terms, self._split(theta)):
-            ent.update(t.entries(th, k))
-        base = parameter_vector(self.params, self.designs[k])
-        vals = [ent.get(i, base[i]) for i in self.free]
-        if isinstance(theta, ca.MX):
-            return ca.vertcat(*vals)
-        return np.array([float(v) for v in vals])
+        for t in self.terms:
+            ent.update(t.entries([v[x.name] for x in t.variables], k))
+        return ent
 
     def p_of(self, theta, k):
         """Full numeric parameter vector of block k at design values ``theta``."""
-        p = np.array(self.p_base[k], float)
-        p[list(self.free)] = self.q_expr(np.asarray(theta, float), k)
-        return p
+        return self.nlps[k].p_value(self.p_base[k], np.asarray(theta, float))
 
     def design_of(self, theta, k) -> Design:
         """The :class:`Design` of block k at design values ``theta``."""
         p = self.p_of(theta, k)
         d = self.designs[k]
-        follows = bool(np.allclose(p[20:23], p[17:20])) if np.any(p[17:20]) else d.l_follows_shift
-        return Design(V_des=d.V_des, f_hz=float(p[1] / (2 * math.pi)),
-                      feet=tuple((float(p[5 + 2 * i]), float(p[6 + 2 * i])) for i in range(3)),
-                      d_shift=tuple(float(v) for v in p[17:20]), l_follows_shift=follows)
+        shift = [float(p_read(p, f"d_shift{i}")) for i in (1, 2, 3)]
+        shift_l = [float(p_read(p, f"d_shift_l{i}")) for i in (1, 2, 3)]
+        follows = bool(np.allclose(shift_l, shift)) if np.any(shift) else d.l_follows_shift
+        return Design(V_des=d.V_des, f_hz=float(p_read(p, "f_hz")),
+                      feet=tuple((float(p_read(p, f"b{i}_e1")), float(p_read(p, f"b{i}_e2")))
+                                 for i in (1, 2, 3)),
+                      d_shift=tuple(shift), l_follows_shift=follows)
 
     def initial_guess(self, ws, peak0=1.0, theta=None, rho_factor=1.02):
         """Decision vector from each block's gait variables ``ws`` (GaitNLP layout, no q).
@@ -604,17 +547,18 @@ class DesignNLP:
         if theta is None:
             theta = np.array([np.clip(v.value, v.lower, v.upper) for v in self.variables])
         x = np.zeros(self.x.shape[0])
-        for k, blk in enumerate(self.blocks):
-            w = np.asarray(ws[k], float)[:blk.n_w]
+        for k, nlp in enumerate(self.nlps):
+            w = np.asarray(ws[k], float)[:nlp.w_own.shape[0]]
             x[self.w_index[k]] = w
             if self.use_rho:
-                x[self.Y_index[k]] = blk.initial_Y(w, self.q_expr(theta, k), self.p_base[k])
+                x[self.Y_index[k]] = self.hsj[k].initial_Y(
+                    nlp, nlp.p_par, np.r_[w, theta], self.p_base[k]).ravel(order="F")
         x[self.theta_index] = theta
         if self.use_rho:
-            vals = np.asarray(self.eval(x)[0]).ravel()
+            out = self.stack.evaluate(x)
             radius = 0.0
-            for k in range(len(self.blocks)):
-                DG = vals[11 * k:11 * k + 9].reshape(3, 3, order="F")
+            for k in range(len(self.nlps)):
+                DG = np.asarray(out[f"DG[{k}]"]).reshape(3, 3, order="F")
                 if self.z_index[k].stop > self.z_index[k].start:
                     x[self.z_index[k]] = obj.deflation_start(DG)
                 radius = max(radius, np.abs(np.linalg.eigvals(DG)).max())
@@ -625,51 +569,29 @@ class DesignNLP:
 
     def bounds(self):
         """``(lbx, ubx)`` of the stacked decision vector."""
-        lbx, ubx = np.full(self.x.shape[0], -np.inf), np.full(self.x.shape[0], np.inf)
-        for k, blk in enumerate(self.blocks):
-            lx, ux, _, _ = blk.nlp.bounds(self.designs[k].omega, [blk.lift], None)
-            lx, ux = lx[:blk.n_w], ux[:blk.n_w]
-            if self.omega_free:
-                iT = blk.nlp.index["T0"]
-                lx[iT], ux[iT] = 1e-4, np.inf
-            lbx[self.w_index[k]], ubx[self.w_index[k]] = lx, ux
-        lbx[self.theta_index] = [v.lower for v in self.variables]
-        ubx[self.theta_index] = [v.upper for v in self.variables]
-        if self.rho_index is not None:
-            lbx[self.rho_index] = RHO_MIN
-            if self.min_margin is not None:
-                ubx[self.rho_index] = math.sqrt(1.0 - self.min_margin)
-        if self.peak_index is not None:
-            lbx[self.peak_index] = 0.0
-        return lbx, ubx
+        return self.stack.bounds()[:2]
 
     def solve(self, x0):
         """Run Ipopt from ``x0``: ``(x, f, success, status, iterations, time_s)``."""
-        lbx, ubx = self.bounds()
-        t = time.perf_counter()
-        sol = self.solver(x0=np.clip(x0, lbx, ubx), lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
-        st = self.solver.stats()
-        return (np.asarray(sol["x"]).ravel(), float(sol["f"]), bool(st["success"]),
-                st["return_status"], int(st.get("iter_count", -1)), time.perf_counter() - t)
+        res = self.stack.solve(x0)
+        return res.w, res.f, res.success, res.status, res.iterations, res.time_s
 
     def measures(self, x):
         """Per-block measures from the NLP at decision vector ``x``."""
-        res = self.eval(x)
-        vals = np.asarray(res[0]).ravel()
-        out = []
-        for k in range(len(self.blocks)):
-            row = vals[11 * k:11 * k + 11]
-            m = {"V_des": self.designs[k].V_des, "moment_cost_N2m2s": float(row[9]),
-                 "mean_speed": float(row[10]),
-                 "peak_joint_N_m": float(np.max(np.abs(np.asarray(res[1 + k]))))}
+        out = self.stack.evaluate(x)
+        rows = []
+        for k in range(len(self.nlps)):
+            m = {"V_des": self.designs[k].V_des, "moment_cost_N2m2s": out[f"moment_cost[{k}]"],
+                 "mean_speed": out[f"mean_speed[{k}]"],
+                 "peak_joint_N_m": float(np.max(np.abs(out[f"Mj[{k}]"])))}
             if self.use_rho:
-                lam = np.linalg.eigvals(row[:9].reshape(3, 3, order="F"))
+                lam = np.linalg.eigvals(np.asarray(out[f"DG[{k}]"]).reshape(3, 3, order="F"))
                 mods = np.sort(np.abs(lam) ** 2)[::-1]
                 m.update(spectral_radius=float(mods[0]), margin=float(1 - mods[0]),
                          eigenvalue_moduli=[float(v) for v in mods],
                          half_stride_eigenvalues=[[float(z.real), float(z.imag)] for z in lam])
-            out.append(m)
-        return out
+            rows.append(m)
+        return rows
 
 
 # --- entry point ----------------------------------------------------------------------------
@@ -730,7 +652,7 @@ def recheck(params, design: Design, options: SolverOptions, near: Gait | None = 
 def _guess_gait(params, design, nlp, w, lift):
     """A light Gait built from a block's optimal variables, to warm-start the re-check."""
     from hexopt.sim.simulator import state_to_section
-    s0, stances, _ = nlp.unpack(np.concatenate([w, np.zeros(len(nlp.free))]))
+    s0, stances, _ = nlp.unpack(np.concatenate([w, np.zeros(nlp.q.numel())]))
     T = stances[0][1]
     return Gait(params, design, True, True, "optimum", fixed_point=state_to_section(s0),
                 stance_durations=np.array([T, T]), liftoff_legs=[lift + 1, lift + 4],
@@ -795,8 +717,7 @@ def optimize_design(params: Params, designs, spec: DesignSpec, options: SolverOp
     opt_designs = [dn.design_of(theta, k) for k in range(len(designs))]
     gaits = []
     for k, d in enumerate(opt_designs):
-        blk = dn.blocks[k]
-        near = _guess_gait(params, d, blk.nlp, x[dn.w_index[k]], blk.lift)
+        near = _guess_gait(params, d, dn.nlps[k], x[dn.w_index[k]], dn.lifts[k])
         gaits.append(recheck(params, d, opts, near))
     checks = [gait_measures(g) for g in gaits]
     if spec.objective == "max_margin":

@@ -1,28 +1,68 @@
 """The periodic-gait NLP: P(x) = x as equality constraints of a multiple-shooting NLP.
 
-Two formulations (DESIGN.md section 2, reduced coordinates: the touchdown COM is at the
-origin; translation never enters):
+Two formulations (reduced coordinates: the touchdown COM is at the origin; translation
+never enters):
 
 ``symmetric`` (straight gaits): one left stance whose liftoff state, reflected by
-    S = diag(-1, 1, -1, -1, 1, -1), equals the touchdown state in (theta, xdot, ydot,
-    thetadot).  Decision vector, in order::
-
-        w = [theta0, xdot0, ydot0, thetadot0,   # touchdown state (x0 = y0 = 0)
-             vec(nodes_L) (6 * n_L),             # states at interval ends, column major
-             T_L,                                # stance duration [s]
-             q]                                  # free entries of p (design variables)
+S = diag(-1, 1, -1, -1, 1, -1), equals the touchdown state in (theta, xdot, ydot,
+thetadot).
 
 ``full`` (any gait, circling included): left then right stance, theta0 = 0 fixed (gauge),
-    periodic in body-frame velocity and yaw rate; the heading change per stride is free::
+periodic in body-frame velocity and yaw rate; the heading change per stride is free.
 
-        w = [xdot0, ydot0, thetadot0, vec(nodes_L), T_L, vec(nodes_R), T_R, q]
+Decision vector
+---------------
+In order (``nlp.index[name]`` is the slice or position of each named block)::
 
-Constraints ``g`` (same order for both): shooting residuals, periodicity, then all axial
-forces at every RK4 step (>= 0), the liftoff-state forces last in each stance.  The
-lifting leg j of each stance is chosen at solve time by the bounds: its liftoff force has
-lbg = ubg = 0 (the guard F_j(T) = 0), the others 0 <= F.
+    w = [z0,                        # touchdown unknowns: (theta0, xdot0, ydot0, thetadot0)
+                                    #   symmetric, (xdot0, ydot0, thetadot0) full
+         nodes0 (6 n_0), T0,        # stance 0: states at the interval ends, column major
+                                    #   (vec of a (6, n_0) matrix), duration [s]
+         nodes1 (6 n_1), T1,        # stance 1 (full only)
+         u_<c>_0 (n_c (n_0 + 1)),   # controls, one value per shooting node (touchdown
+         u_<c>_1 ...,               #   node included) per stance, column major: for each
+                                    #   control c in order, then each stance
+         q]                         # design variables, in order: the entries named by
+                                    #   ``free``, then the variables of ``design``
 
-Without design variables, objective or extra constraints the NLP is square (as many
+With no controls and no design variables ``w`` is just the gait variables.  ``q`` is
+absent from ``w`` when it is a symbol shared with other blocks (``design_symbol``, see
+:class:`GaitStack`); ``nlp.w`` then still ends with it (all the symbols the expressions
+depend on besides the NLP parameter) and ``nlp.w_own`` is the block's share of a stacked
+decision vector.
+
+Parameters
+----------
+The NLP parameter ``p_par`` (``nlp.p_par``) is the model's parameter vector.  Design
+variables replace entries of it by name: ``free=("b1_e1", "f_hz")`` or whole parameters
+``free=("feet",)`` (names of :data:`hexopt.params.LAYOUT`) make those entries decision
+variables; a :class:`DesignMap` introduces new named variables and says which entries they
+set (one variable may set several entries, e.g. a hip shift in both ``d_shift1`` and
+``d_shift_l1``).  The parameter expression the dynamics see is ``nlp.p``.  Entry names are
+translated to positions of ``p`` in one function, :func:`p_slot`.
+
+Constraints
+-----------
+``g`` = [shooting residuals of every stance, periodicity, all axial forces at every RK4
+step (>= 0, the liftoff-state forces last in each stance), the phase of each stance when
+the stride frequency is a design variable, then the named :class:`Constraint` terms in the
+order given].  The lifting leg j of each stance is chosen at solve time by the bounds: its
+liftoff force has lbg = ubg = 0 (the guard F_j(T) = 0), the others 0 <= F.  The bounds of
+any named term or variable can be replaced for one solve (``solve(..., bounds={name: (lo,
+hi)})``); the NLP itself is never changed by a solve.
+
+Objective
+---------
+The sum of the weighted named :class:`Objective` terms (zero without any).
+
+Outputs
+-------
+Named expressions (``outputs={"mean_speed": ...}``) are compiled once into one function
+of ``(w, p_par)`` and evaluated on every solution (``result.outputs[name]``).
+
+Newton path
+-----------
+Without design variables, controls, objectives or constraints the NLP is square (as many
 equations as unknowns) and its objective is zero, so a solution with every force
 inequality inactive is just a root of the equations.  :meth:`GaitNLP.solve` then first
 tries Newton's method on the condensed equations (single shooting over the stances: the
@@ -32,12 +72,25 @@ accepted only if every other force is >= 0 and the durations are within their bo
 it is the solution Ipopt would find (to its tolerance), with zero multipliers.  Otherwise,
 or with ``newton=False``, Ipopt solves the full NLP.
 
-Ipopt evaluates the NLP's functions (constraints, their Jacobian, the Hessian of the
-Lagrangian) uncompiled until :meth:`GaitNLP.compile` replaces them by C code compiled with
-gcc (bitwise the same results; ~30 s of gcc once per NLP structure, then cached).  Ipopt's
-own linear algebra dominates its iterations, so this gains only 1.2-1.5x: it is not done
-automatically, except that an NLP whose library is in the disk cache already loads it at
-its first Ipopt solve.
+Compilation
+-----------
+The nlpsol is built at the first Ipopt solve (a block used only inside a
+:class:`GaitStack` never builds one).  Ipopt evaluates the NLP's functions uncompiled
+until :meth:`GaitNLP.compile` replaces them by C code compiled with gcc (bitwise the same
+results; ~30 s of gcc once per NLP structure, then cached).  Ipopt's own linear algebra
+dominates its iterations, so this gains only 1.2-1.5x: it is not done automatically,
+except that an NLP whose library is in the disk cache already loads it at its first
+Ipopt solve.
+
+Example
+-------
+A design variable and an objective added by the caller::
+
+    nlp = GaitNLP(mdl, "symmetric", (grid,), free=("k_N_per_m",),
+                  objectives=[Objective("duration", lambda n: n.stance(0).T)],
+                  outputs={"mean_speed": mean_speed})
+    res = nlp.solve(p, [lift], w0, bounds={"k_N_per_m": (0.5, 2.0)})
+    res.outputs["mean_speed"]
 """
 
 from __future__ import annotations
@@ -53,8 +106,8 @@ import numpy as np
 from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
-from hexopt.transcription.shooting import shoot_forward, shoot_stance
+from hexopt.params import LAYOUT, N_PARAM
+from hexopt.transcription.shooting import P_omega, StanceGrid, shoot_forward, shoot_stance
 
 INF = float("inf")
 
@@ -81,6 +134,10 @@ class NLPResult:
         Constraint values.
     method : {"ipopt", "newton"}
         Which solver produced ``w`` (see the module docstring).
+    outputs : dict
+        The NLP's registered outputs at ``w`` (name -> float or array).
+    constraints : dict
+        Values of the named constraints at ``w``.
     """
 
     w: np.ndarray
@@ -93,6 +150,8 @@ class NLPResult:
     f: float = 0.0
     g: np.ndarray = field(default_factory=lambda: np.zeros(0))
     method: str = "ipopt"
+    outputs: dict = field(default_factory=dict)
+    constraints: dict = field(default_factory=dict)
 
 
 def periodicity(formulation, s0, end):
@@ -146,8 +205,259 @@ def newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
     return LazyFunction(condensed_function(mdl, formulation, grids))
 
 
+# --- parameter names ---------------------------------------------------------------------
+
+#: Entry names of the model's parameter vector, in order (the first entries of LAYOUT).
+P_NAMES = LAYOUT.names[:N_PARAM]
+_P_POS = {name: i for i, name in enumerate(P_NAMES)}
+
+
+def p_slot(name: str, value):
+    """Position of entry ``name`` in the model's parameter vector ``p``, and ``value``
+    (in the layout's unit) converted to the unit ``p`` holds there.
+
+    The one place where layout names meet positions of ``p``: today ``p`` is the 23-entry
+    :func:`~hexopt.params.parameter_vector`, which holds Omega [rad/s] where the layout has
+    f_hz [Hz]; with ``p`` packed by LAYOUT this becomes ``LAYOUT.slice(name).start, value``.
+    """
+    if name not in _P_POS:
+        raise KeyError(f"{name!r} is not an entry of the model's parameter vector "
+                       f"(entries: {', '.join(P_NAMES)})")
+    return _P_POS[name], (2 * math.pi * value if name == "f_hz" else value)
+
+
+def p_read(p, name: str):
+    """Entry ``name`` of a parameter vector ``p`` in the layout's unit (inverse of
+    :func:`p_slot`)."""
+    i, _ = p_slot(name, 0.0)
+    return p[i] / (2 * math.pi) if name == "f_hz" else p[i]
+
+
+def entry_names(names) -> tuple:
+    """Layout entry names of ``names`` (whole parameters expand to all their entries)."""
+    names = (names,) if isinstance(names, str) else tuple(names)
+    out = []
+    for name in names:
+        if not isinstance(name, str):
+            raise TypeError(f"free: parameter names, not {name!r} (see hexopt.params.LAYOUT)")
+        out += [LAYOUT.names[i] for i in LAYOUT.indices([name])]
+    return tuple(out)
+
+
+# --- terms ----------------------------------------------------------------------------------
+
+def _build(expr, nlp):
+    return expr(nlp) if callable(expr) else expr
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """A named constraint ``lower <= expr <= upper``.
+
+    Attributes
+    ----------
+    name : str
+        Unique within the NLP; the key of per-solve bounds and of ``result.constraints``.
+    expr : callable or casadi.MX
+        ``expr(nlp) -> MX`` (column) built from the NLP's symbolic accessors, or an MX
+        (inside a :class:`GaitStack`).
+    lower, upper : float or array
+        Default bounds (broadcast to the expression's length).
+    """
+
+    name: str
+    expr: object
+    lower: object = 0.0
+    upper: object = 0.0
+
+
+@dataclass(frozen=True)
+class Objective:
+    """A named objective term; the NLP minimises the sum of ``weight * expr``.
+
+    ``expr`` is ``expr(nlp) -> MX`` (scalar) or an MX.
+    """
+
+    name: str
+    expr: object
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class DesignMap:
+    """New named design variables and the entries of ``p`` they set.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The design variables (scalars), in order in ``q`` after the ``free`` entries.
+    entries : callable
+        ``entries(v) -> {layout entry name: expression}`` with ``v`` a dict of the
+        variables by name (CasADi scalars); the expressions are in the layout's units
+        (f_hz in Hz).  Entries not returned stay the NLP parameter's.
+    """
+
+    names: tuple
+    entries: object
+
+
+@dataclass(frozen=True)
+class Control:
+    """A time-varying control on the shooting grid.
+
+    One value (``size`` values) per shooting node per stance, touchdown node included,
+    linearly interpolated in stance time on each interval; it enters the dynamics only
+    through the :class:`ControlHook` of the NLP.
+
+    Attributes
+    ----------
+    name : str
+    size : int
+    lower, upper : float
+        Default bounds of every value.
+    """
+
+    name: str
+    size: int = 1
+    lower: float = -INF
+    upper: float = INF
+
+
+@dataclass(frozen=True)
+class ControlHook:
+    """How the controls enter the stance dynamics.
+
+    Attributes
+    ----------
+    rhs : callable
+        ``rhs(mdl, s, tau, td, sigma, p, u) -> sdot`` (6,): the state derivative with the
+        controls ``u`` (dict name -> SX column at stance time ``tau``).
+    forces : callable or None
+        ``forces(mdl, s, tau, td, sigma, p, u) -> F`` (3,): the axial leg forces [N] for
+        the liftoff guard and F_i >= 0; None keeps ``mdl.forces``.
+    """
+
+    rhs: object
+    forces: object = None
+
+
+@functools.lru_cache(maxsize=None)
+def controlled_interval_function(mdl: Model, substeps: int, controls: tuple,
+                                 hook: ControlHook) -> ca.Function:
+    """``(s, tau0, h, td, sigma, p, ua, ub) -> (s_next, F)``: :func:`interval_function`
+    with the controls, values ``ua`` at the interval start and ``ub`` at its end
+    (stacked in the order of ``controls``), linearly interpolated in time."""
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
+    n_u = sum(c.size for c in controls)
+    ua, ub = ca.SX.sym("ua", n_u), ca.SX.sym("ub", n_u)
+    offs = np.cumsum([0] + [c.size for c in controls])
+
+    def u_at(t):
+        u = ua + (t - tau0) / h * (ub - ua)
+        return {c.name: u[offs[i]:offs[i + 1]] for i, c in enumerate(controls)}
+
+    forces_fn = hook.forces or (lambda m, x, t, td_, sg, pp, u: m.forces(x, t, td_, sg, pp))
+    f = lambda x, t: hook.rhs(mdl, x, t, td, sigma, p, u_at(t))
+    dt, x, forces = h / substeps, s, []
+    for j in range(substeps):
+        t = tau0 + j * dt
+        k1 = f(x, t)
+        k2 = f(x + dt / 2 * k1, t + dt / 2)
+        k3 = f(x + dt / 2 * k2, t + dt / 2)
+        k4 = f(x + dt * k3, t + dt)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        forces.append(forces_fn(mdl, x, t + dt, td, sigma, p, u_at(t + dt)))
+    return ca.Function("interval_u", [s, tau0, h, td, sigma, p, ua, ub],
+                       [x, ca.horzcat(*forces)],
+                       ["s", "tau0", "h", "td", "sigma", "p", "ua", "ub"], ["s_next", "F"],
+                       {"cse": True})
+
+
+@dataclass(frozen=True)
+class Stance:
+    """Symbolic pieces of one stance (:meth:`GaitNLP.stance`).
+
+    Attributes
+    ----------
+    s0 : MX (6,)
+        State at touchdown (anchors the feet).
+    nodes : MX (6, n)
+        States at the interval ends; the last column is the liftoff state.
+    T : MX
+        Duration [s].
+    F : MX (3, n * substeps)
+        Axial leg forces [N] at every RK4 step end; the last column is at liftoff.
+    sigma : float
+        +1 left tripod, -1 right.
+    grid : StanceGrid
+    u : dict
+        Control values by name, MX (size, n + 1) (node 0 is touchdown).
+    """
+
+    s0: object
+    nodes: object
+    T: object
+    F: object
+    sigma: float
+    grid: StanceGrid
+    u: dict
+
+    def as_dict(self):
+        return dict(s0=self.s0, nodes=self.nodes, T=self.T, F=self.F, sigma=self.sigma)
+
+
+def mean_speed(nlp) -> ca.MX:
+    """True mean speed <v> [m/s] of the gait (symbolic): the stride's chord / period.
+
+    Symmetric: the half stride advances y_end (the mirrored right stance undoes x_end);
+    full: hypot(x_end, y_end) of the stride / (T_L + T_R), as :class:`~hexopt.analysis.
+    gait.Gait` measures it.
+    """
+    if nlp.formulation == "symmetric":
+        st = nlp.stance(0)
+        return st.nodes[1, -1] / st.T
+    end = nlp.stance(len(nlp.grids) - 1).nodes[:, -1]
+    return ca.sqrt(end[0] ** 2 + end[1] ** 2) / sum(nlp.durations)
+
+
+def _ipopt_options(base, ipopt, hessian):
+    opts = dict(base)
+    if hessian != "exact":
+        opts["ipopt.hessian_approximation"] = "limited-memory"
+    opts.update({f"ipopt.{k}": v for k, v in (ipopt or {}).items()})
+    return opts
+
+
+GAIT_IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+              "ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-9, "ipopt.max_iter": 200,
+              "ipopt.mu_strategy": "adaptive"}
+
+
+class _Outputs:
+    """Named output expressions of ``inputs``, compiled at the first evaluation."""
+
+    def __init__(self, name, inputs, exprs):
+        self.name, self.inputs, self.exprs = name, inputs, dict(exprs)
+        self._fn = None
+
+    def __call__(self, *values) -> dict:
+        if not self.exprs:
+            return {}
+        if self._fn is None:
+            self._fn = ca.Function(self.name, list(self.inputs), list(self.exprs.values()))
+        out = self._fn(*values)
+        out = out if isinstance(out, (list, tuple)) else [out]
+        return {k: _plain(v) for k, v in zip(self.exprs, out)}
+
+
+def _plain(v):
+    a = np.asarray(v, float)
+    return float(a.item()) if a.size == 1 else a
+
+
 class GaitNLP:
-    """Build once, solve many times (the parameter vector ``p`` is an NLP parameter).
+    """The periodic-gait NLP: build once, solve many times; never changed by a solve.
 
     Parameters
     ----------
@@ -155,72 +465,224 @@ class GaitNLP:
     formulation : {"symmetric", "full"}
     grids : tuple of StanceGrid
         One grid (symmetric) or two (full: left, right).
-    free : sequence of int
-        Indices of ``p`` that become decision variables ``q`` (design optimisation).
-    objective : callable or None
-        ``objective(nlp) -> MX`` built from ``nlp.sym`` (a dict of the symbolic pieces:
-        ``s0``, ``nodes``, ``T``, ``p``, ``forces``); zero if None.
-    extra : callable or None
-        ``extra(nlp) -> (g_extra MX, lbg list, ubg list)`` appended to the constraints.
+    free : sequence of str
+        Layout names (entries such as ``"b1_e1"``, ``"f_hz"``, or whole parameters such as
+        ``"feet"``) of the entries of ``p`` that become design variables, named by entry.
+    design : DesignMap or None
+        More design variables, each setting entries of ``p`` through an expression.
+    design_symbol : MX or None
+        Use this symbol (length of ``q``) as the design variables instead of a fresh one,
+        to share them between blocks of a :class:`GaitStack`; ``q`` then leaves ``w_own``.
+    controls : sequence of Control
+        Time-varying controls on the shooting grid; they need ``hook``.
+    hook : ControlHook or None
+        How the controls enter the dynamics.
+    objectives : sequence of Objective
+    constraints : sequence of Constraint
+    outputs : dict or None
+        ``{name: expr(nlp) -> MX or MX}`` evaluated on every solution.
     ipopt : dict
-        Ipopt options.
+        Ipopt options (without the ``ipopt.`` prefix).
     hessian : {"exact", "limited-memory"}
     newton : bool
-        Try Newton's method on the condensed equations first when the NLP is square (no
-        ``free``, ``objective`` or ``extra``); see the module docstring.
+        Try Newton's method on the condensed equations first when the NLP is square (see
+        the module docstring).
+
+    Attributes
+    ----------
+    w : MX
+        Decision vector (module docstring); ``w_own`` the block's own share of it.
+    g : MX
+        Constraints.
+    f : MX
+        Objective.
+    p_par : MX
+        The NLP parameter (the model's parameter vector).
+    p : MX
+        The parameter vector the dynamics see (design variables substituted).
+    q : MX
+        The design variables; ``variable(name)`` one of them.
+    index : dict
+        Name -> slice or position in ``w``.
+    constraint_index : dict
+        Name -> slice in ``g`` of each named constraint (and ``"phase"``).
+    sym : dict
+        The same symbolic pieces as a dict (``s0``, ``stances`` (dicts), ``p``, ``q``,
+        ``period``, ``p_par``), for code written against it.
     """
 
-    def __init__(self, mdl: Model, formulation, grids, free=(), objective=None, extra=None,
-                 ipopt=None, hessian="exact", newton=True):
+    def __init__(self, mdl: Model, formulation, grids, free=(), design: DesignMap | None = None,
+                 design_symbol=None, controls=(), hook: ControlHook | None = None,
+                 objectives=(), constraints=(), outputs=None, ipopt=None, hessian="exact",
+                 newton=True):
         if formulation not in ("symmetric", "full"):
             raise ValueError(f"formulation must be 'symmetric' or 'full', not {formulation!r}")
         self.mdl, self.formulation, self.grids = mdl, formulation, tuple(grids)
-        self.free = tuple(free)
-        p_par = ca.MX.sym("p", N_PARAM)
-        q = ca.MX.sym("q", len(self.free))
-        p = ca.vertcat(*[q[self.free.index(i)] if i in self.free else p_par[i]
-                         for i in range(N_PARAM)])
+        n_st = 2 if formulation == "full" else 1
+        if len(self.grids) != n_st:
+            raise ValueError(f"{formulation!r} needs {n_st} stance grid(s), got {len(self.grids)}")
+        self.free = entry_names(free)
+        self.design = design
+        self.controls = tuple(controls)
+        self.hook = hook
+        if self.controls and hook is None:
+            raise ValueError("controls need a ControlHook saying how they enter the dynamics")
+        self.objectives, self.constraints = tuple(objectives), tuple(constraints)
+        self._ipopt, self._hessian, self._newton = ipopt, hessian, newton
+        names = [(n, "free") for n in self.free] + \
+            [(n, "design") for n in (design.names if design is not None else ())]
+        seen = set()
+        for n, _ in names:
+            if n in seen:
+                raise ValueError(f"design variable {n!r} given twice")
+            seen.add(n)
+        self.variable_names = tuple(n for n, _ in names)
+        self.shared = design_symbol is not None
+        self.p_par = ca.MX.sym("p", N_PARAM)
+        if self.shared:
+            if design_symbol.numel() != len(names):
+                raise ValueError(f"design_symbol has {design_symbol.numel()} entries, "
+                                 f"the design variables {len(names)}")
+            q = design_symbol
+        else:
+            q = ca.MX.sym("q", len(names))
+        self.q = q
+        self._vars = {n: q[i] for i, n in enumerate(self.variable_names)}
+        entries = {n: self._vars[n] for n in self.free}
+        if design is not None:
+            mapped = dict(design.entries({n: self._vars[n] for n in design.names}))
+            clash = set(mapped) & set(entries)
+            if clash:
+                raise ValueError(f"entries {sorted(clash)} are both free and set by the design map")
+            entries.update(mapped)
+        self.set_entries = tuple(entries)
+        slots = {}
+        for name, expr in entries.items():
+            i, v = p_slot(name, expr)
+            slots[i] = v
+        p = ca.vertcat(*[slots.get(i, self.p_par[i]) for i in range(N_PARAM)])
+        self.p = p
         nz = 4 if formulation == "symmetric" else 3
         z0 = ca.MX.sym("z0", nz)
         s0 = _touchdown(formulation, z0)
+        self.touchdown = s0
         stances, parts, shoot, forces = [], [z0], [], []
+        u_parts = []
         sigma, s_start = 1.0, s0
         for k, grid in enumerate(self.grids):
             nodes = ca.MX.sym(f"nodes{k}", 6, grid.n_intervals)
             T = ca.MX.sym(f"T{k}")
-            res, F = shoot_stance(mdl, grid, s_start, nodes, T, sigma, p)
-            stances.append(dict(s0=s_start, nodes=nodes, T=T, F=F, sigma=sigma))
+            u = {c.name: ca.MX.sym(f"u_{c.name}_{k}", c.size, grid.n_intervals + 1)
+                 for c in self.controls}
+            if self.controls:
+                res, F = _shoot_controlled(mdl, grid, s_start, nodes, T, sigma, p,
+                                           self.controls, hook, u)
+            else:
+                res, F = shoot_stance(mdl, grid, s_start, nodes, T, sigma, p)
+            stances.append(Stance(s_start, nodes, T, F, sigma, grid, u))
             parts += [ca.vec(nodes), T]
+            u_parts.append(u)
             shoot.append(res)
             forces.append(ca.vec(F))
             s_start, sigma = nodes[:, -1], -sigma
+        self._stances = tuple(stances)
+        for c in self.controls:
+            parts += [ca.vec(u[c.name]) for u in u_parts]
+        own = list(parts)
         parts.append(q)
-        period = periodicity(formulation, s0, stances[-1]["nodes"][:, -1])
+        if not self.shared:
+            own.append(q)
+        period = periodicity(formulation, s0, stances[-1].nodes[:, -1])
         self.w = ca.vertcat(*parts)
-        self.sym = dict(s0=s0, stances=stances, p=p, q=q, period=period)
+        self.w_own = ca.vertcat(*own)
+        self.sym = dict(s0=s0, stances=[st.as_dict() for st in stances], p=p, q=q,
+                        period=period, p_par=self.p_par)
+        self.period = period
         g = [*shoot, period, *forces]
         self._n_eq = sum(x.shape[0] for x in shoot) + period.shape[0]
         self._force_sizes = [x.shape[0] for x in forces]
-        lbg_x, ubg_x = [], []
-        if extra is not None:
-            g_x, lbg_x, ubg_x = extra(self)
-            g.append(g_x)
+        off = self._n_eq + sum(self._force_sizes)
+        self.constraint_index, self._g_bounds = {}, {}
+        # The stride frequency moves with the design: bound each stance's phase T Omega / pi
+        # (stay on its side of the kink) instead of T itself.
+        self.omega_free = bool(ca.depends_on(P_omega(p), q)) if q.numel() else False
+        terms = list(self.constraints)
+        if self.omega_free:
+            phase = ca.vertcat(*[st.T * P_omega(p) / math.pi for st in stances])
+            lo = [1.0 if grid.kink else 0.2 for grid in self.grids]
+            hi = [2.0 if grid.kink else 1.0 for grid in self.grids]
+            terms.insert(0, Constraint("phase", phase, lo, hi))
+        for term in terms:
+            if term.name in self.constraint_index or term.name in ("gait",):
+                raise ValueError(f"constraint {term.name!r} given twice")
+            expr = ca.vec(_build(term.expr, self))
+            n = expr.shape[0]
+            g.append(expr)
+            self.constraint_index[term.name] = slice(off, off + n)
+            self._g_bounds[term.name] = (np.broadcast_to(np.asarray(term.lower, float), (n,)).copy(),
+                                         np.broadcast_to(np.asarray(term.upper, float), (n,)).copy())
+            off += n
         self.g = ca.vertcat(*g)
-        self._lbg_extra, self._ubg_extra = list(lbg_x), list(ubg_x)
-        f = objective(self) if objective is not None else ca.MX(0)
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-9, "ipopt.max_iter": 200,
-                "ipopt.mu_strategy": "adaptive"}
-        if hessian != "exact":
-            opts["ipopt.hessian_approximation"] = "limited-memory"
-        opts.update({f"ipopt.{k}": v for k, v in (ipopt or {}).items()})
-        self.solver = ca.nlpsol("gait", "ipopt", {"x": self.w, "p": p_par, "f": f, "g": self.g}, opts)
-        self.square = not self.free and objective is None and extra is None
+        f = ca.MX(0)
+        for i, term in enumerate(self.objectives):
+            e = _build(term.expr, self)
+            e = e if term.weight == 1.0 else term.weight * e
+            f = e if i == 0 else f + e
+        self.f = f
+        self.square = not names and not self.controls and not self.objectives \
+            and not self.constraints
         self.newton = bool(newton) and self.square
-        self._opts, self._uncompiled = opts, self.solver
+        self._opts = _ipopt_options(GAIT_IPOPT, ipopt, hessian)
+        self._solver = self._uncompiled_solver = None
         self.compiled, self._compile_tried, self._nlp_key = False, False, None
         self.ipopt_iterations = 0
         self._layout()
+        self._output_builders = dict(outputs or {})
+        self.output_exprs = {name: _build(e, self) for name, e in self._output_builders.items()}
+        self._outputs = _Outputs("gait_outputs", [self.w, self.p_par], self.output_exprs)
+        self._p_fn = None
+
+    # -- symbolic accessors ---------------------------------------------------------------
+    def stance(self, k: int) -> Stance:
+        """Symbolic pieces of stance ``k`` (0 left, 1 right)."""
+        return self._stances[k]
+
+    @property
+    def durations(self) -> list:
+        """Stance durations T_k [s] (MX)."""
+        return [st.T for st in self._stances]
+
+    def forces(self, k: int):
+        """Axial leg forces [N] of stance ``k`` at every RK4 step end, MX (3, steps)."""
+        return self._stances[k].F
+
+    def variable(self, name: str):
+        """The design variable ``name`` (MX scalar)."""
+        return self._vars[name]
+
+    def control(self, name: str, k: int = 0):
+        """Values of control ``name`` at the nodes of stance ``k``, MX (size, n + 1)."""
+        return self._stances[k].u[name]
+
+    def entry(self, name: str):
+        """Entry ``name`` of the parameter vector the dynamics see, in the layout's unit."""
+        return p_read(self.p, name)
+
+    @property
+    def omega(self):
+        """Stride angular frequency Omega [rad/s] the dynamics see (MX)."""
+        return P_omega(self.p)
+
+    # -- derived problems -----------------------------------------------------------------
+    def extended(self, objectives=(), constraints=(), outputs=None) -> "GaitNLP":
+        """A new NLP with these terms added (this one is unchanged)."""
+        if self.shared:
+            raise ValueError("extend a block of a stack through the stack")
+        return GaitNLP(self.mdl, self.formulation, self.grids, self.free, self.design, None,
+                       self.controls, self.hook, self.objectives + tuple(objectives),
+                       self.constraints + tuple(constraints),
+                       {**self._output_builders, **(outputs or {})}, self._ipopt,
+                       self._hessian, self._newton)
 
     # -- layout ---------------------------------------------------------------------------
     def _layout(self):
@@ -231,7 +693,17 @@ class GaitNLP:
             idx[f"nodes{k}"] = slice(off, off + n)
             idx[f"T{k}"] = off + n
             off += n + 1
-        idx["q"] = slice(off, off + len(self.free))
+        for c in self.controls:
+            sl = []
+            for k, grid in enumerate(self.grids):
+                n = c.size * (grid.n_intervals + 1)
+                idx[f"u_{c.name}_{k}"] = slice(off, off + n)
+                sl.append(np.arange(off, off + n))
+                off += n
+            idx[c.name] = np.concatenate(sl)
+        idx["q"] = slice(off, off + len(self.variable_names))
+        for i, n in enumerate(self.variable_names):
+            idx[n] = off + i
         self.index = idx
 
     def unpack(self, w):
@@ -245,32 +717,70 @@ class GaitNLP:
             stances.append((nodes, float(w[self.index[f"T{k}"]])))
         return s0, stances, w[self.index["q"]]
 
-    def pack(self, s0, stances, q=()):
-        """Inverse of :meth:`unpack` (nodes resampled by the caller to the right size)."""
+    def controls_of(self, w) -> dict:
+        """Control values of a decision vector: ``{name: [array (size, n + 1) per stance]}``."""
+        w = np.asarray(w, float).ravel()
+        return {c.name: [w[self.index[f"u_{c.name}_{k}"]].reshape(grid.n_intervals + 1, c.size).T
+                         for k, grid in enumerate(self.grids)] for c in self.controls}
+
+    def pack(self, s0, stances, q=(), u=None):
+        """Inverse of :meth:`unpack` (nodes resampled by the caller to the right size).
+
+        ``u`` maps control names to per-stance arrays (size, n + 1); missing controls are
+        zero.  With a shared design symbol ``q`` is still appended (as in ``w``).
+        """
         z0 = s0[2:] if self.formulation == "symmetric" else s0[3:]
         parts = [np.asarray(z0, float)]
         for nodes, T in stances:
             parts += [np.asarray(nodes, float).T.ravel(), [T]]
+        for c in self.controls:
+            for k, grid in enumerate(self.grids):
+                vals = (u or {}).get(c.name)
+                parts.append(np.zeros(c.size * (grid.n_intervals + 1)) if vals is None
+                             else np.asarray(vals[k], float).T.ravel())
         parts.append(np.asarray(q, float))
         return np.concatenate(parts)
 
-    def bounds(self, omega, lift, q_bounds=None):
+    def p_value(self, p, q):
+        """The numeric parameter vector the dynamics see at NLP parameter ``p`` and design
+        variables ``q``."""
+        if not self.variable_names:
+            return np.asarray(p, float)
+        if self._p_fn is None:
+            self._p_fn = ca.Function("p_of_q", [self.q, self.p_par], [self.p])
+        return np.asarray(self._p_fn(q, p), float).ravel()
+
+    def bounds(self, omega, lift, q_bounds=None, bounds=None):
         """Variable and constraint bounds.
 
         Parameters
         ----------
         omega : float
-            Stride angular frequency [rad/s]; fixes where the kink node must lie.
+            Stride angular frequency [rad/s]; fixes where the kink node must lie (unless
+            the frequency is a design variable: then the phase constraint does).
         lift : sequence of int
             Index 0-2 of the lifting leg within each stance's tripod.
-        q_bounds : (lower, upper) arrays for the free parameters, or None.
+        q_bounds : (lower, upper) arrays for the design variables, or None.
+        bounds : dict or None
+            ``{name: (lower, upper)}`` replacing the bounds of named constraints, design
+            variables, controls or any name of :attr:`index`, for this call only.
+
+        Returns
+        -------
+        lbx, ubx, lbg, ubg : ndarray
+            Fresh arrays (the NLP keeps no state of a call).
         """
         n = self.w.shape[0]
         lbx, ubx = np.full(n, -INF), np.full(n, INF)
         half = math.pi / omega
         for k, grid in enumerate(self.grids):
             i = self.index[f"T{k}"]
-            lbx[i], ubx[i] = (half, 2 * half) if grid.kink else (0.2 * half, half)
+            if self.omega_free:
+                lbx[i], ubx[i] = 1e-4, INF
+            else:
+                lbx[i], ubx[i] = (half, 2 * half) if grid.kink else (0.2 * half, half)
+        for c in self.controls:
+            lbx[self.index[c.name]], ubx[self.index[c.name]] = c.lower, c.upper
         if q_bounds is not None:
             lbx[self.index["q"]], ubx[self.index["q"]] = q_bounds
         lbg = [np.zeros(self._n_eq)]
@@ -280,38 +790,119 @@ class GaitNLP:
             hi[size - 3 + j] = 0.0  # guard F_j(T) = 0 at liftoff
             lbg.append(lo)
             ubg.append(hi)
-        lbg.append(np.asarray(self._lbg_extra, float))
-        ubg.append(np.asarray(self._ubg_extra, float))
-        return lbx, ubx, np.concatenate(lbg), np.concatenate(ubg)
+        for name in self.constraint_index:
+            lo, hi = self._g_bounds[name]
+            lbg.append(lo.copy())
+            ubg.append(hi.copy())
+        lbg, ubg = np.concatenate(lbg), np.concatenate(ubg)
+        for name, (lo, hi) in (bounds or {}).items():
+            if name in self.constraint_index:
+                sl = self.constraint_index[name]
+                lbg[sl], ubg[sl] = lo, hi
+            elif name in self.index:
+                lbx[self.index[name]], ubx[self.index[name]] = lo, hi
+            else:
+                raise KeyError(f"no constraint or variable named {name!r}")
+        return lbx, ubx, lbg, ubg
 
-    def solve(self, p, lift, w0, lam_g0=None, lam_x0=None, q_bounds=None, extra_bounds=None):
+    # -- solving --------------------------------------------------------------------------
+    @property
+    def solver(self):
+        """The Ipopt nlpsol (built at first use)."""
+        if self._solver is None:
+            self._solver = self._uncompiled
+        return self._solver
+
+    @solver.setter
+    def solver(self, value):
+        self._solver = value
+
+    @property
+    def _uncompiled(self):
+        if self._uncompiled_solver is None:
+            self._uncompiled_solver = ca.nlpsol(
+                "gait", "ipopt", {"x": self.w_all_x, "p": self.p_par, "f": self.f, "g": self.g},
+                self._opts)
+        return self._uncompiled_solver
+
+    @property
+    def w_all_x(self):
+        if self.shared:
+            raise ValueError("a block with a shared design symbol is solved inside its GaitStack")
+        return self.w
+
+    def _omega_of(self, p, w0):
+        if not self.variable_names:
+            return float(P_omega(np.asarray(p, float)))
+        q = np.asarray(w0, float)[self.index["q"]]
+        return float(P_omega(self.p_value(p, q)))
+
+    def evaluate(self, w, p) -> dict:
+        """The registered outputs at decision vector ``w`` and NLP parameter ``p``."""
+        return self._outputs(np.asarray(w, float), np.asarray(p, float))
+
+    def constraint_values(self, g) -> dict:
+        """Values of the named constraints in a constraint vector ``g``."""
+        g = np.asarray(g, float).ravel()
+        return {name: g[sl] for name, sl in self.constraint_index.items()}
+
+    def solve(self, p, lift, w0, lam_g0=None, lam_x0=None, q_bounds=None, bounds=None,
+              objectives=(), constraints=()):
         """Solve for a periodic gait at parameter vector ``p`` from guess ``w0``.
 
-        ``extra_bounds`` = (lbg, ubg) of the ``extra`` constraints replaces the bounds given
-        at build time (continuation in a constrained quantity without a rebuild).
+        Parameters
+        ----------
+        p : array
+            The NLP parameter (the model's parameter vector).
+        lift : sequence of int
+            Lifting leg (0-2 within the tripod) of each stance.
+        w0 : array
+            Initial guess (layout in the module docstring).
+        lam_g0, lam_x0 : array, optional
+            Multipliers for a warm start.
+        q_bounds : (lower, upper), optional
+            Bounds of the design variables.
+        bounds : dict, optional
+            ``{name: (lower, upper)}`` for named constraints or variables, this solve only.
+        objectives, constraints : sequences of terms, optional
+            Added for this solve only: the solve runs on :meth:`extended` (a new NLP).
+
+        Returns
+        -------
+        NLPResult
+            With ``outputs`` (the registered outputs) and ``constraints`` (named values).
         """
-        if extra_bounds is not None:
-            self._lbg_extra, self._ubg_extra = map(list, extra_bounds)
-        omega = float(p[1]) if not self.free or 1 not in self.free else float(w0[self.index["q"]][self.free.index(1)])
-        lbx, ubx, lbg, ubg = self.bounds(omega, lift, q_bounds)
+        if objectives or constraints:
+            return self.extended(objectives, constraints).solve(p, lift, w0, lam_g0, lam_x0,
+                                                               q_bounds, bounds)
+        omega = self._omega_of(p, w0)
+        lbx, ubx, lbg, ubg = self.bounds(omega, lift, q_bounds, bounds)
         w0 = np.clip(np.asarray(w0, float), lbx, ubx)
         if self.newton:
             res = self._solve_newton(p, lift, w0, lbx, ubx)
             if res is not None:
-                return res
+                return self._finish(res, p)
         self._maybe_compile()
         args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         if lam_g0 is not None:
             args.update(lam_g0=lam_g0, lam_x0=lam_x0)
+        solver = self.solver
         t = time.perf_counter()
-        sol = self.solver(**args)
+        sol = solver(**args)
         elapsed = time.perf_counter() - t
-        st = self.solver.stats()
+        st = solver.stats()
         self.ipopt_iterations += int(st.get("iter_count", 0))
-        return NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                         np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
-                         st["return_status"], int(st.get("iter_count", -1)), elapsed,
-                         float(sol["f"]), np.asarray(sol["g"]).ravel())
+        return self._finish(NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
+                                      np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
+                                      st["return_status"], int(st.get("iter_count", -1)), elapsed,
+                                      float(sol["f"]), np.asarray(sol["g"]).ravel()), p)
+
+    def _finish(self, res, p):
+        if self.output_exprs:
+            res.outputs = self.evaluate(res.w, p)
+        if self.constraint_index:
+            res.constraints = self.constraint_values(res.g)
+        return res
 
     # -- compiled NLP functions ------------------------------------------------------------
     def _functions(self):
@@ -422,3 +1013,221 @@ class GaitNLP:
                            + [F[:, offs[k]:offs[k + 1]].T.ravel() for k in range(ns)])
         return NLPResult(w, np.zeros(self.g.shape[0]), np.zeros(self.w.shape[0]), True,
                          "Solve_Succeeded", it, time.perf_counter() - t0, 0.0, g, "newton")
+
+
+def _shoot_controlled(mdl, grid, s0, nodes, T, sigma, p, controls, hook, u):
+    """:func:`~hexopt.transcription.shooting.shoot_stance` with controls ``u`` (dict name
+    -> MX (size, n + 1)) entering through ``hook``."""
+    step = controlled_interval_function(mdl, grid.substeps, controls, hook).map(grid.n_intervals)
+    taus, hs = grid.taus_and_steps(T, P_omega(p))
+    starts = ca.horzcat(s0, nodes[:, :-1])
+    U = ca.vertcat(*[u[c.name] for c in controls])
+    nxt, forces = step(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p,
+                       U[:, :-1], U[:, 1:])
+    return ca.vec(nodes - nxt), forces
+
+
+# --- stacked problems ----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Variable:
+    """Named decision variables of a :class:`GaitStack` (beyond its blocks' own).
+
+    Attributes
+    ----------
+    name : str
+    symbol : MX
+        A column symbol (or matrix symbol; its vec is used).
+    lower, upper : float or array
+        Default bounds (broadcast to the symbol's size).
+    """
+
+    name: str
+    symbol: object
+    lower: object = -INF
+    upper: object = INF
+
+
+@dataclass(frozen=True)
+class StackBlock:
+    """One gait NLP inside a :class:`GaitStack`, with what the stack adds to it.
+
+    Attributes
+    ----------
+    nlp : GaitNLP
+        Usually built with ``design_symbol`` (the stack's shared design variables); its
+        own nlpsol is never built.
+    p : array
+        Its NLP parameter value.
+    lift : tuple of int
+        Lifting leg of each stance (0-2 within the tripod).
+    omega : float
+        Stride angular frequency [rad/s] for the duration bounds (when it is fixed).
+    variables : tuple of Variable
+        Placed right after the block's own gait variables in the stack's ``x``.
+    constraints : tuple of Constraint
+        MX expressions (of anything in the stack's ``x``), right after the block's ``g``.
+    outputs : dict
+        ``{name: MX}`` evaluated on the stack's solutions as ``"name[k]"``.
+    bounds : dict or None
+        Replacements of the block's own bounds by name (see :meth:`GaitNLP.bounds`).
+    """
+
+    nlp: GaitNLP
+    p: object
+    lift: tuple
+    omega: float
+    variables: tuple = ()
+    constraints: tuple = ()
+    outputs: dict = field(default_factory=dict)
+    bounds: dict | None = None
+
+
+class GaitStack:
+    """Several gait NLPs in one Ipopt problem, sharing design variables.
+
+    Decision vector, in order::
+
+        x = [w_own(block 0), variables(block 0), ..., w_own(block K-1), variables(block K-1),
+             variables (the stack's, e.g. the shared design symbol, epigraph variables)]
+
+    Constraints: for each block its ``g`` then its extra constraints; then the stack's.
+    The NLP parameter is the blocks' ``p_par`` stacked (values ``StackBlock.p``).  Every
+    symbol an expression uses must be in ``x`` or a block's ``p_par``.
+
+    Parameters
+    ----------
+    blocks : sequence of StackBlock
+    variables : sequence of Variable
+    objectives, constraints : sequences of Objective, Constraint (MX expressions)
+    outputs : dict
+        ``{name: MX}`` of the stack's ``x`` and parameter.
+    options : dict
+        nlpsol options (``ipopt.*``), complete.
+    """
+
+    def __init__(self, blocks, variables=(), objectives=(), constraints=(), outputs=None,
+                 options=None):
+        self.blocks = tuple(blocks)
+        self.variables = tuple(variables)
+        self.objectives, self.constraints = tuple(objectives), tuple(constraints)
+        x, g, self.block_index, self.index = [], [], [], {}
+        self.constraint_index, self._g_bounds = {}, {}
+        off, goff = 0, 0
+        for k, blk in enumerate(self.blocks):
+            n = blk.nlp.w_own.shape[0]
+            x.append(blk.nlp.w_own)
+            bidx = {"w": slice(off, off + n)}
+            off += n
+            for v in blk.variables:
+                m = v.symbol.numel()
+                x.append(ca.vec(v.symbol))
+                bidx[v.name] = slice(off, off + m)
+                off += m
+            self.block_index.append(bidx)
+            m = blk.nlp.g.shape[0]
+            g.append(blk.nlp.g)
+            self.constraint_index[(k, "gait")] = slice(goff, goff + m)
+            goff += m
+            for c in blk.constraints:
+                goff = self._add_constraint(g, (k, c.name), c, goff)
+        for v in self.variables:
+            m = v.symbol.numel()
+            x.append(ca.vec(v.symbol))
+            self.index[v.name] = slice(off, off + m)
+            off += m
+        for c in self.constraints:
+            goff = self._add_constraint(g, c.name, c, goff)
+        self.x, self.g = ca.vertcat(*x), ca.vertcat(*g)
+        self.p = ca.vertcat(*[blk.nlp.p_par for blk in self.blocks])
+        self.p_value = np.concatenate([np.asarray(blk.p, float) for blk in self.blocks])
+        f = ca.MX(0)
+        for i, term in enumerate(self.objectives):
+            e = term.expr if term.weight == 1.0 else term.weight * term.expr
+            f = e if i == 0 else f + e
+        self.f = f
+        exprs = {}
+        for k, blk in enumerate(self.blocks):
+            exprs.update({f"{name}[{k}]": e for name, e in blk.outputs.items()})
+            exprs.update({f"{name}[{k}]": e for name, e in blk.nlp.output_exprs.items()})
+        exprs.update(outputs or {})
+        self._outputs = _Outputs("stack_outputs", [self.x, self.p], exprs)
+        self._opts = dict(options or {})
+        self._solver = None
+
+    def _add_constraint(self, g, key, c, goff):
+        if key in self.constraint_index:
+            raise ValueError(f"constraint {key!r} given twice")
+        e = ca.vec(c.expr)
+        n = e.shape[0]
+        g.append(e)
+        self.constraint_index[key] = slice(goff, goff + n)
+        self._g_bounds[key] = (np.broadcast_to(np.asarray(c.lower, float), (n,)).copy(),
+                               np.broadcast_to(np.asarray(c.upper, float), (n,)).copy())
+        return goff + n
+
+    @property
+    def solver(self):
+        """The Ipopt nlpsol of the stack (built at first use)."""
+        if self._solver is None:
+            self._solver = ca.nlpsol("stack", "ipopt",
+                                     {"x": self.x, "p": self.p, "f": self.f, "g": self.g},
+                                     self._opts)
+        return self._solver
+
+    def bounds(self, bounds=None):
+        """``(lbx, ubx, lbg, ubg)``, fresh arrays; ``bounds`` = ``{name: (lo, hi)}`` replaces
+        the stack's named variables and constraints (``(k, name)`` for block k's)."""
+        nx, ng = self.x.shape[0], self.g.shape[0]
+        lbx, ubx = np.full(nx, -INF), np.full(nx, INF)
+        lbg, ubg = np.zeros(ng), np.zeros(ng)
+        for k, blk in enumerate(self.blocks):
+            lx, ux, lg, ug = blk.nlp.bounds(blk.omega, blk.lift, None, blk.bounds)
+            own = self.block_index[k]["w"]
+            n = own.stop - own.start
+            lbx[own], ubx[own] = lx[:n], ux[:n]
+            for v in blk.variables:
+                sl = self.block_index[k][v.name]
+                lbx[sl], ubx[sl] = v.lower, v.upper
+            sl = self.constraint_index[(k, "gait")]
+            lbg[sl], ubg[sl] = lg, ug
+        for v in self.variables:
+            lbx[self.index[v.name]], ubx[self.index[v.name]] = v.lower, v.upper
+        for key, (lo, hi) in self._g_bounds.items():
+            lbg[self.constraint_index[key]], ubg[self.constraint_index[key]] = lo, hi
+        for key, (lo, hi) in (bounds or {}).items():
+            if key in self.constraint_index:
+                lbg[self.constraint_index[key]], ubg[self.constraint_index[key]] = lo, hi
+            elif key in self.index:
+                lbx[self.index[key]], ubx[self.index[key]] = lo, hi
+            elif isinstance(key, tuple) and key[1] in self.block_index[key[0]]:
+                sl = self.block_index[key[0]][key[1]]
+                lbx[sl], ubx[sl] = lo, hi
+            else:
+                raise KeyError(f"no constraint or variable named {key!r}")
+        return lbx, ubx, lbg, ubg
+
+    def evaluate(self, x, p=None) -> dict:
+        """The registered outputs at ``x`` (block outputs as ``"name[k]"``)."""
+        return self._outputs(np.asarray(x, float), self.p_value if p is None else np.asarray(p, float))
+
+    def block_w(self, x, k):
+        """Block k's own gait variables in a stack decision vector."""
+        return np.asarray(x, float)[self.block_index[k]["w"]]
+
+    def solve(self, x0, bounds=None, p=None) -> NLPResult:
+        """Run Ipopt from ``x0`` (clipped into the bounds); never changes the stack."""
+        lbx, ubx, lbg, ubg = self.bounds(bounds)
+        pv = self.p_value if p is None else np.asarray(p, float)
+        solver = self.solver
+        t = time.perf_counter()
+        sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx), p=pv, lbx=lbx, ubx=ubx,
+                     lbg=lbg, ubg=ubg)
+        elapsed = time.perf_counter() - t
+        st = solver.stats()
+        res = NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
+                        np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
+                        st["return_status"], int(st.get("iter_count", -1)), elapsed,
+                        float(sol["f"]), np.asarray(sol["g"]).ravel())
+        res.outputs = self.evaluate(res.w, pv)
+        return res
