@@ -28,6 +28,10 @@ Jury conditions
     All roots of the monic cubic lambda^3 + a2 lambda^2 + a1 lambda + a0 lie in
     |lambda| <= rho iff the polynomial of lambda / rho is Schur stable: six smooth
     inequalities in (rho, a2, a1, a0), each >= 0 (:func:`jury_conditions`).
+
+Inside an NLP these conditions are named constraint terms (:func:`margin_constraints`:
+``root_factor``/``root_bounds`` of the deflated form, or ``jury``), so a solve can read or
+rebound them by name.
 """
 
 from __future__ import annotations

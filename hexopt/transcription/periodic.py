@@ -613,7 +613,7 @@ class GaitNLP:
             hi = [2.0 if grid.kink else 1.0 for grid in self.grids]
             terms.insert(0, Constraint("phase", phase, lo, hi))
         for term in terms:
-            if term.name in self.constraint_index or term.name in ("gait",):
+            if term.name in self.constraint_index:
                 raise ValueError(f"constraint {term.name!r} given twice")
             expr = ca.vec(_build(term.expr, self))
             n = expr.shape[0]
@@ -635,8 +635,10 @@ class GaitNLP:
         self._opts = _ipopt_options(GAIT_IPOPT, ipopt, hessian)
         self._solver = self._uncompiled_solver = None
         self.compiled, self._compile_tried, self._nlp_key = False, False, None
-        self.ipopt_iterations = 0
         self._layout()
+        clash = set(self.constraint_index) & set(self.index)
+        if clash:
+            raise ValueError(f"names {sorted(clash)} are both constraints and variables")
         self._output_builders = dict(outputs or {})
         self.output_exprs = {name: _build(e, self) for name, e in self._output_builders.items()}
         self._outputs = _Outputs("gait_outputs", [self.w, self.p_par], self.output_exprs)
@@ -821,12 +823,11 @@ class GaitNLP:
     def _uncompiled(self):
         if self._uncompiled_solver is None:
             self._uncompiled_solver = ca.nlpsol(
-                "gait", "ipopt", {"x": self.w_all_x, "p": self.p_par, "f": self.f, "g": self.g},
-                self._opts)
+                "gait", "ipopt", {"x": self._decision(), "p": self.p_par, "f": self.f,
+                                  "g": self.g}, self._opts)
         return self._uncompiled_solver
 
-    @property
-    def w_all_x(self):
+    def _decision(self):
         if self.shared:
             raise ValueError("a block with a shared design symbol is solved inside its GaitStack")
         return self.w
@@ -891,7 +892,6 @@ class GaitNLP:
         sol = solver(**args)
         elapsed = time.perf_counter() - t
         st = solver.stats()
-        self.ipopt_iterations += int(st.get("iter_count", 0))
         return self._finish(NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
                                       np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
                                       st["return_status"], int(st.get("iter_count", -1)), elapsed,
