@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 import casadi as ca
 import numpy as np
@@ -17,9 +16,10 @@ from hexopt.analysis.bifurcation import _asymmetry_nlp
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.model.dynamics import model
 from hexopt.params import LAYOUT, Design, Params, parameter_vector
-from hexopt.transcription.periodic import (Constraint, Control, ControlHook, DesignMap, GaitNLP,
-                                           GaitStack, Objective, StackBlock, Variable, mean_speed,
-                                           p_read, p_slot)
+from hexopt.transcription.periodic import GaitNLP, mean_speed
+from hexopt.transcription.stack import GaitStack, StackBlock
+from hexopt.transcription.terms import (Constraint, Control, ControlHook, DesignMap, Objective,
+                                        Variable, p_read, p_slot)
 from hexopt.transcription.shooting import StanceGrid
 
 QUICK = SolverOptions(verify=False)

@@ -22,7 +22,8 @@ from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
 from hexopt.params import N_PARAM
 from hexopt.sim.simulator import section_to_state
-from hexopt.transcription.periodic import Constraint, GaitNLP, p_read
+from hexopt.transcription.periodic import GaitNLP
+from hexopt.transcription.terms import Constraint, p_read
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
 
 #: Tolerance in V_des [m/s] to which crossings are located.

@@ -44,8 +44,8 @@ import numpy as np
 from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
 from hexopt.params import N_PARAM
-from hexopt.transcription.periodic import Constraint
 from hexopt.transcription.periodic import mean_speed as _mean_speed
+from hexopt.transcription.terms import Constraint
 from hexopt.transcription.shooting import P_omega, interval_function
 
 #: Reflection about the inertial y axis, the symmetry of a straight gait.

@@ -55,9 +55,10 @@ from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.model.dynamics import model
 from hexopt.params import Design, Params, parameter_vector
-from hexopt.transcription.periodic import (Constraint, DesignMap, GaitNLP,
-                                           GaitStack, Objective, StackBlock, Variable as
-                                           StackVariable, entry_names, p_read)
+from hexopt.transcription.periodic import GaitNLP
+from hexopt.transcription.stack import GaitStack, StackBlock
+from hexopt.transcription.terms import Constraint, DesignMap, Objective, entry_names, p_read
+from hexopt.transcription.terms import Variable as StackVariable
 
 OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
 #: Lower bound of the half-stride radius bound rho.

@@ -25,35 +25,38 @@ In order (``nlp.index[name]`` is the slice or position of each named block)::
          q]                         # design variables, in order: the entries named by
                                     #   ``free``, then the variables of ``design``
 
-With no controls and no design variables ``w`` is just the gait variables.  ``q`` is
-absent from ``w`` when it is a symbol shared with other blocks (``design_symbol``, see
-:class:`GaitStack`); ``nlp.w`` then still ends with it (all the symbols the expressions
-depend on besides the NLP parameter) and ``nlp.w_own`` is the block's share of a stacked
-decision vector.
+With no controls and no design variables ``w`` is just the gait variables.  ``q`` is absent
+from ``w`` when it is a symbol shared with other blocks (``design_symbol``, see
+:class:`~hexopt.transcription.stack.GaitStack`); ``nlp.w`` then still ends with it (all the
+symbols the expressions depend on besides the NLP parameter) and ``nlp.w_own`` is the
+block's share of a stacked decision vector.
 
 Parameters
 ----------
-The NLP parameter ``p_par`` (``nlp.p_par``) is the model's parameter vector.  Design
+The NLP parameter ``p_par`` (``nlp.p_par``) is the model's parameter vector. Design
 variables replace entries of it by name: ``free=("b1_e1", "f_hz")`` or whole parameters
 ``free=("feet",)`` (names of :data:`hexopt.params.LAYOUT`) make those entries decision
-variables; a :class:`DesignMap` introduces new named variables and says which entries they
-set (one variable may set several entries, e.g. a hip shift in both ``d_shift1`` and
-``d_shift_l1``).  The parameter expression the dynamics see is ``nlp.p``.  Entry names are
-translated to positions of ``p`` in one function, :func:`p_slot`.
+variables; a :class:`~hexopt.transcription.terms.DesignMap` introduces new named
+variables and says which entries they set (one variable may set several entries, e.g. a
+hip shift in both ``d_shift1`` and ``d_shift_l1``). The parameter expression the
+dynamics see is ``nlp.p``. Entry names are translated to positions of ``p`` in one
+function, :func:`hexopt.transcription.terms.p_slot`.
 
 Constraints
 -----------
 ``g`` = [shooting residuals of every stance, periodicity, all axial forces at every RK4
 step (>= 0, the liftoff-state forces last in each stance), the phase of each stance when
-the stride frequency is a design variable, then the named :class:`Constraint` terms in the
-order given].  The lifting leg j of each stance is chosen at solve time by the bounds: its
-liftoff force has lbg = ubg = 0 (the guard F_j(T) = 0), the others 0 <= F.  The bounds of
+the stride frequency is a design variable, then the named
+:class:`~hexopt.transcription.terms.Constraint` terms in the order given].  The lifting
+leg j of each stance is chosen at solve time by the bounds: its liftoff force has
+lbg = ubg = 0 (the guard F_j(T) = 0), the others 0 <= F.  The bounds of
 any named term or variable can be replaced for one solve (``solve(..., bounds={name: (lo,
 hi)})``); the NLP itself is never changed by a solve.
 
 Objective
 ---------
-The sum of the weighted named :class:`Objective` terms (zero without any).
+The sum of the weighted named :class:`~hexopt.transcription.terms.Objective` terms (zero
+without any).
 
 Outputs
 -------
@@ -75,12 +78,12 @@ or with ``newton=False``, Ipopt solves the full NLP.
 Compilation
 -----------
 The nlpsol is built at the first Ipopt solve (a block used only inside a
-:class:`GaitStack` never builds one).  Ipopt evaluates the NLP's functions uncompiled
-until :meth:`GaitNLP.compile` replaces them by C code compiled with gcc (bitwise the same
-results; ~30 s of gcc once per NLP structure, then cached).  Ipopt's own linear algebra
-dominates its iterations, so this gains only 1.2-1.5x: it is not done automatically,
-except that an NLP whose library is in the disk cache already loads it at its first
-Ipopt solve.
+:class:`~hexopt.transcription.stack.GaitStack` never builds one). Ipopt evaluates the
+NLP's functions uncompiled until :meth:`GaitNLP.compile` replaces them by C code
+compiled with gcc (bitwise the same results; ~30 s of gcc once per NLP structure, then
+cached). Ipopt's own linear algebra dominates its iterations, so this gains only
+1.2-1.5x: it is not done automatically, except that an NLP whose library is in the disk
+cache already loads it at its first Ipopt solve.
 
 Example
 -------
@@ -106,10 +109,12 @@ import numpy as np
 from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.params import LAYOUT, N_PARAM
+from hexopt.params import N_PARAM
 from hexopt.transcription.shooting import P_omega, StanceGrid, shoot_forward, shoot_stance
+from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap, Outputs,
+                                        build_term, entry_names, p_read, p_slot,
+                                        shoot_controlled)
 
-INF = float("inf")
 
 
 @dataclass
@@ -205,175 +210,6 @@ def newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
     return LazyFunction(condensed_function(mdl, formulation, grids))
 
 
-# --- parameter names ---------------------------------------------------------------------
-
-#: Entry names of the model's parameter vector, in order (the first entries of LAYOUT).
-P_NAMES = LAYOUT.names[:N_PARAM]
-_P_POS = {name: i for i, name in enumerate(P_NAMES)}
-
-
-def p_slot(name: str, value):
-    """Position of entry ``name`` in the model's parameter vector ``p``, and ``value``
-    (in the layout's unit) converted to the unit ``p`` holds there.
-
-    The one place where layout names meet positions of ``p``: today ``p`` is the 23-entry
-    :func:`~hexopt.params.parameter_vector`, which holds Omega [rad/s] where the layout has
-    f_hz [Hz]; with ``p`` packed by LAYOUT this becomes ``LAYOUT.slice(name).start, value``.
-    """
-    if name not in _P_POS:
-        raise KeyError(f"{name!r} is not an entry of the model's parameter vector "
-                       f"(entries: {', '.join(P_NAMES)})")
-    return _P_POS[name], (2 * math.pi * value if name == "f_hz" else value)
-
-
-def p_read(p, name: str):
-    """Entry ``name`` of a parameter vector ``p`` in the layout's unit (inverse of
-    :func:`p_slot`)."""
-    i, _ = p_slot(name, 0.0)
-    return p[i] / (2 * math.pi) if name == "f_hz" else p[i]
-
-
-def entry_names(names) -> tuple:
-    """Layout entry names of ``names`` (whole parameters expand to all their entries)."""
-    names = (names,) if isinstance(names, str) else tuple(names)
-    out = []
-    for name in names:
-        if not isinstance(name, str):
-            raise TypeError(f"free: parameter names, not {name!r} (see hexopt.params.LAYOUT)")
-        out += [LAYOUT.names[i] for i in LAYOUT.indices([name])]
-    return tuple(out)
-
-
-# --- terms ----------------------------------------------------------------------------------
-
-def _build(expr, nlp):
-    return expr(nlp) if callable(expr) else expr
-
-
-@dataclass(frozen=True)
-class Constraint:
-    """A named constraint ``lower <= expr <= upper``.
-
-    Attributes
-    ----------
-    name : str
-        Unique within the NLP; the key of per-solve bounds and of ``result.constraints``.
-    expr : callable or casadi.MX
-        ``expr(nlp) -> MX`` (column) built from the NLP's symbolic accessors, or an MX
-        (inside a :class:`GaitStack`).
-    lower, upper : float or array
-        Default bounds (broadcast to the expression's length).
-    """
-
-    name: str
-    expr: object
-    lower: object = 0.0
-    upper: object = 0.0
-
-
-@dataclass(frozen=True)
-class Objective:
-    """A named objective term; the NLP minimises the sum of ``weight * expr``.
-
-    ``expr`` is ``expr(nlp) -> MX`` (scalar) or an MX.
-    """
-
-    name: str
-    expr: object
-    weight: float = 1.0
-
-
-@dataclass(frozen=True)
-class DesignMap:
-    """New named design variables and the entries of ``p`` they set.
-
-    Attributes
-    ----------
-    names : tuple of str
-        The design variables (scalars), in order in ``q`` after the ``free`` entries.
-    entries : callable
-        ``entries(v) -> {layout entry name: expression}`` with ``v`` a dict of the
-        variables by name (CasADi scalars); the expressions are in the layout's units
-        (f_hz in Hz).  Entries not returned stay the NLP parameter's.
-    """
-
-    names: tuple
-    entries: object
-
-
-@dataclass(frozen=True)
-class Control:
-    """A time-varying control on the shooting grid.
-
-    One value (``size`` values) per shooting node per stance, touchdown node included,
-    linearly interpolated in stance time on each interval; it enters the dynamics only
-    through the :class:`ControlHook` of the NLP.
-
-    Attributes
-    ----------
-    name : str
-    size : int
-    lower, upper : float
-        Default bounds of every value.
-    """
-
-    name: str
-    size: int = 1
-    lower: float = -INF
-    upper: float = INF
-
-
-@dataclass(frozen=True)
-class ControlHook:
-    """How the controls enter the stance dynamics.
-
-    Attributes
-    ----------
-    rhs : callable
-        ``rhs(mdl, s, tau, td, sigma, p, u) -> sdot`` (6,): the state derivative with the
-        controls ``u`` (dict name -> SX column at stance time ``tau``).
-    forces : callable or None
-        ``forces(mdl, s, tau, td, sigma, p, u) -> F`` (3,): the axial leg forces [N] for
-        the liftoff guard and F_i >= 0; None keeps ``mdl.forces``.
-    """
-
-    rhs: object
-    forces: object = None
-
-
-@functools.lru_cache(maxsize=None)
-def controlled_interval_function(mdl: Model, substeps: int, controls: tuple,
-                                 hook: ControlHook) -> ca.Function:
-    """``(s, tau0, h, td, sigma, p, ua, ub) -> (s_next, F)``: :func:`interval_function`
-    with the controls, values ``ua`` at the interval start and ``ub`` at its end
-    (stacked in the order of ``controls``), linearly interpolated in time."""
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
-    tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
-    n_u = sum(c.size for c in controls)
-    ua, ub = ca.SX.sym("ua", n_u), ca.SX.sym("ub", n_u)
-    offs = np.cumsum([0] + [c.size for c in controls])
-
-    def u_at(t):
-        u = ua + (t - tau0) / h * (ub - ua)
-        return {c.name: u[offs[i]:offs[i + 1]] for i, c in enumerate(controls)}
-
-    forces_fn = hook.forces or (lambda m, x, t, td_, sg, pp, u: m.forces(x, t, td_, sg, pp))
-    f = lambda x, t: hook.rhs(mdl, x, t, td, sigma, p, u_at(t))
-    dt, x, forces = h / substeps, s, []
-    for j in range(substeps):
-        t = tau0 + j * dt
-        k1 = f(x, t)
-        k2 = f(x + dt / 2 * k1, t + dt / 2)
-        k3 = f(x + dt / 2 * k2, t + dt / 2)
-        k4 = f(x + dt * k3, t + dt)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        forces.append(forces_fn(mdl, x, t + dt, td, sigma, p, u_at(t + dt)))
-    return ca.Function("interval_u", [s, tau0, h, td, sigma, p, ua, ub],
-                       [x, ca.horzcat(*forces)],
-                       ["s", "tau0", "h", "td", "sigma", "p", "ua", "ub"], ["s_next", "F"],
-                       {"cse": True})
-
-
 @dataclass(frozen=True)
 class Stance:
     """Symbolic pieces of one stance (:meth:`GaitNLP.stance`).
@@ -432,28 +268,6 @@ def _ipopt_options(base, ipopt, hessian):
 GAIT_IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
               "ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-9, "ipopt.max_iter": 200,
               "ipopt.mu_strategy": "adaptive"}
-
-
-class _Outputs:
-    """Named output expressions of ``inputs``, compiled at the first evaluation."""
-
-    def __init__(self, name, inputs, exprs):
-        self.name, self.inputs, self.exprs = name, inputs, dict(exprs)
-        self._fn = None
-
-    def __call__(self, *values) -> dict:
-        if not self.exprs:
-            return {}
-        if self._fn is None:
-            self._fn = ca.Function(self.name, list(self.inputs), list(self.exprs.values()))
-        out = self._fn(*values)
-        out = out if isinstance(out, (list, tuple)) else [out]
-        return {k: _plain(v) for k, v in zip(self.exprs, out)}
-
-
-def _plain(v):
-    a = np.asarray(v, float)
-    return float(a.item()) if a.size == 1 else a
 
 
 class GaitNLP:
@@ -575,7 +389,7 @@ class GaitNLP:
             u = {c.name: ca.MX.sym(f"u_{c.name}_{k}", c.size, grid.n_intervals + 1)
                  for c in self.controls}
             if self.controls:
-                res, F = _shoot_controlled(mdl, grid, s_start, nodes, T, sigma, p,
+                res, F = shoot_controlled(mdl, grid, s_start, nodes, T, sigma, p,
                                            self.controls, hook, u)
             else:
                 res, F = shoot_stance(mdl, grid, s_start, nodes, T, sigma, p)
@@ -615,7 +429,7 @@ class GaitNLP:
         for term in terms:
             if term.name in self.constraint_index:
                 raise ValueError(f"constraint {term.name!r} given twice")
-            expr = ca.vec(_build(term.expr, self))
+            expr = ca.vec(build_term(term.expr, self))
             n = expr.shape[0]
             g.append(expr)
             self.constraint_index[term.name] = slice(off, off + n)
@@ -625,7 +439,7 @@ class GaitNLP:
         self.g = ca.vertcat(*g)
         f = ca.MX(0)
         for i, term in enumerate(self.objectives):
-            e = _build(term.expr, self)
+            e = build_term(term.expr, self)
             e = e if term.weight == 1.0 else term.weight * e
             f = e if i == 0 else f + e
         self.f = f
@@ -640,8 +454,8 @@ class GaitNLP:
         if clash:
             raise ValueError(f"names {sorted(clash)} are both constraints and variables")
         self._output_builders = dict(outputs or {})
-        self.output_exprs = {name: _build(e, self) for name, e in self._output_builders.items()}
-        self._outputs = _Outputs("gait_outputs", [self.w, self.p_par], self.output_exprs)
+        self.output_exprs = {name: build_term(e, self) for name, e in self._output_builders.items()}
+        self._outputs = Outputs("gait_outputs", [self.w, self.p_par], self.output_exprs)
         self._p_fn = None
 
     # -- symbolic accessors ---------------------------------------------------------------
@@ -1013,221 +827,3 @@ class GaitNLP:
                            + [F[:, offs[k]:offs[k + 1]].T.ravel() for k in range(ns)])
         return NLPResult(w, np.zeros(self.g.shape[0]), np.zeros(self.w.shape[0]), True,
                          "Solve_Succeeded", it, time.perf_counter() - t0, 0.0, g, "newton")
-
-
-def _shoot_controlled(mdl, grid, s0, nodes, T, sigma, p, controls, hook, u):
-    """:func:`~hexopt.transcription.shooting.shoot_stance` with controls ``u`` (dict name
-    -> MX (size, n + 1)) entering through ``hook``."""
-    step = controlled_interval_function(mdl, grid.substeps, controls, hook).map(grid.n_intervals)
-    taus, hs = grid.taus_and_steps(T, P_omega(p))
-    starts = ca.horzcat(s0, nodes[:, :-1])
-    U = ca.vertcat(*[u[c.name] for c in controls])
-    nxt, forces = step(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p,
-                       U[:, :-1], U[:, 1:])
-    return ca.vec(nodes - nxt), forces
-
-
-# --- stacked problems ----------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Variable:
-    """Named decision variables of a :class:`GaitStack` (beyond its blocks' own).
-
-    Attributes
-    ----------
-    name : str
-    symbol : MX
-        A column symbol (or matrix symbol; its vec is used).
-    lower, upper : float or array
-        Default bounds (broadcast to the symbol's size).
-    """
-
-    name: str
-    symbol: object
-    lower: object = -INF
-    upper: object = INF
-
-
-@dataclass(frozen=True)
-class StackBlock:
-    """One gait NLP inside a :class:`GaitStack`, with what the stack adds to it.
-
-    Attributes
-    ----------
-    nlp : GaitNLP
-        Usually built with ``design_symbol`` (the stack's shared design variables); its
-        own nlpsol is never built.
-    p : array
-        Its NLP parameter value.
-    lift : tuple of int
-        Lifting leg of each stance (0-2 within the tripod).
-    omega : float
-        Stride angular frequency [rad/s] for the duration bounds (when it is fixed).
-    variables : tuple of Variable
-        Placed right after the block's own gait variables in the stack's ``x``.
-    constraints : tuple of Constraint
-        MX expressions (of anything in the stack's ``x``), right after the block's ``g``.
-    outputs : dict
-        ``{name: MX}`` evaluated on the stack's solutions as ``"name[k]"``.
-    bounds : dict or None
-        Replacements of the block's own bounds by name (see :meth:`GaitNLP.bounds`).
-    """
-
-    nlp: GaitNLP
-    p: object
-    lift: tuple
-    omega: float
-    variables: tuple = ()
-    constraints: tuple = ()
-    outputs: dict = field(default_factory=dict)
-    bounds: dict | None = None
-
-
-class GaitStack:
-    """Several gait NLPs in one Ipopt problem, sharing design variables.
-
-    Decision vector, in order::
-
-        x = [w_own(block 0), variables(block 0), ..., w_own(block K-1), variables(block K-1),
-             variables (the stack's, e.g. the shared design symbol, epigraph variables)]
-
-    Constraints: for each block its ``g`` then its extra constraints; then the stack's.
-    The NLP parameter is the blocks' ``p_par`` stacked (values ``StackBlock.p``).  Every
-    symbol an expression uses must be in ``x`` or a block's ``p_par``.
-
-    Parameters
-    ----------
-    blocks : sequence of StackBlock
-    variables : sequence of Variable
-    objectives, constraints : sequences of Objective, Constraint (MX expressions)
-    outputs : dict
-        ``{name: MX}`` of the stack's ``x`` and parameter.
-    options : dict
-        nlpsol options (``ipopt.*``), complete.
-    """
-
-    def __init__(self, blocks, variables=(), objectives=(), constraints=(), outputs=None,
-                 options=None):
-        self.blocks = tuple(blocks)
-        self.variables = tuple(variables)
-        self.objectives, self.constraints = tuple(objectives), tuple(constraints)
-        x, g, self.block_index, self.index = [], [], [], {}
-        self.constraint_index, self._g_bounds = {}, {}
-        off, goff = 0, 0
-        for k, blk in enumerate(self.blocks):
-            n = blk.nlp.w_own.shape[0]
-            x.append(blk.nlp.w_own)
-            bidx = {"w": slice(off, off + n)}
-            off += n
-            for v in blk.variables:
-                m = v.symbol.numel()
-                x.append(ca.vec(v.symbol))
-                bidx[v.name] = slice(off, off + m)
-                off += m
-            self.block_index.append(bidx)
-            m = blk.nlp.g.shape[0]
-            g.append(blk.nlp.g)
-            self.constraint_index[(k, "gait")] = slice(goff, goff + m)
-            goff += m
-            for c in blk.constraints:
-                goff = self._add_constraint(g, (k, c.name), c, goff)
-        for v in self.variables:
-            m = v.symbol.numel()
-            x.append(ca.vec(v.symbol))
-            self.index[v.name] = slice(off, off + m)
-            off += m
-        for c in self.constraints:
-            goff = self._add_constraint(g, c.name, c, goff)
-        self.x, self.g = ca.vertcat(*x), ca.vertcat(*g)
-        self.p = ca.vertcat(*[blk.nlp.p_par for blk in self.blocks])
-        self.p_value = np.concatenate([np.asarray(blk.p, float) for blk in self.blocks])
-        f = ca.MX(0)
-        for i, term in enumerate(self.objectives):
-            e = term.expr if term.weight == 1.0 else term.weight * term.expr
-            f = e if i == 0 else f + e
-        self.f = f
-        exprs = {}
-        for k, blk in enumerate(self.blocks):
-            exprs.update({f"{name}[{k}]": e for name, e in blk.outputs.items()})
-            exprs.update({f"{name}[{k}]": e for name, e in blk.nlp.output_exprs.items()})
-        exprs.update(outputs or {})
-        self._outputs = _Outputs("stack_outputs", [self.x, self.p], exprs)
-        self._opts = dict(options or {})
-        self._solver = None
-
-    def _add_constraint(self, g, key, c, goff):
-        if key in self.constraint_index:
-            raise ValueError(f"constraint {key!r} given twice")
-        e = ca.vec(c.expr)
-        n = e.shape[0]
-        g.append(e)
-        self.constraint_index[key] = slice(goff, goff + n)
-        self._g_bounds[key] = (np.broadcast_to(np.asarray(c.lower, float), (n,)).copy(),
-                               np.broadcast_to(np.asarray(c.upper, float), (n,)).copy())
-        return goff + n
-
-    @property
-    def solver(self):
-        """The Ipopt nlpsol of the stack (built at first use)."""
-        if self._solver is None:
-            self._solver = ca.nlpsol("stack", "ipopt",
-                                     {"x": self.x, "p": self.p, "f": self.f, "g": self.g},
-                                     self._opts)
-        return self._solver
-
-    def bounds(self, bounds=None):
-        """``(lbx, ubx, lbg, ubg)``, fresh arrays; ``bounds`` = ``{name: (lo, hi)}`` replaces
-        the stack's named variables and constraints (``(k, name)`` for block k's)."""
-        nx, ng = self.x.shape[0], self.g.shape[0]
-        lbx, ubx = np.full(nx, -INF), np.full(nx, INF)
-        lbg, ubg = np.zeros(ng), np.zeros(ng)
-        for k, blk in enumerate(self.blocks):
-            lx, ux, lg, ug = blk.nlp.bounds(blk.omega, blk.lift, None, blk.bounds)
-            own = self.block_index[k]["w"]
-            n = own.stop - own.start
-            lbx[own], ubx[own] = lx[:n], ux[:n]
-            for v in blk.variables:
-                sl = self.block_index[k][v.name]
-                lbx[sl], ubx[sl] = v.lower, v.upper
-            sl = self.constraint_index[(k, "gait")]
-            lbg[sl], ubg[sl] = lg, ug
-        for v in self.variables:
-            lbx[self.index[v.name]], ubx[self.index[v.name]] = v.lower, v.upper
-        for key, (lo, hi) in self._g_bounds.items():
-            lbg[self.constraint_index[key]], ubg[self.constraint_index[key]] = lo, hi
-        for key, (lo, hi) in (bounds or {}).items():
-            if key in self.constraint_index:
-                lbg[self.constraint_index[key]], ubg[self.constraint_index[key]] = lo, hi
-            elif key in self.index:
-                lbx[self.index[key]], ubx[self.index[key]] = lo, hi
-            elif isinstance(key, tuple) and key[1] in self.block_index[key[0]]:
-                sl = self.block_index[key[0]][key[1]]
-                lbx[sl], ubx[sl] = lo, hi
-            else:
-                raise KeyError(f"no constraint or variable named {key!r}")
-        return lbx, ubx, lbg, ubg
-
-    def evaluate(self, x, p=None) -> dict:
-        """The registered outputs at ``x`` (block outputs as ``"name[k]"``)."""
-        return self._outputs(np.asarray(x, float), self.p_value if p is None else np.asarray(p, float))
-
-    def block_w(self, x, k):
-        """Block k's own gait variables in a stack decision vector."""
-        return np.asarray(x, float)[self.block_index[k]["w"]]
-
-    def solve(self, x0, bounds=None, p=None) -> NLPResult:
-        """Run Ipopt from ``x0`` (clipped into the bounds); never changes the stack."""
-        lbx, ubx, lbg, ubg = self.bounds(bounds)
-        pv = self.p_value if p is None else np.asarray(p, float)
-        solver = self.solver
-        t = time.perf_counter()
-        sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx), p=pv, lbx=lbx, ubx=ubx,
-                     lbg=lbg, ubg=ubg)
-        elapsed = time.perf_counter() - t
-        st = solver.stats()
-        res = NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                        np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
-                        st["return_status"], int(st.get("iter_count", -1)), elapsed,
-                        float(sol["f"]), np.asarray(sol["g"]).ravel())
-        res.outputs = self.evaluate(res.w, pv)
-        return res

@@ -1,0 +1,202 @@
+"""Several gait NLPs in one Ipopt problem, sharing design variables.
+
+A :class:`GaitStack` is built from :class:`~hexopt.transcription.periodic.GaitNLP` blocks
+through their public symbols (``w_own``, ``g``, ``p_par``, ``bounds``, outputs), never by
+substituting into their graphs; the blocks' own nlpsols are never built.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from hexopt.transcription.periodic import GaitNLP, NLPResult
+from hexopt.transcription.terms import INF, Outputs
+
+
+@dataclass(frozen=True)
+class StackBlock:
+    """One gait NLP inside a :class:`GaitStack`, with what the stack adds to it.
+
+    Attributes
+    ----------
+    nlp : GaitNLP
+        Usually built with ``design_symbol`` (the stack's shared design variables); its
+        own nlpsol is never built.
+    p : array
+        Its NLP parameter value.
+    lift : tuple of int
+        Lifting leg of each stance (0-2 within the tripod).
+    omega : float
+        Stride angular frequency [rad/s] for the duration bounds (when it is fixed).
+    variables : tuple of Variable
+        Placed right after the block's own gait variables in the stack's ``x``.
+    constraints : tuple of Constraint
+        MX expressions (of anything in the stack's ``x``), right after the block's ``g``.
+    outputs : dict
+        ``{name: MX}`` evaluated on the stack's solutions as ``"name[k]"``.
+    bounds : dict or None
+        Replacements of the block's own bounds by name (see :meth:`GaitNLP.bounds`).
+    """
+
+    nlp: GaitNLP
+    p: object
+    lift: tuple
+    omega: float
+    variables: tuple = ()
+    constraints: tuple = ()
+    outputs: dict = field(default_factory=dict)
+    bounds: dict | None = None
+
+
+class GaitStack:
+    """Several gait NLPs in one Ipopt problem, sharing design variables.
+
+    Decision vector, in order::
+
+        x = [w_own(block 0), variables(block 0), ..., w_own(block K-1), variables(block K-1),
+             variables (the stack's, e.g. the shared design symbol, epigraph variables)]
+
+    Constraints: for each block its ``g`` then its extra constraints; then the stack's.
+    The NLP parameter is the blocks' ``p_par`` stacked (values ``StackBlock.p``).  Every
+    symbol an expression uses must be in ``x`` or a block's ``p_par``.
+
+    Parameters
+    ----------
+    blocks : sequence of StackBlock
+    variables : sequence of Variable
+    objectives, constraints : sequences of Objective, Constraint (MX expressions)
+    outputs : dict
+        ``{name: MX}`` of the stack's ``x`` and parameter.
+    options : dict
+        nlpsol options (``ipopt.*``), complete.
+    """
+
+    def __init__(self, blocks, variables=(), objectives=(), constraints=(), outputs=None,
+                 options=None):
+        self.blocks = tuple(blocks)
+        self.variables = tuple(variables)
+        self.objectives, self.constraints = tuple(objectives), tuple(constraints)
+        x, g, self.block_index, self.index = [], [], [], {}
+        self.constraint_index, self._g_bounds = {}, {}
+        off, goff = 0, 0
+        for k, blk in enumerate(self.blocks):
+            n = blk.nlp.w_own.shape[0]
+            x.append(blk.nlp.w_own)
+            bidx = {"w": slice(off, off + n)}
+            off += n
+            for v in blk.variables:
+                m = v.symbol.numel()
+                x.append(ca.vec(v.symbol))
+                bidx[v.name] = slice(off, off + m)
+                off += m
+            self.block_index.append(bidx)
+            m = blk.nlp.g.shape[0]
+            g.append(blk.nlp.g)
+            self.constraint_index[(k, "gait")] = slice(goff, goff + m)
+            goff += m
+            for c in blk.constraints:
+                goff = self._add_constraint(g, (k, c.name), c, goff)
+        for v in self.variables:
+            m = v.symbol.numel()
+            x.append(ca.vec(v.symbol))
+            self.index[v.name] = slice(off, off + m)
+            off += m
+        for c in self.constraints:
+            goff = self._add_constraint(g, c.name, c, goff)
+        self.x, self.g = ca.vertcat(*x), ca.vertcat(*g)
+        self.p = ca.vertcat(*[blk.nlp.p_par for blk in self.blocks])
+        self.p_value = np.concatenate([np.asarray(blk.p, float) for blk in self.blocks])
+        f = ca.MX(0)
+        for i, term in enumerate(self.objectives):
+            e = term.expr if term.weight == 1.0 else term.weight * term.expr
+            f = e if i == 0 else f + e
+        self.f = f
+        exprs = {}
+        for k, blk in enumerate(self.blocks):
+            exprs.update({f"{name}[{k}]": e for name, e in blk.outputs.items()})
+            exprs.update({f"{name}[{k}]": e for name, e in blk.nlp.output_exprs.items()})
+        exprs.update(outputs or {})
+        self._outputs = Outputs("stack_outputs", [self.x, self.p], exprs)
+        self._opts = dict(options or {})
+        self._solver = None
+
+    def _add_constraint(self, g, key, c, goff):
+        if key in self.constraint_index:
+            raise ValueError(f"constraint {key!r} given twice")
+        e = ca.vec(c.expr)
+        n = e.shape[0]
+        g.append(e)
+        self.constraint_index[key] = slice(goff, goff + n)
+        self._g_bounds[key] = (np.broadcast_to(np.asarray(c.lower, float), (n,)).copy(),
+                               np.broadcast_to(np.asarray(c.upper, float), (n,)).copy())
+        return goff + n
+
+    @property
+    def solver(self):
+        """The Ipopt nlpsol of the stack (built at first use)."""
+        if self._solver is None:
+            self._solver = ca.nlpsol("stack", "ipopt",
+                                     {"x": self.x, "p": self.p, "f": self.f, "g": self.g},
+                                     self._opts)
+        return self._solver
+
+    def bounds(self, bounds=None):
+        """``(lbx, ubx, lbg, ubg)``, fresh arrays; ``bounds`` = ``{name: (lo, hi)}`` replaces
+        the stack's named variables and constraints (``(k, name)`` for block k's)."""
+        nx, ng = self.x.shape[0], self.g.shape[0]
+        lbx, ubx = np.full(nx, -INF), np.full(nx, INF)
+        lbg, ubg = np.zeros(ng), np.zeros(ng)
+        for k, blk in enumerate(self.blocks):
+            lx, ux, lg, ug = blk.nlp.bounds(blk.omega, blk.lift, None, blk.bounds)
+            own = self.block_index[k]["w"]
+            n = own.stop - own.start
+            lbx[own], ubx[own] = lx[:n], ux[:n]
+            for v in blk.variables:
+                sl = self.block_index[k][v.name]
+                lbx[sl], ubx[sl] = v.lower, v.upper
+            sl = self.constraint_index[(k, "gait")]
+            lbg[sl], ubg[sl] = lg, ug
+        for v in self.variables:
+            lbx[self.index[v.name]], ubx[self.index[v.name]] = v.lower, v.upper
+        for key, (lo, hi) in self._g_bounds.items():
+            lbg[self.constraint_index[key]], ubg[self.constraint_index[key]] = lo, hi
+        for key, (lo, hi) in (bounds or {}).items():
+            if key in self.constraint_index:
+                lbg[self.constraint_index[key]], ubg[self.constraint_index[key]] = lo, hi
+            elif key in self.index:
+                lbx[self.index[key]], ubx[self.index[key]] = lo, hi
+            elif isinstance(key, tuple) and key[1] in self.block_index[key[0]]:
+                sl = self.block_index[key[0]][key[1]]
+                lbx[sl], ubx[sl] = lo, hi
+            else:
+                raise KeyError(f"no constraint or variable named {key!r}")
+        return lbx, ubx, lbg, ubg
+
+    def evaluate(self, x, p=None) -> dict:
+        """The registered outputs at ``x`` (block outputs as ``"name[k]"``)."""
+        return self._outputs(np.asarray(x, float), self.p_value if p is None else np.asarray(p, float))
+
+    def block_w(self, x, k):
+        """Block k's own gait variables in a stack decision vector."""
+        return np.asarray(x, float)[self.block_index[k]["w"]]
+
+    def solve(self, x0, bounds=None, p=None) -> NLPResult:
+        """Run Ipopt from ``x0`` (clipped into the bounds); never changes the stack."""
+        lbx, ubx, lbg, ubg = self.bounds(bounds)
+        pv = self.p_value if p is None else np.asarray(p, float)
+        solver = self.solver
+        t = time.perf_counter()
+        sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx), p=pv, lbx=lbx, ubx=ubx,
+                     lbg=lbg, ubg=ubg)
+        elapsed = time.perf_counter() - t
+        st = solver.stats()
+        res = NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
+                        np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
+                        st["return_status"], int(st.get("iter_count", -1)), elapsed,
+                        float(sol["f"]), np.asarray(sol["g"]).ravel())
+        res.outputs = self.evaluate(res.w, pv)
+        return res

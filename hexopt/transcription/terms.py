@@ -1,0 +1,248 @@
+"""Named pieces of a gait NLP: parameter names, design maps, controls, constraint and
+objective terms, outputs.
+
+:func:`p_slot` is the one place where the names of :data:`hexopt.params.LAYOUT` meet
+positions of the model's parameter vector ``p``.  The terms are frozen values: an NLP
+built from them (:class:`~hexopt.transcription.periodic.GaitNLP`,
+:class:`~hexopt.transcription.stack.GaitStack`) never changes them, and per-solve bounds
+are arguments of a solve.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from hexopt.model.dynamics import Model
+from hexopt.params import LAYOUT, N_PARAM
+from hexopt.transcription.shooting import P_omega
+
+INF = float("inf")
+
+
+# --- parameter names ---------------------------------------------------------------------
+
+#: Entry names of the model's parameter vector, in order (the first entries of LAYOUT).
+P_NAMES = LAYOUT.names[:N_PARAM]
+_P_POS = {name: i for i, name in enumerate(P_NAMES)}
+
+
+def p_slot(name: str, value):
+    """Position of entry ``name`` in the model's parameter vector ``p``, and ``value``
+    (in the layout's unit) converted to the unit ``p`` holds there.
+
+    The one place where layout names meet positions of ``p``: today ``p`` is the 23-entry
+    :func:`~hexopt.params.parameter_vector`, which holds Omega [rad/s] where the layout has
+    f_hz [Hz]; with ``p`` packed by LAYOUT this becomes ``LAYOUT.slice(name).start, value``.
+    """
+    if name not in _P_POS:
+        raise KeyError(f"{name!r} is not an entry of the model's parameter vector "
+                       f"(entries: {', '.join(P_NAMES)})")
+    return _P_POS[name], (2 * math.pi * value if name == "f_hz" else value)
+
+
+def p_read(p, name: str):
+    """Entry ``name`` of a parameter vector ``p`` in the layout's unit (inverse of
+    :func:`p_slot`)."""
+    i, _ = p_slot(name, 0.0)
+    return p[i] / (2 * math.pi) if name == "f_hz" else p[i]
+
+
+def entry_names(names) -> tuple:
+    """Layout entry names of ``names`` (whole parameters expand to all their entries)."""
+    names = (names,) if isinstance(names, str) else tuple(names)
+    out = []
+    for name in names:
+        if not isinstance(name, str):
+            raise TypeError(f"free: parameter names, not {name!r} (see hexopt.params.LAYOUT)")
+        out += [LAYOUT.names[i] for i in LAYOUT.indices([name])]
+    return tuple(out)
+
+
+# --- terms ----------------------------------------------------------------------------------
+
+def build_term(expr, nlp):
+    """A term's expression: ``expr(nlp)`` if callable, else ``expr`` itself."""
+    return expr(nlp) if callable(expr) else expr
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """A named constraint ``lower <= expr <= upper``.
+
+    Attributes
+    ----------
+    name : str
+        Unique within the NLP; the key of per-solve bounds and of ``result.constraints``.
+    expr : callable or casadi.MX
+        ``expr(nlp) -> MX`` (column) built from the NLP's symbolic accessors, or an MX
+        (inside a :class:`GaitStack`).
+    lower, upper : float or array
+        Default bounds (broadcast to the expression's length).
+    """
+
+    name: str
+    expr: object
+    lower: object = 0.0
+    upper: object = 0.0
+
+
+@dataclass(frozen=True)
+class Objective:
+    """A named objective term; the NLP minimises the sum of ``weight * expr``.
+
+    ``expr`` is ``expr(nlp) -> MX`` (scalar) or an MX.
+    """
+
+    name: str
+    expr: object
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class DesignMap:
+    """New named design variables and the entries of ``p`` they set.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The design variables (scalars), in order in ``q`` after the ``free`` entries.
+    entries : callable
+        ``entries(v) -> {layout entry name: expression}`` with ``v`` a dict of the
+        variables by name (CasADi scalars); the expressions are in the layout's units
+        (f_hz in Hz).  Entries not returned stay the NLP parameter's.
+    """
+
+    names: tuple
+    entries: object
+
+
+@dataclass(frozen=True)
+class Control:
+    """A time-varying control on the shooting grid.
+
+    One value (``size`` values) per shooting node per stance, touchdown node included,
+    linearly interpolated in stance time on each interval; it enters the dynamics only
+    through the :class:`ControlHook` of the NLP.
+
+    Attributes
+    ----------
+    name : str
+    size : int
+    lower, upper : float
+        Default bounds of every value.
+    """
+
+    name: str
+    size: int = 1
+    lower: float = -INF
+    upper: float = INF
+
+
+@dataclass(frozen=True)
+class ControlHook:
+    """How the controls enter the stance dynamics.
+
+    Attributes
+    ----------
+    rhs : callable
+        ``rhs(mdl, s, tau, td, sigma, p, u) -> sdot`` (6,): the state derivative with the
+        controls ``u`` (dict name -> SX column at stance time ``tau``).
+    forces : callable or None
+        ``forces(mdl, s, tau, td, sigma, p, u) -> F`` (3,): the axial leg forces [N] for
+        the liftoff guard and F_i >= 0; None keeps ``mdl.forces``.
+    """
+
+    rhs: object
+    forces: object = None
+
+
+@functools.lru_cache(maxsize=None)
+def controlled_interval_function(mdl: Model, substeps: int, controls: tuple,
+                                 hook: ControlHook) -> ca.Function:
+    """``(s, tau0, h, td, sigma, p, ua, ub) -> (s_next, F)``: :func:`interval_function`
+    with the controls, values ``ua`` at the interval start and ``ub`` at its end
+    (stacked in the order of ``controls``), linearly interpolated in time."""
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
+    n_u = sum(c.size for c in controls)
+    ua, ub = ca.SX.sym("ua", n_u), ca.SX.sym("ub", n_u)
+    offs = np.cumsum([0] + [c.size for c in controls])
+
+    def u_at(t):
+        u = ua + (t - tau0) / h * (ub - ua)
+        return {c.name: u[offs[i]:offs[i + 1]] for i, c in enumerate(controls)}
+
+    forces_fn = hook.forces or (lambda m, x, t, td_, sg, pp, u: m.forces(x, t, td_, sg, pp))
+    f = lambda x, t: hook.rhs(mdl, x, t, td, sigma, p, u_at(t))
+    dt, x, forces = h / substeps, s, []
+    for j in range(substeps):
+        t = tau0 + j * dt
+        k1 = f(x, t)
+        k2 = f(x + dt / 2 * k1, t + dt / 2)
+        k3 = f(x + dt / 2 * k2, t + dt / 2)
+        k4 = f(x + dt * k3, t + dt)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        forces.append(forces_fn(mdl, x, t + dt, td, sigma, p, u_at(t + dt)))
+    return ca.Function("interval_u", [s, tau0, h, td, sigma, p, ua, ub],
+                       [x, ca.horzcat(*forces)],
+                       ["s", "tau0", "h", "td", "sigma", "p", "ua", "ub"], ["s_next", "F"],
+                       {"cse": True})
+
+
+def shoot_controlled(mdl, grid, s0, nodes, T, sigma, p, controls, hook, u):
+    """:func:`~hexopt.transcription.shooting.shoot_stance` with controls ``u`` (dict name
+    -> MX (size, n + 1)) entering through ``hook``."""
+    step = controlled_interval_function(mdl, grid.substeps, controls, hook).map(grid.n_intervals)
+    taus, hs = grid.taus_and_steps(T, P_omega(p))
+    starts = ca.horzcat(s0, nodes[:, :-1])
+    U = ca.vertcat(*[u[c.name] for c in controls])
+    nxt, forces = step(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p,
+                       U[:, :-1], U[:, 1:])
+    return ca.vec(nodes - nxt), forces
+
+
+@dataclass(frozen=True)
+class Variable:
+    """Named decision variables of a :class:`GaitStack` (beyond its blocks' own).
+
+    Attributes
+    ----------
+    name : str
+    symbol : MX
+        A column symbol (or matrix symbol; its vec is used).
+    lower, upper : float or array
+        Default bounds (broadcast to the symbol's size).
+    """
+
+    name: str
+    symbol: object
+    lower: object = -INF
+    upper: object = INF
+
+
+class Outputs:
+    """Named output expressions of ``inputs``, compiled into one function at the first
+    evaluation (``outputs(*values) -> {name: float or array}``)."""
+
+    def __init__(self, name, inputs, exprs):
+        self.name, self.inputs, self.exprs = name, inputs, dict(exprs)
+        self._fn = None
+
+    def __call__(self, *values) -> dict:
+        if not self.exprs:
+            return {}
+        if self._fn is None:
+            self._fn = ca.Function(self.name, list(self.inputs), list(self.exprs.values()))
+        out = self._fn(*values)
+        out = out if isinstance(out, (list, tuple)) else [out]
+        return {k: _plain(v) for k, v in zip(self.exprs, out)}
+
+
+def _plain(v):
+    a = np.asarray(v, float)
+    return float(a.item()) if a.size == 1 else a
