@@ -299,3 +299,34 @@ def test_a_stack_of_two_blocks_shares_its_design_variable(gait):
     for k, g in enumerate(gaits):
         np.testing.assert_allclose(stack.block_w(res.w, k), g.nlp_result.w, rtol=0, atol=1e-9)
         assert res.outputs[f"T[{k}]"] == pytest.approx(g.stance_durations[0], abs=1e-11)
+
+
+def test_control_interpolation_inside_an_interval(gait):
+    """A ramp u(tau) = c tau is reproduced exactly by linear interpolation of its node
+    values, and a zero-order hold (a custom ``interpolate``) sees only the start value:
+    one controlled interval against the uncontrolled interval of a model with that push
+    written into its rhs."""
+    from hexopt.transcription.shooting import interval_function
+    from hexopt.transcription.terms import controlled_interval_function
+    mdl = model(gait.params)
+    p = parameter_vector(gait.params, gait.design)
+    s = np.r_[0.0, 0.0, 0.05, 0.0, 0.27, 1.7]      # a touchdown state near the gait's
+    tau0, h, c = 0.01, 0.004, 3.0
+
+    class Pushed:
+        def __init__(self, mdl, push):
+            self.mdl, self.push = mdl, push
+
+        def __getattr__(self, name):
+            return getattr(self.mdl, name)
+
+        def rhs(self, x, tau, td, sigma, pp):
+            return self.mdl.rhs(x, tau, td, sigma, pp) + ca.vertcat(0, 0, 0, self.push(tau), 0, 0)
+
+    for interp, push in ((None, lambda t: c * t), (lambda ua, ub, r, hh: ua, lambda t: c * tau0)):
+        ctrl = (Control("push", interpolate=interp),)
+        fn = controlled_interval_function(mdl, 2, ctrl, ControlHook(_push))
+        x_c, F_c = fn(s, tau0, h, s[:3], 1.0, p, c * tau0, c * (tau0 + h))
+        x_r, F_r = interval_function(Pushed(mdl, push), 2)(s, tau0, h, s[:3], 1.0, p)
+        np.testing.assert_allclose(np.asarray(x_c), np.asarray(x_r), rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(F_c), np.asarray(F_r), rtol=1e-14, atol=1e-18)

@@ -126,8 +126,8 @@ class Control:
     """A time-varying control on the shooting grid.
 
     One value (``size`` values) per shooting node per stance, touchdown node included,
-    linearly interpolated in stance time on each interval; it enters the dynamics only
-    through the :class:`ControlHook` of the NLP.
+    interpolated in stance time on each interval (linearly by default); it enters the
+    dynamics only through the :class:`ControlHook` of the NLP.
 
     Attributes
     ----------
@@ -135,12 +135,23 @@ class Control:
     size : int
     lower, upper : float
         Default bounds of every value.
+    interpolate : callable or None
+        ``interpolate(ua, ub, r, h) -> u``: the control inside an interval from its node
+        values ``ua`` (start) and ``ub`` (end), ``r = (tau - tau0) / h`` in [0, 1] and the
+        interval length ``h`` [s] (SX).  None: ``ua + r (ub - ua)``.  Node data with more
+        than values (e.g. value and slope, ``size`` 2, for cubic Hermite pieces) give
+        smoother schedules; the returned ``u`` may have any size.
     """
 
     name: str
     size: int = 1
     lower: float = -INF
     upper: float = INF
+    interpolate: object = None
+
+
+def _linear(ua, ub, r, h):
+    return ua + r * (ub - ua)
 
 
 @dataclass(frozen=True)
@@ -165,8 +176,9 @@ class ControlHook:
 def controlled_interval_function(mdl: Model, substeps: int, controls: tuple,
                                  hook: ControlHook) -> ca.Function:
     """``(s, tau0, h, td, sigma, p, ua, ub) -> (s_next, F)``: :func:`interval_function`
-    with the controls, values ``ua`` at the interval start and ``ub`` at its end
-    (stacked in the order of ``controls``), linearly interpolated in time."""
+    with the controls, node values ``ua`` at the interval start and ``ub`` at its end
+    (stacked in the order of ``controls``), interpolated in time by each
+    :attr:`Control.interpolate`."""
     s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
     tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
     n_u = sum(c.size for c in controls)
@@ -174,8 +186,10 @@ def controlled_interval_function(mdl: Model, substeps: int, controls: tuple,
     offs = np.cumsum([0] + [c.size for c in controls])
 
     def u_at(t):
-        u = ua + (t - tau0) / h * (ub - ua)
-        return {c.name: u[offs[i]:offs[i + 1]] for i, c in enumerate(controls)}
+        r = (t - tau0) / h
+        return {c.name: (c.interpolate or _linear)(ua[offs[i]:offs[i + 1]],
+                                                   ub[offs[i]:offs[i + 1]], r, h)
+                for i, c in enumerate(controls)}
 
     forces_fn = hook.forces or (lambda m, x, t, td_, sg, pp, u: m.forces(x, t, td_, sg, pp))
     f = lambda x, t: hook.rhs(mdl, x, t, td, sigma, p, u_at(t))
