@@ -26,8 +26,8 @@ What it does, per gait (Sect. 3 of Seipel, Holmes & Full 2004):
    (8 more strides), ``numpy.linalg.eigvals``.
 
 Nothing of hexopt's transcription (shooting, NLP, exact Jacobians) is used.  The model is
-a numpy/``math`` port of :mod:`hexopt.model` (eqs. 1-13, Table 1 parameter vector
-of :func:`hexopt.params.parameter_vector`), because a Python call of a CasADi
+a numpy/``math`` port of :mod:`hexopt.model` (eqs. 1-13, Table 1 parameters read by
+name from ``p`` with :data:`hexopt.params.LAYOUT`), because a Python call of a CasADi
 Function costs ~40 us against ~10 us for the port: the port makes the baseline faster and
 the speed-up ratios smaller.  ``run.py`` checks the port against the CasADi model (it
 agrees to rounding) and ``model="casadi"`` runs the baseline on the CasADi functions.
@@ -43,7 +43,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 
 RTOL, ATOL = 1e-12, 1e-14
 FD_STEP = 1e-5
@@ -64,17 +64,18 @@ def _cheb_u(n, c):
 
 
 class PortedModel:
-    """Eqs. (1)-(13) in plain Python floats for one parameter vector ``p`` (23,)."""
+    """Eqs. (1)-(13) in plain Python floats for one parameter vector ``p`` (LAYOUT.size,)."""
 
     def __init__(self, params: Params, p):
-        p = [float(v) for v in p]
+        pv = LAYOUT.view([float(v) for v in p])
         self.harm = params.harmonics
         self.printed = params.feet_convention == "printed"
-        self.V, self.Om, self.m, self.I, self.k = p[0:5]
-        self.b = [(p[5 + 2 * i], p[6 + 2 * i]) for i in range(3)]
-        self.A = [(p[11 + 2 * i], p[12 + 2 * i]) for i in range(3)]
-        self.dshift, self.dshift_l = p[17:20], p[20:23]
-        self.touch_tol = 1e-8 * max(abs(v) for v in p[11:17])  # a force this small touches 0
+        self.V, self.Om = pv.V_des, 2 * math.pi * pv.f_hz
+        self.m, self.I, self.k = pv.m_kg, pv.I_kg_m2, pv.k_N_per_m
+        self.b, self.A = list(pv.feet), list(pv.amplitudes)
+        self.dshift, self.dshift_l = pv.d_shift, pv.d_shift_l
+        # a force this small touches 0
+        self.touch_tol = 1e-8 * max(abs(v) for pair in self.A for v in pair)
 
     def design_path(self, tau):
         Om, m = self.Om, self.m
@@ -135,8 +136,8 @@ class CasadiModel:
         from hexopt.model.dynamics import model
         mdl = model(params)
         self._rhs, self._forces, self.p = mdl.rhs, mdl.forces, np.asarray(p, float)
-        self.Om = float(p[1])
-        self.touch_tol = 1e-8 * float(np.max(np.abs(self.p[11:17])))
+        self.Om = float(mdl.omega(self.p))
+        self.touch_tol = 1e-8 * float(np.max(np.abs(self.p[LAYOUT.slice("amplitudes")])))
         self._design = mdl.design
 
     def design_path(self, tau):
@@ -235,7 +236,7 @@ def solve(params: Params, design: Design, guess=None, model="port", xtol=1e-12,
     stride counts 1/2).
     """
     t0 = time.perf_counter()
-    p = parameter_vector(params, design)
+    p = LAYOUT.pack(params, design)
     mdl = PortedModel(params, p) if model == "port" else CasadiModel(params, p)
     count = [0]
     out = BaselineGait(False, "")

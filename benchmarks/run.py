@@ -126,13 +126,13 @@ def profile_preferred(P, D, n=50):
     from hexopt.maps.stability import spectrum, stride_map_numeric
     from hexopt.sim.verify import compiled_simulator, verify_gait
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
+    from hexopt.params import LAYOUT
     from hexopt.sim.simulator import Simulator, design_touchdown_state
     from hexopt.transcription.periodic import newton_function
 
     opts = SolverOptions()
     g = solve_gait(P, D)
-    mdl, p = model(P), parameter_vector(P, D)
+    mdl, p = model(P), LAYOUT.pack(P, D)
     nlp = gait_nlp(mdl, "symmetric", g.grids[:1], opts.tol, opts.max_iter)
     half = np.pi / D.omega
     s0 = design_touchdown_state(P, D)

@@ -50,6 +50,25 @@ def _finite_pairs(name, value, n=3):
     return tuple(tuple(float(v) for v in row) for row in arr)
 
 
+def _frozen(value):
+    arr = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError("values", value, "finite numbers")
+    return float(arr) if arr.ndim == 0 else tuple(map(_frozen, arr))
+
+
+def _named_values(values) -> tuple:
+    """``{name: value}`` or ``(name, value)`` pairs -> sorted pairs of hashable values."""
+    try:
+        items = dict(values).items()
+    except (TypeError, ValueError):
+        raise ParameterError("values", values, "a mapping {parameter name: value}") from None
+    for name, _ in items:
+        if not isinstance(name, str):
+            raise ParameterError("values", values, "parameter names (str) as keys")
+    return tuple(sorted((name, _frozen(v)) for name, v in items))
+
+
 @dataclass(frozen=True)
 class Params:
     """Animal and force-pattern parameters, validated on construction.
@@ -74,6 +93,12 @@ class Params:
     feet_convention : {"physical", "printed"}
         ``"physical"``: feet fixed in inertial space at touchdown (Table 2).
         ``"printed"``: eq. (7) as printed, feet rotating with the body about the touchdown COM.
+    values : mapping or tuple of (name, value) pairs
+        Values of parameters that a model adds to the layout
+        (:meth:`ParamLayout.with_parameter`) and that no field here or of :class:`Design`
+        supplies, by parameter name, in the parameter's SI unit and shape, e.g.
+        ``{"c_N_s_per_m": 0.01}``.  Stored as sorted ``(name, value)`` pairs (hashable);
+        :meth:`ParamLayout.pack` takes them before the parameter's default.
     """
 
     m: float = 0.0025
@@ -84,8 +109,10 @@ class Params:
     harmonics: tuple = TABLE1_HARMONICS
     joints: tuple = DEFAULT_JOINTS
     feet_convention: str = "physical"
+    values: tuple = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "values", _named_values(self.values))
         for name in ("m", "I", "k"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         object.__setattr__(self, "feet", _finite_pairs("feet", self.feet))
@@ -231,7 +258,9 @@ class Parameter:
         points (e1 changes sign) and for force amplitudes (A_x changes sign).  None: the
         same for both tripods.
     read : callable or None
-        ``read(params, design) -> value`` in SI units; None takes ``default``.
+        ``read(params, design) -> value`` in SI units, for the parameters that
+        :class:`Params` or :class:`Design` has a field for; None for the others, whose value
+        is taken from ``Params.values`` by name, else ``default``.
     """
 
     name: str
@@ -264,8 +293,15 @@ class Parameter:
         return tuple(names)
 
     def value(self, params: "Params", design: "Design") -> np.ndarray:
-        """This parameter's value for ``params`` and ``design``, flattened, SI units."""
-        raw = self.read(params, design) if self.read is not None else self.default
+        """This parameter's value for ``params`` and ``design``, flattened, SI units.
+
+        ``read(params, design)`` if the parameter has a reader, else ``params.values``
+        by name, else ``default``.
+        """
+        if self.read is not None:
+            raw = self.read(params, design)
+        else:
+            raw = dict(params.values).get(self.name, self.default)
         arr = np.asarray(raw, dtype=float)
         if arr.shape != tuple(self.shape):
             raise ParameterError(self.name, raw, f"shape {self.shape} [{self.unit}]")
@@ -403,8 +439,23 @@ class ParamLayout:
     def pack(self, params: "Params", design: "Design", **values) -> np.ndarray:
         """The numeric ``p`` (size,) for ``params`` and ``design``.
 
+        Each parameter takes its value from ``params`` or ``design`` (its ``read``), else
+        from ``params.values`` by name, else its ``default`` (:meth:`Parameter.value`).
         ``values`` override parameters or single entries by name, in SI units.
+
+        Raises
+        ------
+        ParameterError
+            If ``params.values`` names a parameter the layout lacks, or one that a field
+            of ``Params`` or ``Design`` sets.
         """
+        for name, v in params.values:
+            if name not in self._slices:
+                raise ParameterError(f"values[{name!r}]", v,
+                                     f"a parameter of the model's layout {list(self._slices)}")
+            if self.parameter(name).read is not None:
+                raise ParameterError(f"values[{name!r}]", v,
+                                     "not given in values: a field of Params or Design sets it")
         p = np.concatenate([q.value(params, design) for q in self.parameters])
         for name, v in values.items():
             p[self.slice(name)] = np.asarray(v, float).ravel()
@@ -473,19 +524,3 @@ LAYOUT = ParamLayout((
               read=lambda pr, d: pr.joints),
 ))
 
-
-def parameter_vector(params: Params, design: Design) -> np.ndarray:
-    """Numeric parameter vector ``p`` of the CasADi model functions.
-
-    Layout (length 23): ``[V_des, Omega, m, I, k, b (6: e1,e2 of legs 1-3),
-    A (6: x,y of legs 1-3), d_shift (3), d_shift used in l (3)]``.
-    """
-    feet = np.asarray(design.feet_of(params)).ravel()
-    amps = np.asarray(params.amplitudes).ravel()
-    shift = np.asarray(design.d_shift)
-    shift_l = shift if design.l_follows_shift else np.zeros(3)
-    return np.concatenate([[design.V_des, design.omega, params.m, params.I, params.k],
-                           feet, amps, shift, shift_l])
-
-
-N_PARAM = 23

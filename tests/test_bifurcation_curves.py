@@ -13,7 +13,7 @@ import pytest
 from hexopt.analysis.bifurcation_curves import KINDS, seed_kind, tau_function, tau_values
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.model.dynamics import model
-from hexopt.params import Params, parameter_vector
+from hexopt.params import LAYOUT, Params
 from hexopt.plots.region import boundary_runs
 from hexopt.paper.region import region_design, stability_region
 
@@ -65,7 +65,7 @@ def pitchfork():
     assert g.success and abs(g.spectral_radius - 1.0) < 1e-8
     z = np.r_[g.touchdown_state()[2:], g.stance_durations[0]]
     e = np.eye(3)[g.liftoff_legs[0] - 1]
-    return g, z, parameter_vector(P, g.design), e
+    return g, z, LAYOUT.pack(P, g.design), e
 
 
 def test_pitchfork_test_function_vanishes_at_brent_root(pitchfork):

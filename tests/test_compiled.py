@@ -14,7 +14,7 @@ from hexopt import compiled
 from hexopt.analysis.gait import SolverOptions, _guess, solve_gait
 from hexopt.sim.verify import CompiledSimulator, compiled_simulator, verify_gait
 from hexopt.model.dynamics import model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 from hexopt.sim.simulator import Simulator, design_touchdown_state
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid
@@ -81,7 +81,7 @@ def test_lazy_function_compiles_after_the_threshold(tmp_path, monkeypatch):
 def test_newton_root_is_the_ipopt_solution(form):
     """Without design variables the gait NLP is square: Newton on the condensed equations
     must land on Ipopt's solution of the full NLP, with zero multipliers."""
-    mdl, p = model(P), parameter_vector(P, PREF)
+    mdl, p = model(P), LAYOUT.pack(P, PREF)
     grids = (StanceGrid(20, False),) * (1 if form == "symmetric" else 2)
     half = math.pi / PREF.omega
     fast = GaitNLP(mdl, form, grids)
@@ -102,7 +102,7 @@ def test_newton_declines_the_spurious_root():
     between the two roots), Newton on the condensed equations must not return it: the
     NLP forbids F < 0 at the RK4 steps, so the only acceptable answer is no answer (Ipopt
     then decides, see test_periodic)."""
-    mdl, p = model(P), parameter_vector(P, PREF)
+    mdl, p = model(P), LAYOUT.pack(P, PREF)
     g = solve_gait(P, PREF, SolverOptions(verify=False))
     nlp = GaitNLP(mdl, "symmetric", (StanceGrid(40, True),))
     w0 = _guess(nlp, mdl, g.touchdown_state(), [0.0528], p)

@@ -15,7 +15,7 @@ from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.design.optimize import DesignSpec, _block, optimize_design, spec_from_problem
 from hexopt.model.dynamics import model
-from hexopt.params import TABLE1_FEET, Design, Params, parameter_vector
+from hexopt.params import LAYOUT, TABLE1_FEET, Design, Params
 
 BOX = (tuple(map(tuple, np.asarray(TABLE1_FEET) - 0.003)),
        tuple(map(tuple, np.asarray(TABLE1_FEET) + 0.003)))
@@ -32,12 +32,13 @@ def preferred():
 def block_values(preferred):
     """DG, moment cost and <v> of the NLP expressions at the preferred gait's solution."""
     P, D = Params(), Design(0.25, 10.0)
-    blk = _block(model(P), preferred.grids[0], tuple(range(5, 11)), 2, P.joints)
-    p = parameter_vector(P, D)
-    Y = blk.initial_Y(preferred.nlp_result.w, p[5:11], p)
+    feet = LAYOUT.parameter("feet").entries
+    blk = _block(model(P), preferred.grids[0], feet, 2)
+    p = LAYOUT.pack(P, D)
+    Y = blk.initial_Y(preferred.nlp_result.w, p[LAYOUT.slice("feet")], p)
     f = ca.Function("f", [blk.nlp.w, blk.p_par, blk.hsj.Y],
                     [blk.hsj.DG, blk.hsj.residual, blk.exprs["cost"], blk.exprs["v"]])
-    out = f(np.r_[preferred.nlp_result.w, p[5:11]], p, Y.reshape(6, -1, order="F"))
+    out = f(np.r_[preferred.nlp_result.w, p[LAYOUT.slice("feet")]], p, Y.reshape(6, -1, order="F"))
     return [np.asarray(o) for o in out]
 
 
@@ -202,7 +203,7 @@ def test_fixed_hip_models_reproduce_the_design_forces_on_the_design_path(kind, k
     P = Params()
     mdl = alt_model(P.harmonics, P.feet_convention, kind, k_t)
     for hips in ((0.0, 0.0, 0.0), (0.004, -0.002, 0.003)):
-        p = parameter_vector(P, Design(0.25, 10.0, d_shift=hips))
+        p = LAYOUT.pack(P, Design(0.25, 10.0, d_shift=hips))
         for tau in np.linspace(0.002, 0.048, 7):
             x, y, xd, yd = (float(v) for v in model(P).design(tau, p)[:4])
             s = [x, y, 0.0, xd, yd, 0.0]

@@ -12,7 +12,7 @@ from scipy.integrate import quad
 
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import mirror_state, model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 
 # Table 1 (legs 1-3; legs 4-6 by A_{i+3,x} = -A_{i,x}, A_{i+3,y} = A_{i,y}).
 M, V, OMEGA, K = 0.0025, 0.25, 20 * math.pi, 1.0
@@ -52,7 +52,7 @@ def eq10_11(t):
 @pytest.fixture(scope="module")
 def table1():
     params, design = Params(), Design(V_des=V, f_hz=10.0)
-    return params, design, model(params), parameter_vector(params, design)
+    return params, design, model(params), LAYOUT.pack(params, design)
 
 
 def design_eval(mdl, p, tau):
@@ -71,19 +71,18 @@ def test_design_path_is_eq9(table1):
 def test_inputs_reproduce_design_forces_eqs_4_5(table1):
     """Forces from the model at design states equal A sin(C Omega t), both tripods."""
     params, _, mdl, p = table1
-    joints = np.ravel(params.joints)
     tau = np.linspace(0, HALF, 41)
     fx_want, fy_want = eq1(tau)
     for j, t in enumerate(tau):
         x, y, xd, yd = (float(v) for v in eq9(t))
         s = [x, y, 0.0, xd, yd, 0.0]
-        F, Fx, Fy = (np.asarray(v).ravel() for v in mdl.outputs(s, t, [0, 0, 0], 1, p, joints)[:3])
+        F, Fx, Fy = (np.asarray(v).ravel() for v in mdl.outputs(s, t, [0, 0, 0], 1, p)[:3])
         np.testing.assert_allclose(Fx, fx_want[:, j], rtol=0, atol=1e-13)
         np.testing.assert_allclose(Fy, fy_want[:, j], rtol=0, atol=1e-13)
         np.testing.assert_allclose(F, np.hypot(fx_want[:, j], fy_want[:, j]), rtol=0, atol=1e-13)
         # right tripod on the mirrored design path: A_{i+3,x} = -A_{i,x}, A_{i+3,y} = A_{i,y}
         Fx_r, Fy_r = (np.asarray(v).ravel() for v in
-                      mdl.outputs(mirror_state(s), t, [0, 0, 0], -1, p, joints)[1:3])
+                      mdl.outputs(mirror_state(s), t, [0, 0, 0], -1, p)[1:3])
         np.testing.assert_allclose(Fx_r, -fx_want[:, j], rtol=0, atol=1e-13)
         np.testing.assert_allclose(Fy_r, fy_want[:, j], rtol=0, atol=1e-13)
 

@@ -17,7 +17,7 @@ from scipy.optimize import brentq
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.sim.verify import section_map
 from hexopt.model.dynamics import model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 from hexopt.sim.simulator import RTOL, ATOL, Simulator
 
 P = Params()
@@ -95,7 +95,7 @@ def test_liftoff_is_the_first_root_not_the_later_one(gait):
     through zero at a later root tau_2 beyond pi/Omega: a spurious solution of the guard
     equation F_3(T) = 0.  DESIGN.md places it near 0.054 s; we find it at about 0.0528 s.
     The event-detecting simulator and the NLP both give tau_1."""
-    mdl, p = model(P), parameter_vector(P, D)
+    mdl, p = model(P), LAYOUT.pack(P, D)
     s0 = gait.touchdown_state()
     td = s0[:3]
     rhs = lambda t, s: np.asarray(mdl.rhs(s, t, td, 1.0, p)).ravel()

@@ -16,7 +16,7 @@ from scipy.optimize import brentq
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import mirror_state, model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 from hexopt.sim.simulator import Simulator, design_touchdown_state
 from hexopt.app.simulate import (run_simulate, save_trajectory,
                                      simulate_gait, trajectory_columns)
@@ -47,7 +47,7 @@ def integrate_stance(params, design, s0, sigma, t_end, n=20001):
 
     Returns the stance times (n,), states (n, 6) and axial forces (n, 3).
     """
-    mdl, p = model(params), parameter_vector(params, design)
+    mdl, p = model(params), LAYOUT.pack(params, design)
     td = np.asarray(s0[:3], float)
     rhs = lambda t, s: np.asarray(mdl.rhs(s, t, td, sigma, p)).ravel()
     half = math.pi / design.omega

@@ -19,7 +19,7 @@ from hexopt.analysis.bifurcation import (REFLECT, circling_at, circling_family, 
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.maps.stability import stride_map_function
 from hexopt.model.dynamics import model
-from hexopt.params import N_PARAM, Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 from hexopt.sim.simulator import state_to_section
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid, propagate_function
@@ -47,11 +47,16 @@ GUARD_LEG = 1                                      # index of the lifting "leg" 
 
 
 class ToyModel:
-    """Duck-typed :class:`hexopt.model.dynamics.Model`: ``rhs`` and ``forces`` with the
-    same signature ``(s[6], tau, td[3], sigma, p[23])``."""
+    """Duck-typed :class:`hexopt.model.dynamics.Model`: ``layout``, ``omega``, and ``rhs``
+    and ``forces`` with the same signature ``(s[6], tau, td[3], sigma, p[LAYOUT.size])``."""
+
+    layout = LAYOUT
+
+    def omega(self, p):
+        return 2 * ca.pi * LAYOUT.view(p).f_hz
 
     def __init__(self):
-        s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+        s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), LAYOUT.sym("p")
         tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
         sdot = ca.vertcat(s[3], s[4], s[5], sigma * A - C_U * s[3], -C_Y * (s[4] - V),
                           sigma * ALPHA - C_W * s[5])
@@ -63,8 +68,9 @@ class ToyModel:
 
 
 TOY = ToyModel()
-TOY_P = np.zeros(N_PARAM)
-TOY_P[1] = math.pi / 0.07   # Omega: only bounds the stance duration (T < pi/Omega = 0.07 s)
+# f_hz only bounds the stance duration (T < pi/Omega = 1/(2 f) = 0.07 s)
+TOY_P = np.zeros(LAYOUT.size)
+TOY_P[LAYOUT.slice("f_hz")] = 1 / 0.14
 TOY_GRID = StanceGrid(40, kink=False, substeps=4)
 E_GUARD = np.eye(3)[GUARD_LEG]
 
@@ -197,7 +203,7 @@ def preferred():
 def _stride(g, x):
     e = np.eye(3)
     fn = stride_map_function(model(g.params), g.grids[0], g.grids[1])
-    out = fn(x, g.stance_durations[0], g.stance_durations[1], parameter_vector(g.params, g.design),
+    out = fn(x, g.stance_durations[0], g.stance_durations[1], LAYOUT.pack(g.params, g.design),
              e[g.liftoff_legs[0] - 1], e[g.liftoff_legs[1] - 4])
     return np.asarray(out[0]).ravel(), np.asarray(out[1]), np.asarray(out[4]).ravel()
 
@@ -229,7 +235,7 @@ def test_full_stride_jacobian_is_square_of_reflected_half_stride(preferred):
     DR comes from a separate CasADi graph (half_map_function)."""
     g = preferred
     fn = half_map_function(model(g.params), g.grids[0])
-    DR = np.asarray(fn(g.fixed_point, g.stance_durations[0], parameter_vector(g.params, g.design),
+    DR = np.asarray(fn(g.fixed_point, g.stance_durations[0], LAYOUT.pack(g.params, g.design),
                        np.eye(3)[g.liftoff_legs[0] - 1]))
     np.testing.assert_allclose(DR @ DR, g.spectrum.DP, rtol=0, atol=1e-10)
     # theta column of DR: reflection maps a heading change to its negative

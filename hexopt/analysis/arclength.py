@@ -174,7 +174,7 @@ def gait_equations(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
 
     ``(z, p, e) -> (r, r_z, r_p, F)``: ``r``, ``F`` and ``z``, ``e`` as in
     :func:`~hexopt.transcription.periodic.condensed_function`; ``r_z = dr/dz`` and
-    ``r_p = dr/dp`` (shape (len(r), N_PARAM)) exact.  A continuation parameter c enters
+    ``r_p = dr/dp`` (shape (len(r), mdl.layout.size)) exact.  A continuation parameter c enters
     through p(c), so dr/dc = r_p @ dp/dc.
     """
     cf = condensed_function(mdl, formulation, grids)

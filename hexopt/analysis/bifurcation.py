@@ -20,7 +20,6 @@ from scipy.optimize import brentq
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
 from hexopt.sim.simulator import section_to_state
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
@@ -33,7 +32,7 @@ REFLECT = np.diag([1.0, -1.0, -1.0, -1.0])  # S in section coordinates
 @functools.lru_cache(maxsize=None)
 def half_map_function(mdl: Model, grid: StanceGrid) -> ca.Function:
     """``(x[4], T, p, e[3]) -> DR[4,4]``: exact Jacobian of R = S o H at x."""
-    x, p, T, e = ca.MX.sym("x", 4), ca.MX.sym("p", N_PARAM), ca.MX.sym("T"), ca.MX.sym("e", 3)
+    x, p, T, e = ca.MX.sym("x", 4), mdl.layout.sym("p", "MX"), ca.MX.sym("T"), ca.MX.sym("e", 3)
     s0 = section_to_state_sym(x)
     s1 = propagate_stance(mdl, grid, s0, T, 1.0, p)[:, -1]
     g = ca.dot(e, mdl.forces(s1, T, s0[:3], 1.0, p))
@@ -46,11 +45,11 @@ def half_map_function(mdl: Model, grid: StanceGrid) -> ca.Function:
 def half_multipliers(gait: Gait) -> np.ndarray:
     """Multipliers mu of DR (heading one, mu = -1, removed), sorted by modulus."""
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
-    fn = half_map_function(model(gait.params), gait.grids[0])
+    mdl = model(gait.params)
+    fn = half_map_function(mdl, gait.grids[0])
     e = np.eye(3)[gait.liftoff_legs[0] - 1]
     DR = np.asarray(fn(gait.fixed_point, gait.stance_durations[0],
-                       parameter_vector(gait.params, gait.design), e))
+                       mdl.layout.pack(gait.params, gait.design), e))
     mu = np.linalg.eigvals(DR)
     mu = np.delete(mu, np.argmin(np.abs(mu + 1.0)))
     return mu[np.argsort(-np.abs(mu))]
@@ -137,7 +136,7 @@ def _asymmetry_nlp(mdl: Model, grids: tuple):
     def asymmetry(nlp):
         st = nlp.sym["stances"]
         return st[0]["nodes"][5, -1] + nlp.sym["s0"][5], [0.0], [0.0]
-    return GaitNLP(mdl, "full", grids, free=(0,), extra=asymmetry)
+    return GaitNLP(mdl, "full", grids, free=("V_des",), extra=asymmetry)
 
 
 def _jumped(family, V) -> bool:
@@ -174,15 +173,15 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     """
     from hexopt.analysis.gait import _guess
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
     mdl = model(pitchfork.params)
     grids = pitchfork.grids[:1] * 2
     nlp = _asymmetry_nlp(mdl, grids)
-    p = parameter_vector(pitchfork.params, pitchfork.design)
+    p = mdl.layout.pack(pitchfork.params, pitchfork.design)
     x = pitchfork.fixed_point.copy()
     x[2] = 0.0
     lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
-    w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p), p[0]]
+    w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p),
+              mdl.layout.view(p).V_des]
     family, a = [], 0.0
     stop = "max_points reached"
     half = math.pi / pitchfork.design.omega
@@ -248,7 +247,7 @@ def _asymmetry_equations(mdl: Model, grids: tuple) -> ca.Function:
     """
     from hexopt.transcription.periodic import condensed_function
     cf = condensed_function(mdl, "full", grids)
-    z, p, dp, e = (ca.MX.sym("z", 5), ca.MX.sym("p", N_PARAM), ca.MX.sym("dp", N_PARAM),
+    z, p, dp, e = (ca.MX.sym("z", 5), mdl.layout.sym("p", "MX"), mdl.layout.sym("dp", "MX"),
                    ca.MX.sym("e", 6))
     r, J, nodes, _ = cf(z, p, e)
     A = nodes[5, grids[0].n_intervals - 1] + z[2]
@@ -269,7 +268,6 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     Returns ``(family, stop)`` as :func:`circling_family`.
     """
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
     mdl, params = model(pitchfork.params), pitchfork.params
     grids = pitchfork.grids[:1] * 2
     lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
@@ -279,7 +277,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     y = np.r_[section_to_state(x)[3:], pitchfork.stance_durations[:2], pitchfork.design.V_des]
 
     def p_of(V):
-        return parameter_vector(params, design_at(V))
+        return mdl.layout.pack(params, design_at(V))
 
     def solve(y, a, grids):
         fn = _asymmetry_equations(mdl, grids)
@@ -304,7 +302,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     # along the antisymmetric null vector phi of r_z, scaled so that A = da.
     fn0 = _asymmetry_equations(mdl, grids)
     _, rz, _, _, Az, _ = (np.asarray(o, float) for o in fn0(y[:5], p_of(float(y[5])),
-                                                            np.zeros(N_PARAM), e))
+                                                            np.zeros(mdl.layout.size), e))
     phi = np.linalg.svd(rz)[2][-1]
     step0 = np.r_[phi / float(Az.ravel() @ phi), 0.0]
 

@@ -56,7 +56,6 @@ from hexopt.maps.stability import state_to_section_sym
 from hexopt.compiled import LazyFunction
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import Model, model
-from hexopt.params import N_PARAM, parameter_vector
 from hexopt.transcription.shooting import StanceGrid
 
 #: gcc flags of the test functions: -O1 compiles them in ~1 min (-O2: ~4 min) and runs at
@@ -102,14 +101,14 @@ def tau_values(B):
 
 @functools.lru_cache(maxsize=None)
 def tau_function(mdl: Model, grid: StanceGrid) -> LazyFunction:
-    """``(z[5], p, e[3]) -> (tau[3], tau_z[3,5], tau_p[3,N_PARAM], DR[4,4])``.
+    """``(z[5], p, e[3]) -> (tau[3], tau_z[3,5], tau_p[3,mdl.layout.size], DR[4,4])``.
 
     ``tau`` are the test functions in the order of :data:`KINDS`, evaluated on DR at the
     symmetric touchdown state s0 = (0, 0, theta0, xdot0, ydot0, thetadot0) with stance
     duration T = z[4] and lifting leg selector ``e``; ``tau_z``, ``tau_p`` their exact
     gradients.
     """
-    z, p, e = ca.MX.sym("z", 5), ca.MX.sym("p", N_PARAM), ca.MX.sym("e", 3)
+    z, p, e = ca.MX.sym("z", 5), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3)
     x = state_to_section_sym(ca.vertcat(0, 0, z[:4]))
     DR = half_map_function(mdl, grid)(x, z[4], p, e)
     tau = ca.vertcat(*tau_values(DR[BLOCK, BLOCK]))
@@ -161,11 +160,11 @@ class CurveSystem:
         self.tests = tau_function(self.mdl, self.grid)
 
     def p(self, V, f) -> np.ndarray:
-        """Parameter vector (N_PARAM,) at (V_des [m/s], f [Hz])."""
-        return parameter_vector(self.params, self.design_at(V, f))
+        """Parameter vector (mdl.layout.size,) at (V_des [m/s], f [Hz])."""
+        return self.mdl.layout.pack(self.params, self.design_at(V, f))
 
     def dp(self, V, f) -> np.ndarray:
-        """dp/d(V_des, f), shape (N_PARAM, 2), by central differences (exact for affine laws)."""
+        """dp/d(V_des, f), shape (mdl.layout.size, 2), by central differences (exact for affine laws)."""
         hV, hf = 1e-6, 1e-6 * max(abs(f), 1.0)
         return np.column_stack([(self.p(V + hV, f) - self.p(V - hV, f)) / (2 * hV),
                                 (self.p(V, f + hf) - self.p(V, f - hf)) / (2 * hf)])
@@ -185,7 +184,7 @@ class CurveSystem:
             J = np.vstack([np.hstack([r_z, r_p @ dp]), np.r_[tau_z[i], tau_p[i] @ dp][None, :]])
             self._memo.clear()  # the last point only: the corrector asks for it twice
             self._memo[key] = dict(F=np.r_[r.ravel(), tau[i, 0]], J=J, forces=F, tau=tau.ravel(),
-                                   DR=DR, omega=float(p[1]))
+                                   DR=DR, omega=float(self.mdl.omega(p)))
         return self._memo[key]
 
     def __call__(self, y):

@@ -28,7 +28,7 @@ from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.analysis.multistride import solve_orbit
 from hexopt.sim.verify import compiled_simulator
 from hexopt.model.dynamics import mirror_state, model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params
 from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
 
 #: Yaw-rate kick [rad/s] that starts the long runs off the straight gait.
@@ -58,7 +58,8 @@ def force_past_kink(params: Params, design: Design, s0, sigma: int, leg: int,
         downward zero crossing after the force is positive again, over pi/Omega; None if
         not within ``span``).
     """
-    mdl, p = model(params), parameter_vector(params, design)
+    mdl = model(params)
+    p = mdl.layout.pack(params, design)
     half = math.pi / design.omega
     td = np.asarray(s0, float)[:3]
     j = (leg - 1) % 3

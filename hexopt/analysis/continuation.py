@@ -25,7 +25,7 @@ from hexopt.analysis.arclength import CurvePoint, correct, gait_equations, tange
 from hexopt.analysis.bifurcation import half_map_function
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.model.dynamics import model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params
 from hexopt.sim.simulator import section_to_state, state_to_section
 
 
@@ -184,12 +184,13 @@ class _Equations:
 
     def __init__(self, params, design_at, seg: _Segment):
         self.params, self.design_at, self.seg = params, design_at, seg
-        self.fn = gait_equations(model(params), seg.form, seg.grids)
+        self.mdl = model(params)
+        self.fn = gait_equations(self.mdl, seg.form, seg.grids)
         self.n_st = len(seg.grids)
         self.f_scale = max(float(np.max(np.abs(params.amplitudes))), 1e-30)
 
     def p(self, c):
-        return parameter_vector(self.params, self.design_at(float(c)))
+        return self.mdl.layout.pack(self.params, self.design_at(float(c)))
 
     def dp_dc(self, c):
         h = 1e-6 * max(1.0, abs(c))
@@ -267,7 +268,7 @@ def arclength_branch(params: Params, design_at: Callable[[float], Design], c_ran
     :func:`hexopt.analysis.arclength.trace`: z the condensed unknowns of the formulation
     (symmetric: [theta0, xdot0, ydot0, thetadot0, T]; full: [xdot0, ydot0, thetadot0, T_L,
     T_R]), dr/dc = r_p dp/dc with dp/dc by central differences of
-    ``parameter_vector(params, design_at(c))``.  Arclength is measured in y / scale with
+    ``mdl.layout.pack(params, design_at(c))``.  Arclength is measured in y / scale with
     z scaled by its magnitude (floors 0.05 rad, 0.05 m/s, 0.5 rad/s, 10 % of each duration)
     and c by ``step``, and no step moves c by more than about ``step``.
 
@@ -506,8 +507,9 @@ def _half_multipliers(params, design, seg, y):
     """The multiplier of the reflected half map nearest +1 at the fold point y."""
     z = y[:-1]
     x = state_to_section(_state(z, "symmetric"))
-    fn = half_map_function(model(params), seg.grids[0])
-    DR = np.asarray(fn(x, z[-1], parameter_vector(params, design), np.eye(3)[seg.lift[0]]))
+    mdl = model(params)
+    fn = half_map_function(mdl, seg.grids[0])
+    DR = np.asarray(fn(x, z[-1], mdl.layout.pack(params, design), np.eye(3)[seg.lift[0]]))
     mu = np.linalg.eigvals(DR)
     return complex(mu[np.argmin(np.abs(mu - 1.0))])
 

@@ -17,8 +17,9 @@ import numpy as np
 
 from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
 from hexopt.sim.verify import compiled_simulator, verify_gait
-from hexopt.model.dynamics import Model, model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.model.dynamics import Model
+from hexopt.model.dynamics import model as standard_model
+from hexopt.params import Design, Params
 from hexopt.sim.simulator import Simulator, design_touchdown_state, section_to_state, state_to_section
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.shooting import StanceGrid, propagate_function
@@ -196,7 +197,8 @@ def _guess(nlp: GaitNLP, mdl, s0, durations, p):
 
 def solve_gait(params: Params, design: Design, options: SolverOptions | None = None,
                guess: Gait | None = None, formulation: str | None = None,
-               initial_state=None, initial_durations=None, initial_legs=None) -> Gait:
+               initial_state=None, initial_durations=None, initial_legs=None,
+               model: Model | None = None) -> Gait:
     """Find the periodic gait at ``design``, its Poincare eigenvalues, and verify it.
 
     Parameters
@@ -216,6 +218,11 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     initial_legs : sequence of int, optional
         Lifting legs (1-6, one per stance of the formulation) to try first with
         ``initial_state`` (default the hind legs), e.g. from a simulated stride.
+    model : Model, optional
+        The model to solve (default ``model(params)``, the paper's).  A model with its own
+        physics or parameters (:class:`~hexopt.model.dynamics.Model` with a ``layout``
+        and ``leg_force``) is solved, analysed and verified the same way; the values of
+        its added parameters come from ``params.values`` (or their defaults).
 
     Returns
     -------
@@ -226,7 +233,8 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     opts = options or SolverOptions()
     form = formulation or opts.formulation
     t_start = time.perf_counter()
-    mdl, p = model(params), parameter_vector(params, design)
+    mdl = model if model is not None else standard_model(params)
+    p = mdl.layout.pack(params, design)
     half = math.pi / design.omega
     n_st = 1 if form == "symmetric" else 2
     if guess is not None and guess.success:
@@ -236,11 +244,11 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         lift = [(leg - 1) % 3 for leg in guess.liftoff_legs[:n_st]]
     else:
         s0 = np.asarray(initial_state, float) if initial_state is not None \
-            else design_touchdown_state(params, design)
+            else design_touchdown_state(params, design, mdl)
         durations = list(initial_durations or [0.95 * half] * n_st)[:n_st]
         kinks = [d > half for d in durations]
         lift = [(leg - 1) % 3 for leg in initial_legs][:n_st] if initial_legs else [HIND] * n_st
-    sim = Simulator(params, design)
+    sim = Simulator(params, design, model=mdl)
     sim = compiled_simulator(sim) or sim  # the same DOP853 + events in C, if a compiler exists
     attempts, res, tried, sim_stances = [], None, set(), None
     for _ in range(opts.max_attempts):

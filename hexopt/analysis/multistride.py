@@ -25,7 +25,7 @@ from hexopt.analysis.gait import SolverOptions
 from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
 from hexopt.sim.verify import compiled_simulator
 from hexopt.model.dynamics import model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params
 from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
 from hexopt.transcription.periodic import newton_function
 from hexopt.transcription.shooting import StanceGrid
@@ -105,7 +105,8 @@ def solve_orbit(params: Params, design: Design, s0, durations, legs,
         ``intervals`` and ``substeps`` of the shooting grids.
     """
     opts = options or SolverOptions()
-    mdl, p = model(params), parameter_vector(params, design)
+    mdl = model(params)
+    p = mdl.layout.pack(params, design)
     half = math.pi / design.omega
     k = len(durations) // 2
     if len(durations) != 2 * k or len(legs) != 2 * k or k == 0:

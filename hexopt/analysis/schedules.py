@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from hexopt.model.dynamics import model
-from hexopt.params import mirror_feet, parameter_vector
+from hexopt.params import mirror_feet
 
 
 def stance_samples(T, kink_tau, n):
@@ -56,8 +56,9 @@ def schedules(gait, samples_per_stance: int = 100):
     if int(samples_per_stance) != samples_per_stance or samples_per_stance < 4:
         raise ValueError(f"samples_per_stance = {samples_per_stance!r}: a whole number >= 4")
     params, design = gait.params, gait.design
-    p = parameter_vector(params, design)
-    fn = model(params).design
+    mdl = model(params)
+    p = mdl.layout.pack(params, design)
+    fn = mdl.design
     kink = math.pi / design.omega
     T_L, T_R = (float(t) for t in gait.stance_durations)
     cols = {c: [] for c in ["t_s", "stance", "tau_s"] + [f"l{i}_m" for i in range(1, 7)]

@@ -22,7 +22,7 @@ import numpy as np
 
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.errors import ParameterError
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 from hexopt.sim.simulator import Simulator, design_touchdown_state, state_to_section
 
 #: Touchdown conditions that a perturbation may multiply, and their index in the state.
@@ -263,8 +263,7 @@ def simulate_gait(params: Params, design: Design, s0=None, strides=10, samples=2
 
 def _collect(res: SimulationResult, sim: Simulator, stances) -> SimulationResult:
     """Fill ``res`` from the simulator's stances, evaluating the CasADi outputs."""
-    mdl, p = sim.model, sim.p
-    joints = np.asarray(res.params.joints, float).ravel()
+    mdl, p = sim.model, sim.p  # the joints of the moments are p's (params.joints)
     n_all = sum(len(st.t) for st in stances)
     series = {name: np.full((n_all, 6), np.nan) for name, _ in LEG_SERIES}
     t, S, idx, tau = [], [], [], []
@@ -274,7 +273,7 @@ def _collect(res: SimulationResult, sim: Simulator, stances) -> SimulationResult
         if n not in maps:
             maps[n] = mdl.outputs.map(n)
         taus = st.t - st.t0
-        outs = maps[n](st.s.T, taus[None, :], st.s0[:3], st.sigma, p, joints)
+        outs = maps[n](st.s.T, taus[None, :], st.s0[:3], st.sigma, p)
         cols = slice(0, 3) if st.sigma > 0 else slice(3, 6)
         for (name, _), val in zip(LEG_SERIES, outs):
             series[name][row:row + n, cols] = np.asarray(val).T
@@ -323,7 +322,8 @@ def save_trajectory(result: SimulationResult, path) -> tuple[Path, Path]:
     """Write ``result`` to ``<path>.npz`` and ``<path>.csv`` (any suffix of path is dropped).
 
     The NPZ holds every array of the result under its attribute name plus ``p`` (the model
-    parameter vector) and ``columns``; the CSV holds one row per sample with a header row
+    parameter vector), ``p_names`` (the name of each entry of ``p``, ``LAYOUT.names``) and
+    ``columns``; the CSV holds one row per sample with a header row
     ``name [unit]`` (legs in swing are empty cells).
 
     Returns
@@ -339,7 +339,8 @@ def save_trajectory(result: SimulationResult, path) -> tuple[Path, Path]:
     arrays.update({name: getattr(result, name) for name, _ in LEG_SERIES})
     cols = trajectory_columns()
     npz = base.with_name(base.name + ".npz")
-    np.savez_compressed(npz, **arrays, p=parameter_vector(result.params, result.design),
+    np.savez_compressed(npz, **arrays, p=LAYOUT.pack(result.params, result.design),
+                        p_names=np.array(LAYOUT.names),
                         columns=np.array([f"{n} [{u}]" for n, u in cols]),
                         V_des=result.design.V_des, f_hz=result.design.f_hz,
                         m=result.params.m, I=result.params.I, k=result.params.k)

@@ -22,10 +22,10 @@ Inputs follow from the same design path and foot forces as eqs. (9)-(11)
 (:func:`hexopt.model.inputs.design_path`, :func:`~hexopt.model.inputs.design_forces`,
 yaw neglected): F_a and tau are the axial component and the moment q x F of the design
 force, l = |q| + F_a/k, and u_i is q^ turned by tau_i / k_t.  Right-tripod legs mirror the
-left ones (feet, u_i; torques change sign).  The hips d_i are the entries p[17:20] of the
-parameter vector (``Design.d_shift``), so the shooting code of
-:mod:`hexopt.transcription` runs these models unchanged: they offer the same ``rhs`` and
-``forces`` functions as :class:`hexopt.model.dynamics.Model`.
+left ones (feet, u_i; torques change sign).  The hips d_i are the ``d_shift`` entries of
+the parameter vector (``Design.d_shift``), so the shooting code of
+:mod:`hexopt.transcription` runs these models unchanged: they offer the same ``layout``,
+``omega``, ``rhs`` and ``forces`` as :class:`hexopt.model.dynamics.Model`.
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ import numpy as np
 
 from hexopt.maps.stability import spectrum, stride_map_function
 from hexopt.sim.verify import verify_gait
-from hexopt.model.inputs import P, design_forces, design_path
-from hexopt.params import N_PARAM, Design, Params, parameter_vector
+from hexopt.model.inputs import design_forces, design_path, omega
+from hexopt.params import LAYOUT, Design, Params, ParamView
 from hexopt.sim.simulator import Simulator, design_touchdown_state, section_to_state, state_to_section
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid, propagate_function
@@ -49,11 +49,12 @@ from hexopt.transcription.shooting import StanceGrid, propagate_function
 KINDS = ("torque", "torsion")
 
 
-def _design_leg_inputs(tau, pv: P, harmonics, i):
+def _design_leg_inputs(tau, pv: ParamView, harmonics, i):
     """Design-path q, |q|, axial force F_a, hip torque of leg i (left tripod, theta = 0)."""
     x, y, _, _ = design_path(tau, pv, harmonics)
     fx, fy = design_forces(tau, pv, harmonics)[i]
-    qx, qy = x - pv.b[i][0], y + pv.dshift[i] - pv.b[i][1]
+    (be1, be2), shift = pv.feet[i], pv.d_shift[i]
+    qx, qy = x - be1, y + shift - be2
     L = ca.sqrt(qx ** 2 + qy ** 2)
     Fa = (fx * qx + fy * qy) / L
     torque = qx * fy - qy * fx
@@ -65,6 +66,8 @@ class AltModel:
 
     Attributes
     ----------
+    layout : ParamLayout
+        :data:`~hexopt.params.LAYOUT` (``p`` as for ``Model``).
     rhs : ``(s, tau, td, sigma, p) -> sdot``
     forces : ``(s, tau, td, sigma, p) -> F_a[3]``, axial forces [N] (the liftoff guard).
     outputs : ``(s, tau, td, sigma, p) -> (Fx[3], Fy[3], M_com[3], torque[3])`` foot forces
@@ -77,9 +80,12 @@ class AltModel:
         if kind not in KINDS:
             raise ValueError(f"kind = {kind!r}: one of {KINDS}")
         self.harmonics, self.convention, self.kind, self.k_t = harmonics, convention, kind, k_t
-        s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+        self.layout = LAYOUT
+        s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), LAYOUT.sym("p")
         tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
-        pv = P.split(p)
+        pv = LAYOUT.view(p)
+        tri = pv.tripod(sigma)
+        k_leg = pv.k_N_per_m
         x, y, th = s[0], s[1], s[2]
         e2 = (-ca.sin(th), ca.cos(th))
         th_f = td[2] if convention == "physical" else th
@@ -87,14 +93,14 @@ class AltModel:
         Fa_l, Fx_l, Fy_l, M_l, T_l, dFx, dFy, l_l, tq_l = ([] for _ in range(9))
         for i in range(3):
             qx0, qy0, L0, Fa0, torque0 = _design_leg_inputs(tau, pv, harmonics, i)
-            l = L0 + Fa0 / pv.k
-            be1, be2 = sigma * pv.b[i][0], pv.b[i][1]
+            l = L0 + Fa0 / k_leg
+            be1, be2 = tri.feet[i]
             px, py = td[0] + be1 * c - be2 * sn, td[1] + be1 * sn + be2 * c
-            d = pv.dshift[i]
+            d = pv.d_shift[i]
             qx, qy = x + d * e2[0] - px, y + d * e2[1] - py
             L = ca.sqrt(qx ** 2 + qy ** 2)
             ux, uy = qx / L, qy / L
-            Fa = pv.k * (l - L)
+            Fa = k_leg * (l - L)
             if kind == "torque":
                 tq = sigma * torque0
             else:
@@ -117,7 +123,8 @@ class AltModel:
             dFy.append(fd[1])
             l_l.append(l)
             tq_l.append(torque0)
-        sdot = ca.vertcat(s[3], s[4], s[5], sum(Fx_l) / pv.m, sum(Fy_l) / pv.m, sum(M_l) / pv.I)
+        sdot = ca.vertcat(s[3], s[4], s[5], sum(Fx_l) / pv.m_kg, sum(Fy_l) / pv.m_kg,
+                          sum(M_l) / pv.I_kg_m2)
         args, names = [s, tau, td, sigma, p], ["s", "tau", "td", "sigma", "p"]
         self.rhs = ca.Function("alt_rhs", args, [sdot], names, ["sdot"])
         self.forces = ca.Function("alt_forces", args, [ca.vertcat(*Fa_l)], names, ["F"])
@@ -127,6 +134,10 @@ class AltModel:
         self.design = ca.Function("alt_design", [tau, p],
                                   [ca.vertcat(*v) for v in (dFx, dFy, l_l, tq_l)],
                                   ["tau", "p"], ["Fx", "Fy", "l", "torque"])
+
+    def omega(self, p):
+        """Stride angular frequency Omega = 2 pi f [rad/s] of ``p``."""
+        return omega(self.layout.view(p))
 
 
 @functools.lru_cache(maxsize=None)
@@ -150,7 +161,7 @@ def hip_positions(params: Params, where: str, V_des=0.25, f_hz=10.0):
         from hexopt.model.dynamics import model
         d = Design(V_des, f_hz)
         tau = np.linspace(0.0, math.pi / d.omega, 401)
-        out = np.asarray(model(params).design.map(tau.size)(tau[None, :], parameter_vector(params, d))[6])
+        out = np.asarray(model(params).design.map(tau.size)(tau[None, :], LAYOUT.pack(params, d))[6])
         return tuple(float(v) for v in out.mean(axis=1))
     raise ValueError(f"hips = {where!r}: 'com', 'joints' or 'mean'")
 
@@ -198,8 +209,7 @@ class _AltSimulator(Simulator):
     """The event-detecting simulator running a fixed-hip model."""
 
     def __init__(self, params, design, mdl):
-        super().__init__(params, design)
-        self.model, self._rhs, self._forces = mdl, mdl.rhs, mdl.forces
+        super().__init__(params, design, model=mdl)
 
 
 def solve_alternative(params: Params, V_des=0.25, f_hz=10.0, kind="torque", hips="com",
@@ -227,7 +237,7 @@ def solve_alternative(params: Params, V_des=0.25, f_hz=10.0, kind="torque", hips
         raise ValueError(f"k_t = {k_t!r}: a torsional stiffness > 0 N m/rad is needed")
     mdl = alt_model(params.harmonics, params.feet_convention, kind, k_t)
     design = Design(V_des, f_hz, d_shift=d_hips, l_follows_shift=True)
-    p = parameter_vector(params, design)
+    p = LAYOUT.pack(params, design)
     half = math.pi / design.omega
     s0 = design_touchdown_state(params, Design(V_des, f_hz))
     out = AltGait(kind, d_hips, k_t, V_des, f_hz, False, "no gait found")
@@ -291,7 +301,7 @@ def fixed_duration_jacobian(params: Params, gait: AltGait) -> np.ndarray:
     from hexopt.transcription.shooting import propagate_stance
     mdl = alt_model(params.harmonics, params.feet_convention, gait.kind, gait.k_t)
     grid = gait.grid
-    p = parameter_vector(params, Design(gait.V_des, gait.f_hz, d_shift=gait.hips_m))
+    p = LAYOUT.pack(params, Design(gait.V_des, gait.f_hz, d_shift=gait.hips_m))
     x = ca.MX.sym("x", 4)
     s0 = section_to_state_sym(x)
     s_mid = propagate_stance(mdl, grid, s0, gait.stance_duration, 1.0, p)[:, -1]

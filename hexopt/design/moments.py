@@ -15,7 +15,6 @@ import numpy as np
 from scipy.integrate import simpson
 
 from hexopt.model.dynamics import model
-from hexopt.params import parameter_vector
 from hexopt.sim.simulator import Simulator
 
 
@@ -72,13 +71,13 @@ def stance_moments(gait, samples: int = 201) -> list[MomentSeries]:
         raise ValueError(f"gait at V_des = {gait.design.V_des} was not found: {gait.message}")
     params = gait.params
     sim = Simulator(params, gait.design)
-    mdl, p = model(params), parameter_vector(params, gait.design)
-    joints = np.asarray(params.joints, float).ravel()
+    mdl = model(params)
+    p = mdl.layout.pack(params, gait.design)  # its joints entries are params.joints
     out = []
     for st in sim.run(gait.touchdown_state(), strides=1, samples=samples):
         tau = st.t - st.t0
         n = tau.size
-        res = mdl.outputs.map(n)(st.s.T, tau[None, :], st.s0[:3], float(st.sigma), p, joints)
+        res = mdl.outputs.map(n)(st.s.T, tau[None, :], st.s0[:3], float(st.sigma), p)
         F, _, _, Mc, Mj = (np.asarray(r).T for r in res[:5])
         out.append(MomentSeries(tau, st.sigma, Mc, Mj, F))
     return out

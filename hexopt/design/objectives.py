@@ -39,7 +39,6 @@ import numpy as np
 
 from hexopt.maps.stability import section_to_state_sym, state_to_section_sym
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
 from hexopt.transcription.shooting import interval_function
 
 #: Reflection about the inertial y axis, the symmetry of a straight gait.
@@ -59,7 +58,7 @@ def sensitivity_step(mdl: Model, substeps: int) -> ca.Function:
     ``c = dPhi/dtau0 dtau0/dT + dPhi/dh dh/dT``.  The touchdown anchor is not perturbed
     (only velocities are, see :class:`HalfStrideJacobian`).
     """
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), mdl.layout.sym("p")
     tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
     Y, dtau, dh = ca.SX.sym("Y", 6, 4), ca.SX.sym("dtau"), ca.SX.sym("dh")
     nxt = interval_function(mdl, substeps)(s, tau0, h, td, sigma, p)[0]
@@ -73,7 +72,7 @@ def sensitivity_step(mdl: Model, substeps: int) -> ca.Function:
 @functools.lru_cache(maxsize=None)
 def guard_gradient(mdl: Model) -> ca.Function:
     """``(s, tau, td, sigma, p) -> (dF/ds 3x6, dF/dtau 3x1)`` of the stance leg forces."""
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), mdl.layout.sym("p")
     tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
     F = mdl.forces(s, tau, td, sigma, p)
     return ca.Function("guard_grad", [s, tau, td, sigma, p], [ca.jacobian(F, s), ca.jacobian(F, tau)])
@@ -90,7 +89,7 @@ def _section_jacobians():
 def stance_times(nlp, k=0):
     """Interval start times and lengths [s] of stance ``k`` (lists of MX)."""
     st, grid = nlp.sym["stances"][k], nlp.grids[k]
-    return grid.taus_and_steps(st["T"], nlp.sym["p"][1])
+    return grid.taus_and_steps(st["T"], nlp.mdl.omega(nlp.sym["p"]))
 
 
 class HalfStrideJacobian:
@@ -233,18 +232,19 @@ def node_times(nlp, k=0):
     return [ca.MX(0)] + [t + h for t, h in zip(taus, hs)]
 
 
-def node_joint_moments(nlp, joints, k=0, mdl: Model | None = None):
+def node_joint_moments(nlp, k=0, mdl: Model | None = None):
     """Coxa-femur moments [N m] of the stance tripod at touchdown and every node.
 
     Returns an MX of shape (3, n_intervals + 1): legs along rows, nodes along columns.
-    ``joints`` are the joint points of legs 1-3 in body coordinates, shape (3, 2) [m].
+    The joint points are the ``joints`` entries of the NLP's ``p`` (legs 1-3 in body
+    coordinates [m], ``Params.joints``).
     """
     mdl = mdl or nlp.mdl
     st = nlp.sym["stances"][k]
     times = node_times(nlp, k)
     states = ca.horzcat(st["s0"], st["nodes"])
     out = mdl.outputs.map(len(times))(states, ca.horzcat(*times), st["s0"][:3], st["sigma"],
-                                      nlp.sym["p"], ca.DM(np.asarray(joints, float).ravel()))
+                                      nlp.sym["p"])
     return out[4]
 
 
@@ -271,13 +271,13 @@ def quadrature_weights(nlp, k=0):
     return w
 
 
-def stride_moment_cost(nlp, joints, k=0):
+def stride_moment_cost(nlp, k=0):
     """Stride integral of the summed squared coxa-femur moments [N^2 m^2 s] (MX).
 
     Simpson quadrature over the shooting nodes of the left stance, doubled: in a symmetric
     gait the right stance is its mirror image with equal squared moments.
     """
-    Mj = node_joint_moments(nlp, joints, k)
+    Mj = node_joint_moments(nlp, k)
     sq = ca.sum1(Mj * Mj)
     w = quadrature_weights(nlp, k)
     return 2.0 * sum(wi * sq[i] for i, wi in enumerate(w))

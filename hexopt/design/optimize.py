@@ -1,8 +1,9 @@
 """Optimal designs: periodic-gait NLPs of one or several speeds stacked into one Ipopt problem.
 
 A design optimisation chooses numbers that are fixed entries of the parameter vector ``p``
-in a gait solve -- foot placements (p[5:11]), the stride frequency (p[1]), hip shifts
-(p[17:23]) -- together with every gait variable, in one NLP:
+in a gait solve -- foot placements (``feet``), the stride frequency (``f_hz``), hip shifts
+(``d_shift``, ``d_shift_l``), named by :data:`~hexopt.params.LAYOUT` -- together with every
+gait variable, in one NLP:
 
     minimise    J(w_1..w_K, theta, y)
     subject to  the shooting, periodicity, guard and F_i >= 0 constraints of each block k
@@ -52,7 +53,7 @@ from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.model.dynamics import model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 
 OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
 #: Lower bound of the half-stride radius bound rho.
@@ -101,7 +102,7 @@ class Term:
     """A group of design variables and how they set entries of each block's ``p``.
 
     Subclasses define ``variables`` (list of :class:`Variable`) and
-    ``entries(theta, k) -> {p index: expression}`` where ``theta`` holds this term's
+    ``entries(theta, k) -> {entry name of p: expression}`` where ``theta`` holds this term's
     variables (CasADi or numpy) and ``k`` is the block (speed) index.
     """
 
@@ -112,7 +113,7 @@ class Term:
 
 
 class FeetTerm(Term):
-    """Foot touchdown points b_1..b_3 (e1, e2) [m] shared by every speed (p[5:11])."""
+    """Foot touchdown points b_1..b_3 (e1, e2) [m] shared by every speed (``feet`` of p)."""
 
     def __init__(self, initial, lower, upper):
         self.variables = [Variable(f"b{i + 1}_e{j + 1}", "m", float(lower[i][j]),
@@ -120,7 +121,7 @@ class FeetTerm(Term):
                           for i in range(3) for j in range(2)]
 
     def entries(self, theta, k):
-        return {5 + i: theta[i] for i in range(6)}
+        return {name: theta[i] for i, name in enumerate(LAYOUT.parameter("feet").entries)}
 
 
 class TouchdownLawTerm(Term):
@@ -138,24 +139,25 @@ class TouchdownLawTerm(Term):
                           for i in range(6)]
 
     def entries(self, theta, k):
-        return {5 + i: self.nominal[i] + theta[i] * self.excess[k] for i in range(6)}
+        return {name: self.nominal[i] + theta[i] * self.excess[k]
+                for i, name in enumerate(LAYOUT.parameter("feet").entries)}
 
 
 class FrequencyTerm(Term):
-    """One free stride frequency f_k [Hz] per speed (p[1] = 2 pi f_k)."""
+    """One free stride frequency f_k [Hz] per speed (``f_hz`` of p)."""
 
     def __init__(self, initial, lower, upper):
         self.variables = [Variable(f"f{k + 1}_hz", "Hz", float(lower), float(upper), float(f))
                           for k, f in enumerate(initial)]
 
     def entries(self, theta, k):
-        return {1: 2 * math.pi * theta[k]}
+        return {"f_hz": theta[k]}
 
 
 class FrequencyLawTerm(Term):
     """A piecewise-linear frequency law through free knot frequencies, shared by all speeds.
 
-    Omega_k = 2 pi sum_j w_kj f_j with the linear-interpolation weights w_kj of speed k
+    f_k = sum_j w_kj f_j with the linear-interpolation weights w_kj of speed k
     between the fixed knot speeds (constant beyond the end knots).
     """
 
@@ -169,12 +171,11 @@ class FrequencyLawTerm(Term):
         self.knots = tuple(float(v) for v in knots)
 
     def entries(self, theta, k):
-        return {1: 2 * math.pi * sum(self.weights[k, j] * theta[j]
-                                     for j in range(len(self.variables)))}
+        return {"f_hz": sum(self.weights[k, j] * theta[j] for j in range(len(self.variables)))}
 
 
 class ShiftTerm(Term):
-    """Constant hip shifts along e2 of legs 1-3 [m] (p[17:20]); p[20:23] follow if wanted."""
+    """Constant hip shifts along e2 of legs 1-3 [m] (``d_shift``); ``d_shift_l`` follows if wanted."""
 
     def __init__(self, initial, bounds, l_follows_shift=True):
         self.follows = bool(l_follows_shift)
@@ -182,9 +183,9 @@ class ShiftTerm(Term):
                                    float(bounds[i][1]), float(initial[i])) for i in range(3)]
 
     def entries(self, theta, k):
-        out = {17 + i: theta[i] for i in range(3)}
+        out = {f"d_shift{i + 1}": theta[i] for i in range(3)}
         if self.follows:
-            out.update({20 + i: theta[i] for i in range(3)})
+            out.update({f"d_shift_l{i + 1}": theta[i] for i in range(3)})
         return out
 
 
@@ -385,7 +386,7 @@ class _Block:
     parameter p) and of the lifted sensitivities ``hsj.Y``.
     """
 
-    def __init__(self, mdl, grid, free, lift, joints):
+    def __init__(self, mdl, grid, free, lift):
         from hexopt.transcription.periodic import GaitNLP
         self.nlp = nlp = GaitNLP(mdl, "symmetric", (grid,), free=free)
         self.grid, self.lift = grid, lift
@@ -394,11 +395,11 @@ class _Block:
         self.hsj = obj.HalfStrideJacobian(nlp, lift)
         T = nlp.sym["stances"][0]["T"]
         self.exprs = dict(g=nlp.g, sens=self.hsj.residual, DG=ca.vec(self.hsj.DG),
-                          cost=obj.stride_moment_cost(nlp, joints),
-                          Mj=ca.vec(obj.node_joint_moments(nlp, joints)),
-                          v=obj.mean_speed(nlp), phase=T * nlp.sym["p"][1] / math.pi,
+                          cost=obj.stride_moment_cost(nlp),
+                          Mj=ca.vec(obj.node_joint_moments(nlp)),
+                          v=obj.mean_speed(nlp), phase=T * mdl.omega(nlp.sym["p"]) / math.pi,
                           F_end=nlp.sym["stances"][0]["F"][:, -1])
-        self.n_w = nlp.w.shape[0] - len(free)
+        self.n_w = nlp.w.shape[0] - len(nlp.free)
         self.n_Y = self.hsj.Y.numel()
 
     def instance(self, k, q, p):
@@ -421,8 +422,8 @@ class _Block:
 
 
 @functools.lru_cache(maxsize=32)
-def _block(mdl, grid, free, lift, joints):
-    return _Block(mdl, grid, free, lift, joints)
+def _block(mdl, grid, free, lift):
+    return _Block(mdl, grid, free, lift)
 
 
 class DesignNLP:
@@ -475,12 +476,12 @@ class DesignNLP:
         K = len(self.designs)
         self.variables = [v for t in self.terms for v in t.variables]
         theta = ca.MX.sym("theta", len(self.variables))
-        self.free = tuple(sorted({i for t, th in zip(self.terms, self._split(theta))
-                                  for k in range(K) for i in t.entries(th, k)}))
-        self.omega_free = 1 in self.free
+        self.free = tuple(sorted({name for t, th in zip(self.terms, self._split(theta))
+                                  for k in range(K) for name in t.entries(th, k)},
+                                 key=mdl.layout.indices))
+        self.omega_free = "f_hz" in self.free
         self.use_rho = objective == "max_margin" or min_margin is not None
         use_peak = objective == "min_peak_moment"
-        joints = tuple(tuple(j) for j in params.joints)
         rho, peak = ca.MX.sym("rho"), ca.MX.sym("peak")
         x, g, lbg, ubg, costs = [], [], [], [], []
         self.blocks, self.p_base, self.w_index, self.out = [], [], [], []
@@ -494,8 +495,8 @@ class DesignNLP:
             ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)))
 
         for k, (design, grid, lift) in enumerate(zip(self.designs, grids, lifts)):
-            blk = _block(mdl, grid, self.free, int(lift), joints)
-            pk = parameter_vector(params, design)
+            blk = _block(mdl, grid, self.free, int(lift))
+            pk = mdl.layout.pack(params, design)
             wk, Yk, e = blk.instance(k, self.q_expr(theta, k), pk)
             self.blocks.append(blk)
             self.p_base.append(pk)
@@ -574,8 +575,8 @@ class DesignNLP:
         ent = {}
         for t, th in zip(self.terms, self._split(theta)):
             ent.update(t.entries(th, k))
-        base = parameter_vector(self.params, self.designs[k])
-        vals = [ent.get(i, base[i]) for i in self.free]
+        base = LAYOUT.entry_values(LAYOUT.pack(self.params, self.designs[k]))
+        vals = [ent.get(name, base[name]) for name in self.free]
         if isinstance(theta, ca.MX):
             return ca.vertcat(*vals)
         return np.array([float(v) for v in vals])
@@ -583,17 +584,18 @@ class DesignNLP:
     def p_of(self, theta, k):
         """Full numeric parameter vector of block k at design values ``theta``."""
         p = np.array(self.p_base[k], float)
-        p[list(self.free)] = self.q_expr(np.asarray(theta, float), k)
+        p[LAYOUT.indices(self.free)] = self.q_expr(np.asarray(theta, float), k)
         return p
 
     def design_of(self, theta, k) -> Design:
         """The :class:`Design` of block k at design values ``theta``."""
-        p = self.p_of(theta, k)
+        pv = LAYOUT.view(self.p_of(theta, k))
         d = self.designs[k]
-        follows = bool(np.allclose(p[20:23], p[17:20])) if np.any(p[17:20]) else d.l_follows_shift
-        return Design(V_des=d.V_des, f_hz=float(p[1] / (2 * math.pi)),
-                      feet=tuple((float(p[5 + 2 * i]), float(p[6 + 2 * i])) for i in range(3)),
-                      d_shift=tuple(float(v) for v in p[17:20]), l_follows_shift=follows)
+        shift, shift_l = np.array(pv.d_shift, float), np.array(pv.d_shift_l, float)
+        follows = bool(np.allclose(shift_l, shift)) if np.any(shift) else d.l_follows_shift
+        return Design(V_des=d.V_des, f_hz=float(pv.f_hz),
+                      feet=tuple((float(e1), float(e2)) for e1, e2 in pv.feet),
+                      d_shift=tuple(float(v) for v in shift), l_follows_shift=follows)
 
     def initial_guess(self, ws, peak0=1.0, theta=None, rho_factor=1.02):
         """Decision vector from each block's gait variables ``ws`` (GaitNLP layout, no q).

@@ -25,7 +25,6 @@ import numpy as np
 
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
 from hexopt.transcription.periodic import GaitNLP, newton_function
 from hexopt.transcription.shooting import StanceGrid, propagate_stance
 
@@ -50,7 +49,7 @@ def stride_map_function(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> c
     Jacobian of the Poincare map with the durations implicitly defined by the guards,
     ``s_mid`` and ``s_end`` the full states (6,) at right touchdown and after the stride.
     """
-    x, p = ca.MX.sym("x", 4), ca.MX.sym("p", N_PARAM)
+    x, p = ca.MX.sym("x", 4), mdl.layout.sym("p", "MX")
     TL, TR = ca.MX.sym("TL"), ca.MX.sym("TR")
     eL, eR = ca.MX.sym("eL", 3), ca.MX.sym("eR", 3)
     s0 = section_to_state_sym(x)

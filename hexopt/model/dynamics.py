@@ -6,22 +6,102 @@ m/s, rad/s].  A stance is described by the stance clock ``tau`` [s], the touchdo
 legs 1-3) or -1 (right tripod, legs 4-6: feet mirrored, same inputs by eq. (3)).
 
 The model is built once per structure (harmonics and feet convention) by :func:`model`;
-every numeric parameter enters through ``p`` (see ``parameter_vector``).
+every numeric parameter enters through ``p``, whose entries the model's
+:class:`~hexopt.params.ParamLayout` names (``mdl.layout``, by default
+:data:`~hexopt.params.LAYOUT`).  The physics reads ``p`` only by name
+(``mdl.layout.view(p).m_kg``), and the axial leg force is one replaceable function
+(``leg_force``), so a model with another force law or more parameters is
+``Model(harmonics, convention, layout=LAYOUT.with_parameter(...), leg_force=...)``.
 """
 
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import casadi as ca
 
-from hexopt.model.inputs import P, design_forces, design_path, inputs
-from hexopt.params import N_PARAM, Params
+from hexopt.model.inputs import design_forces, design_path, inputs, omega
+from hexopt.params import LAYOUT, ParamLayout, Params, ParamView
 
 
-def _legs(s, tau, td, sigma, p, harmonics, convention):
+@dataclass(frozen=True)
+class Leg:
+    """One stance leg as the force law sees it (CasADi expressions).
+
+    The leg is the straight line from the foot P_i to the hip H_i = r + d_i e2.
+
+    Attributes
+    ----------
+    index : int
+        0-2: the leg's place in its tripod (legs 1-3, or 4-6 for ``sigma`` = -1).
+    sigma : SX
+        +1 left tripod, -1 right tripod.
+    q : tuple of 2 SX
+        H_i - P_i in the inertial frame [m].
+    L : SX
+        Leg length |q| [m].
+    d : SX
+        Hip offset d_i(tau) along e2 [m], eq. (10).
+    l : SX
+        Rest length l_i(tau) [m], eq. (11).
+    s, tau : SX
+        The state (6,) and stance clock [s] the expressions depend on (for :meth:`rate`).
+    """
+
+    index: int
+    sigma: object
+    q: tuple
+    L: object
+    d: object
+    l: object
+    s: object
+    tau: object
+
+    def rate(self, expr):
+        """Time derivative [unit/s] of ``expr`` along the motion.
+
+        d/dt = sum_j (ds_j/dt) d/ds_j + d/dtau with ds/dt = (xdot, ydot, thetadot, ...):
+        only the positions of ``s`` enter the leg geometry, so the accelerations are not
+        needed.
+        """
+        vel = ca.vertcat(self.s[3], self.s[4], self.s[5], 0, 0, 0)
+        return ca.jtimes(expr, self.s, vel) + ca.jacobian(expr, self.tau)
+
+    @property
+    def L_dot(self):
+        """dL/dt [m/s]: rate of change of the leg length (> 0 when the leg lengthens)."""
+        return self.rate(self.L)
+
+    @property
+    def l_dot(self):
+        """dl/dt [m/s]: rate of change of the rest length.
+
+        l_i has corners where its design force |sin(C_x Omega tau)| vanishes, at
+        touchdown and at the kink tau = pi/Omega; there the derivative of ``fabs`` is
+        CasADi's sign(0) = 0, not the one-sided slope.  A force law that uses ``l_dot``
+        (a damper on the compression l - L, say) thus jumps at touchdown, which the
+        fixed-step RK4 of the transcription integrates to first order only.
+        """
+        return self.rate(self.l)
+
+
+def spring_force(pv: ParamView, leg: Leg):
+    """Axial force of the linear leg spring, eq. (2): F = k (l - L) [N], > 0 in compression.
+
+    Parameters
+    ----------
+    pv : ParamView
+        The stance tripod's view of ``p`` (``layout.view(p).tripod(sigma)``).
+    leg : Leg
+    """
+    return pv.k_N_per_m * (leg.l - leg.L)
+
+
+def _legs(s, tau, td, sigma, p, harmonics, convention, layout=LAYOUT, leg_force=spring_force):
     """Per-leg geometry and forces; returns dicts of CasADi expressions (lists of 3)."""
-    pv = P.split(p)
+    pv = layout.view(p)
+    tri = pv.tripod(sigma)
     x, y, th = s[0], s[1], s[2]
     d, l = inputs(tau, pv, harmonics)
     e2 = (-ca.sin(th), ca.cos(th))
@@ -29,14 +109,13 @@ def _legs(s, tau, td, sigma, p, harmonics, convention):
     th_feet = td[2] if convention == "physical" else th
     c, sn = ca.cos(th_feet), ca.sin(th_feet)
     out = {k: [] for k in ("F", "Fx", "Fy", "M", "qx", "qy", "d", "l", "px", "py")}
-    for i in range(3):
-        be1, be2 = sigma * pv.b[i][0], pv.b[i][1]
+    for i, (be1, be2) in enumerate(tri.feet):
         px = td[0] + be1 * c - be2 * sn
         py = td[1] + be1 * sn + be2 * c
         qx = x + d[i] * e2[0] - px
         qy = y + d[i] * e2[1] - py
         L = ca.sqrt(qx ** 2 + qy ** 2)
-        F = pv.k * (l[i] - L)  # axial force, > 0 in compression, eq. (2)
+        F = leg_force(tri, Leg(i, sigma, (qx, qy), L, d[i], l[i], s, tau))  # axial, eq. (2)
         Fx, Fy = F * qx / L, F * qy / L
         M = d[i] * (e2[0] * Fy - e2[1] * Fx)  # = -d F (qx cos th + qy sin th)/|q|, eq. (13)
         for key, val in zip(out, (F, Fx, Fy, M, qx, qy, d[i], l[i], px, py)):
@@ -47,46 +126,64 @@ def _legs(s, tau, td, sigma, p, harmonics, convention):
 class Model:
     """CasADi functions of one model structure.
 
+    Parameters
+    ----------
+    harmonics : tuple of 3 (C_x, C_y) pairs
+        Harmonic numbers of eq. (1) (they fix the symbolic structure).
+    convention : {"physical", "printed"}
+        Feet reading (``Params.feet_convention``).
+    layout : ParamLayout
+        Names of the entries of ``p`` (default :data:`~hexopt.params.LAYOUT`); every
+        function takes ``p`` of ``layout.size`` entries.
+    leg_force : callable or None
+        ``leg_force(pv, leg) -> F``: the axial force [N] (> 0 in compression) of one leg
+        from the stance tripod's view ``pv`` of ``p`` and its :class:`Leg`; None is the
+        linear spring of eq. (2), :func:`spring_force`.
+
     Attributes
     ----------
+    layout : ParamLayout
+    standard : bool
+        Whether this is the paper's model: the standard layout and the spring force.
     rhs : casadi.Function
-        ``(s[6], tau, td[3], sigma, p[23]) -> sdot[6]``, eqs. (12)-(13).
+        ``(s[6], tau, td[3], sigma, p) -> sdot[6]``, eqs. (12)-(13).
     forces : casadi.Function
         ``(s, tau, td, sigma, p) -> F[3]``: axial leg forces [N] of the stance tripod.
     outputs : casadi.Function
-        ``(s, tau, td, sigma, p, joints[6]) -> (F[3], Fx[3], Fy[3], M_com[3], M_joint[3],
-        d[3], l[3])``; forces in N, moments in N m, d and l in m.  ``joints`` are the
-        coxa-femur points of legs 1-3 in body coordinates (mirrored for sigma = -1).
+        ``(s, tau, td, sigma, p) -> (F[3], Fx[3], Fy[3], M_com[3], M_joint[3], d[3],
+        l[3])``; forces in N, moments in N m, d and l in m.  M_joint is about the
+        coxa-femur points ``joints`` of ``p`` (legs 1-3 in body coordinates, mirrored for
+        sigma = -1).
     design : casadi.Function
         ``(tau, p) -> (x, y, xdot, ydot, Fx[3], Fy[3], d[3], l[3])`` on the design path.
     """
 
-    def __init__(self, harmonics, convention):
-        self.harmonics, self.convention = harmonics, convention
-        s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    def __init__(self, harmonics, convention, layout: ParamLayout = LAYOUT, leg_force=None):
+        self.harmonics, self.convention, self.layout = harmonics, convention, layout
+        self.standard = layout == LAYOUT and leg_force is None
+        self.leg_force = leg_force or spring_force
+        s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), layout.sym("p")
         tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
-        joints = ca.SX.sym("joints", 6)
-        legs = _legs(s, tau, td, sigma, p, harmonics, convention)
-        pv = P.split(p)
+        legs = _legs(s, tau, td, sigma, p, harmonics, convention, layout, self.leg_force)
+        pv = layout.view(p)
         Fx, Fy, M = sum(legs["Fx"]), sum(legs["Fy"]), sum(legs["M"])
-        sdot = ca.vertcat(s[3], s[4], s[5], Fx / pv.m, Fy / pv.m, M / pv.I)
+        sdot = ca.vertcat(s[3], s[4], s[5], Fx / pv.m_kg, Fy / pv.m_kg, M / pv.I_kg_m2)
         args, names = [s, tau, td, sigma, p], ["s", "tau", "td", "sigma", "p"]
         self.rhs = ca.Function("rhs", args, [sdot], names, ["sdot"])
         self.forces = ca.Function("forces", args, [ca.vertcat(*legs["F"])], names, ["F"])
         th = s[2]
         mj = []
-        for i in range(3):
+        for i, (ce1, ce2) in enumerate(pv.tripod(sigma).joints):
             # Joint J = r + R(theta) c_i; the force line passes through the hip, so the
             # moment about J is (hip - J) x F.
-            ce1, ce2 = sigma * joints[2 * i], joints[2 * i + 1]
             rx = legs["d"][i] * -ca.sin(th) - (ce1 * ca.cos(th) - ce2 * ca.sin(th))
             ry = legs["d"][i] * ca.cos(th) - (ce1 * ca.sin(th) + ce2 * ca.cos(th))
             mj.append(rx * legs["Fy"][i] - ry * legs["Fx"][i])
         self.outputs = ca.Function(
-            "outputs", args + [joints],
+            "outputs", args,
             [ca.vertcat(*legs[k]) for k in ("F", "Fx", "Fy", "M")] + [ca.vertcat(*mj)]
             + [ca.vertcat(*legs["d"]), ca.vertcat(*legs["l"])],
-            names + ["joints"], ["F", "Fx", "Fy", "M_com", "M_joint", "d", "l"])
+            names, ["F", "Fx", "Fy", "M_com", "M_joint", "d", "l"])
         xd, yd, vxd, vyd = design_path(tau, pv, harmonics)
         fd = design_forces(tau, pv, harmonics)
         d, l = inputs(tau, pv, harmonics)
@@ -96,6 +193,10 @@ class Model:
              ca.vertcat(*d), ca.vertcat(*l)],
             ["tau", "p"], ["x", "y", "xdot", "ydot", "Fx", "Fy", "d", "l"])
 
+    def omega(self, p):
+        """Stride angular frequency Omega = 2 pi f [rad/s] of ``p`` (symbolic or numeric)."""
+        return omega(self.layout.view(p))
+
 
 @functools.lru_cache(maxsize=None)
 def _model(harmonics, convention):
@@ -103,7 +204,7 @@ def _model(harmonics, convention):
 
 
 def model(params: Params) -> Model:
-    """The (cached) CasADi model for the structure of ``params``."""
+    """The (cached) CasADi model of the paper for the structure of ``params``."""
     return _model(*params.structure_key())
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from hexopt.analysis.gait import Gait, solve_gait
 from hexopt.app.simulate import STATE_NAMES, Perturbation, simulate_gait
 from hexopt.model.dynamics import model
-from hexopt.params import V_PREF, Design, Params, parameter_vector
+from hexopt.params import V_PREF, Design, Params
 from hexopt.sim.simulator import Simulator, design_touchdown_state
 
 
@@ -31,7 +31,8 @@ def design_stride(params: Params, design: Design, samples=201) -> dict:
         right half-strides; ``d``, ``l`` (3, samples) [m] of legs 1-3; ``Fx``, ``Fy``
         (3, samples) [N] design forces.
     """
-    mdl, p = model(params), parameter_vector(params, design)
+    mdl = model(params)
+    p = mdl.layout.pack(params, design)
     half = math.pi / design.omega
     tau = np.linspace(0.0, half, samples)
     x, y, _, _, Fx, Fy, d, l = (np.asarray(v) for v in mdl.design.map(samples)(tau[None, :], p))
@@ -48,7 +49,8 @@ def design_touchdown_facts(params: Params, design: Design, samples=20001) -> dic
     forces there for the simulated state and for the design state with only theta (or only
     the COM position) replaced by the simulated one.
     """
-    mdl, p = model(params), parameter_vector(params, design)
+    mdl = model(params)
+    p = mdl.layout.pack(params, design)
     sim = Simulator(params, design)
     s0 = design_touchdown_state(params, design)
     st = sim.stance(s0, 1, 0.0, samples)

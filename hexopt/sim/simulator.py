@@ -2,7 +2,7 @@
 
 It integrates the CasADi right-hand side of :mod:`hexopt.model.dynamics` with an adaptive
 ``solve_ivp`` scheme and finds liftoff as the first downward zero crossing, after
-touchdown, of any force of the stance tripod (DESIGN.md section 2).  The kink of l_i at
+touchdown, of any force of the stance tripod (docs/design.md, "Conventions").  The kink of l_i at
 tau = pi/Omega is handled by stopping and restarting the integration there.
 """
 
@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from hexopt.model.dynamics import model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.model.dynamics import model as standard_model
+from hexopt.params import Design, Params
 
 #: Tolerances of the verification integrator.
 RTOL, ATOL = 1e-12, 1e-14
@@ -62,12 +62,16 @@ class Simulator:
         ``solve_ivp`` tolerances.
     max_stance : float
         Give up on a stance that has not lifted off after this many half periods.
+    model : Model, optional
+        The model to simulate (default ``model(params)``, the paper's); its layout packs
+        ``p`` from ``params`` and ``design`` (``Params.values`` fill added parameters).
     """
 
-    def __init__(self, params: Params, design: Design, rtol=RTOL, atol=ATOL, max_stance=2.0):
+    def __init__(self, params: Params, design: Design, rtol=RTOL, atol=ATOL, max_stance=2.0,
+                 model=None):
         self.params, self.design = params, design
-        self.model = model(params)
-        self.p = parameter_vector(params, design)
+        self.model = model if model is not None else standard_model(params)
+        self.p = self.model.layout.pack(params, design)
         self.rtol, self.atol = rtol, atol
         self.half = math.pi / design.omega
         self.tmax = max_stance * self.half
@@ -178,7 +182,11 @@ def section_to_state(x):
     return np.array([0.0, 0.0, theta, -v * math.sin(a), v * math.cos(a), omega])
 
 
-def design_touchdown_state(params: Params, design: Design):
-    """State at left touchdown on the design path (theta = omega = 0)."""
-    out = model(params).design(0.0, parameter_vector(params, design))
+def design_touchdown_state(params: Params, design: Design, model=None):
+    """State at left touchdown on the design path (theta = omega = 0).
+
+    ``model`` (default ``model(params)``) gives the design path and the layout of ``p``.
+    """
+    mdl = model if model is not None else standard_model(params)
+    out = mdl.design(0.0, mdl.layout.pack(params, design))
     return np.array([0.0, 0.0, 0.0, float(out[2]), float(out[3]), 0.0])

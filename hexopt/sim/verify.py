@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from hexopt import compiled
-from hexopt.params import N_PARAM
+from hexopt.model.dynamics import Model
 from hexopt.sim.simulator import Simulator, Stance, section_to_state, state_to_section
 
 #: Relative step of the central finite differences, per section coordinate.
@@ -137,7 +137,9 @@ def compiled_simulator(sim: Simulator) -> "CompiledSimulator | None":
 
     None without a compiler, and for a simulator the C code would not reproduce: a
     subclass with its own ``stance``, or a model whose functions are not
-    ``(s[6], tau, td[3], sigma, p[23]) -> sdot[6] / F[3]``.
+    ``(s[6], tau, td[3], sigma, p[layout.size]) -> sdot[6] / F[3]``.  A :class:`Model`
+    with custom physics or parameters (``Model.standard`` False) is also left to the
+    scipy reference simulator, so no C code is compiled per user model.
     """
     if type(sim).stance is not Simulator.stance or type(sim).run is not Simulator.run:
         return None
@@ -149,8 +151,12 @@ def compiled_simulator(sim: Simulator) -> "CompiledSimulator | None":
 
 
 def _standard(mdl) -> bool:
-    shapes = [(6, 1), (1, 1), (3, 1), (1, 1), (N_PARAM, 1)]
+    """Whether the C integrator reproduces ``mdl``: the signature of ``Model.rhs`` and
+    ``Model.forces`` with ``p`` of ``mdl.layout.size``, and no custom ``Model`` physics."""
+    if isinstance(mdl, Model) and not mdl.standard:
+        return False
     try:
+        shapes = [(6, 1), (1, 1), (3, 1), (1, 1), (mdl.layout.size, 1)]
         return all(fn.n_in() == 5 and fn.n_out() >= 1 and fn.is_a("SXFunction")
                    and [fn.size_in(i) for i in range(5)] == shapes
                    for fn in (mdl.rhs, mdl.forces)) \

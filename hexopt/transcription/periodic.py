@@ -53,7 +53,6 @@ import numpy as np
 from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
 from hexopt.transcription.shooting import shoot_forward, shoot_stance
 
 INF = float("inf")
@@ -124,7 +123,7 @@ def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Functio
     """
     nz = 4 if formulation == "symmetric" else 3
     ns = len(grids)
-    z, p, e = ca.MX.sym("z", nz + ns), ca.MX.sym("p", N_PARAM), ca.MX.sym("e", 3 * ns)
+    z, p, e = ca.MX.sym("z", nz + ns), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3 * ns)
     s0 = _touchdown(formulation, z[:nz])
     s, sigma, nodes, forces, guards = s0, 1.0, [], [], []
     for k, grid in enumerate(grids):
@@ -149,14 +148,19 @@ def newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
 class GaitNLP:
     """Build once, solve many times (the parameter vector ``p`` is an NLP parameter).
 
+    ``p`` has the entries that ``mdl.layout`` names, ``mdl.layout.pack(params, design)``.
+
     Parameters
     ----------
     mdl : Model
     formulation : {"symmetric", "full"}
     grids : tuple of StanceGrid
         One grid (symmetric) or two (full: left, right).
-    free : sequence of int
-        Indices of ``p`` that become decision variables ``q`` (design optimisation).
+    free : sequence of str
+        Names of the entries (or whole parameters) of ``p`` that become decision variables
+        ``q`` (design optimisation), e.g. ``("V_des",)`` or ``("feet",)``; ``mdl.layout``
+        resolves them (:meth:`~hexopt.params.ParamLayout.indices`).  ``self.free`` holds
+        their positions in ``p``, in the order of ``q``.
     objective : callable or None
         ``objective(nlp) -> MX`` built from ``nlp.sym`` (a dict of the symbolic pieces:
         ``s0``, ``nodes``, ``T``, ``p``, ``forces``); zero if None.
@@ -175,11 +179,11 @@ class GaitNLP:
         if formulation not in ("symmetric", "full"):
             raise ValueError(f"formulation must be 'symmetric' or 'full', not {formulation!r}")
         self.mdl, self.formulation, self.grids = mdl, formulation, tuple(grids)
-        self.free = tuple(free)
-        p_par = ca.MX.sym("p", N_PARAM)
+        self.free = tuple(mdl.layout.indices(free))
+        p_par = mdl.layout.sym("p", "MX")
         q = ca.MX.sym("q", len(self.free))
         p = ca.vertcat(*[q[self.free.index(i)] if i in self.free else p_par[i]
-                         for i in range(N_PARAM)])
+                         for i in range(mdl.layout.size)])
         nz = 4 if formulation == "symmetric" else 3
         z0 = ca.MX.sym("z0", nz)
         s0 = _touchdown(formulation, z0)
@@ -292,7 +296,9 @@ class GaitNLP:
         """
         if extra_bounds is not None:
             self._lbg_extra, self._ubg_extra = map(list, extra_bounds)
-        omega = float(p[1]) if not self.free or 1 not in self.free else float(w0[self.index["q"]][self.free.index(1)])
+        i_f = self.mdl.layout.indices("f_hz")[0]
+        f = float(p[i_f]) if i_f not in self.free else float(w0[self.index["q"]][self.free.index(i_f)])
+        omega = 2 * math.pi * f  # as the model's Omega
         lbx, ubx, lbg, ubg = self.bounds(omega, lift, q_bounds)
         w0 = np.clip(np.asarray(w0, float), lbx, ubx)
         if self.newton:
@@ -369,7 +375,7 @@ class GaitNLP:
         e = np.zeros(3 * ns)
         for k, j in enumerate(lift):
             e[3 * k + int(j)] = 1.0
-        f_scale = max(float(np.max(np.abs(np.asarray(p)[11:17]))), 1e-30)
+        f_scale = max(float(np.max(np.abs(np.asarray(p)[self.mdl.layout.slice("amplitudes")]))), 1e-30)
         row_scale = np.ones(len(z))
         row_scale[len(z) - ns:] = 1.0 / f_scale  # guards in N, periodicity in m/s, rad/s
         pz = ca.DM(np.asarray(p, float))

@@ -24,17 +24,16 @@ from dataclasses import dataclass
 import casadi as ca
 
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
 
 
 @functools.lru_cache(maxsize=None)
 def interval_function(mdl: Model, substeps: int) -> ca.Function:
-    """``(s[6], tau0, h, td[3], sigma, p) -> (s_next[6], F[3, substeps])``.
+    """``(s[6], tau0, h, td[3], sigma, p[mdl.layout.size]) -> (s_next[6], F[3, substeps])``.
 
     ``substeps`` RK4 steps of size h / substeps from stance time ``tau0``; ``F`` holds the
     axial leg forces [N] at the end of every step, for the constraint F_i >= 0.
     """
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), mdl.layout.sym("p")
     tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
     f = lambda x, t: mdl.rhs(x, t, td, sigma, p)
     dt, x, forces = h / substeps, s, []
@@ -112,15 +111,10 @@ def shoot_stance(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p):
         Axial forces at every RK4 step end; the last column is at liftoff.
     """
     step = interval_function(mdl, grid.substeps).map(grid.n_intervals)
-    taus, hs = grid.taus_and_steps(T, P_omega(p))
+    taus, hs = grid.taus_and_steps(T, mdl.omega(p))
     starts = ca.horzcat(s0, nodes[:, :-1])
     nxt, forces = step(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p)
     return ca.vec(nodes - nxt), forces
-
-
-def P_omega(p):
-    """Omega [rad/s] from the parameter vector."""
-    return p[1]
 
 
 def shoot_forward(mdl: Model, grid: StanceGrid, s0, T, sigma, p):
@@ -135,7 +129,7 @@ def shoot_forward(mdl: Model, grid: StanceGrid, s0, T, sigma, p):
         Axial forces at every RK4 step end, laid out as in :func:`shoot_stance`.
     """
     step = interval_function(mdl, grid.substeps)
-    taus, hs = grid.taus_and_steps(T, P_omega(p))
+    taus, hs = grid.taus_and_steps(T, mdl.omega(p))
     s, cols, forces = s0, [], []
     for tau, h in zip(taus, hs):
         s, F = step(s, tau, h, s0[:3], sigma, p)
@@ -152,7 +146,7 @@ def propagate_stance(mdl: Model, grid: StanceGrid, s0, T, sigma, p):
 @functools.lru_cache(maxsize=None)
 def propagate_function(mdl: Model, grid: StanceGrid) -> ca.Function:
     """Numeric ``(s0[6], T, sigma, p) -> nodes[6, n_intervals]`` of the discrete scheme."""
-    s0, p = ca.MX.sym("s0", 6), ca.MX.sym("p", N_PARAM)
+    s0, p = ca.MX.sym("s0", 6), mdl.layout.sym("p", "MX")
     T, sigma = ca.MX.sym("T"), ca.MX.sym("sigma")
     return ca.Function("propagate", [s0, T, sigma, p],
                        [propagate_stance(mdl, grid, s0, T, sigma, p)])
