@@ -39,6 +39,17 @@ def test_names_and_units_of_the_entries():
         LAYOUT.slice("Omega")
 
 
+def test_no_module_uses_the_raw_vector():
+    """The 23-entry vector and its index helpers are gone from the package."""
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1] / "hexopt"
+    old = re.compile(r"parameter_vector|N_PARAM|P\.split\(|\bp\[[0-9]")
+    hits = [f"{path.relative_to(root)}:{n}" for path in sorted(root.rglob("*.py"))
+            for n, line in enumerate(path.read_text().splitlines(), 1) if old.search(line)]
+    assert hits == []
+
+
 def test_pack_is_table_1():
     """Pack at the preferred speed, entry by entry, against Table 1 of the paper."""
     p = LAYOUT.entry_values(LAYOUT.pack(Params(), Design(0.25, 10)))
@@ -196,6 +207,27 @@ def test_rhs_of_the_standard_model_is_eqs_12_13(seed):
     got = np.asarray(mdl.rhs(s, tau, td, sigma, p)).ravel()
     want = rhs_eq12_13(s, tau, td, sigma, params, design, d, l)
     np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-12 * np.abs(want[3:]).max())
+
+
+@pytest.mark.parametrize("sigma", [1, -1])
+def test_joint_moments_take_the_joints_from_p(sigma):
+    """M_joint = (H - J) x F with the hip H = r + d e2 and the joint J = r + R(theta) c,
+    c the ``joints`` entries of p (mirrored for the right tripod)."""
+    params = Params(joints=((-0.003, 0.009), (0.005, 0.001), (-0.002, -0.006)))
+    mdl = model(params)
+    p = mdl.layout.pack(params, Design(0.25, 10.0))
+    s, tau, td = np.array([0.001, 0.003, 0.04, -0.01, 0.26, 0.3]), 0.02, np.zeros(3)
+    F, Fx, Fy, _, Mj, d, _ = (np.asarray(v).ravel() for v in mdl.outputs(s, tau, td, sigma, p))
+    th = s[2]
+    R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    e2 = np.array([-math.sin(th), math.cos(th)])
+    for i, (c1, c2) in enumerate(params.joints):
+        arm = d[i] * e2 - R @ np.array([sigma * c1, c2])
+        assert Mj[i] == pytest.approx(arm[0] * Fy[i] - arm[1] * Fx[i], rel=1e-12, abs=1e-18)
+    # other joints in p move M_joint only
+    other = mdl.outputs(s, tau, td, sigma, LAYOUT.pack(Params(), Design(0.25, 10.0)))
+    np.testing.assert_array_equal(np.asarray(other[0]).ravel(), F)
+    assert np.all(np.asarray(other[4]).ravel() != Mj)
 
 
 # --- a parameter added in this file alone -------------------------------------------------
