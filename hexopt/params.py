@@ -1,4 +1,5 @@
-"""Model parameters (Table 1 of Seipel, Holmes & Full 2004) and per-gait design inputs.
+"""Model parameters (Table 1 of Seipel, Holmes & Full 2004), per-gait design inputs, and
+:data:`LAYOUT`, the named layout of the parameter vector ``p`` of every model function.
 
 All quantities are SI.  Legs 1-3 are the left stance tripod (front-left, middle-right,
 hind-left); legs 4-6 are their mirror images (``b_{i+3} = (-b_{i,e1}, b_{i,e2})``,

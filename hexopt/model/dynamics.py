@@ -160,7 +160,7 @@ class Model:
 
     def __init__(self, harmonics, convention, layout: ParamLayout = LAYOUT, leg_force=None):
         self.harmonics, self.convention, self.layout = harmonics, convention, layout
-        self.standard = layout == LAYOUT and leg_force is None
+        self.standard = layout == LAYOUT and leg_force in (None, spring_force)
         self.leg_force = leg_force or spring_force
         s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), layout.sym("p")
         tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
