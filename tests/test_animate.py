@@ -21,7 +21,7 @@ from hexopt.app.animate import (GaitKind, GaitSelector, Timing, animate, load_ga
 from hexopt.cli import main
 from hexopt.errors import ParameterError, ProblemError, SolveError
 from hexopt.model.dynamics import model
-from hexopt.params import parameter_vector
+from hexopt.params import LAYOUT
 from hexopt.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,7 +79,7 @@ def test_feet_fixed_during_stance_at_the_touchdown_pose(preferred):
 
 def test_drawn_forces_are_the_models(preferred):
     gait, frames, _, stances = preferred
-    mdl, p = model(gait.params), parameter_vector(gait.params, gait.design)
+    mdl, p = model(gait.params), LAYOUT.pack(gait.params, gait.design)
     k_spring = gait.params.k
     for j in range(len(frames.t)):
         st = stances[frames.stance[j]]
@@ -95,7 +95,7 @@ def test_drawn_forces_are_the_models(preferred):
 
 def test_hips_move_along_the_body_axis_by_d(preferred):
     gait, frames, _, _ = preferred
-    mdl, p = model(gait.params), parameter_vector(gait.params, gait.design)
+    mdl, p = model(gait.params), LAYOUT.pack(gait.params, gait.design)
     th = frames.state[:, 2]
     e1 = np.stack([np.cos(th), np.sin(th)], axis=-1)
     e2 = np.stack([-np.sin(th), np.cos(th)], axis=-1)

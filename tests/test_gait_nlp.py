@@ -15,7 +15,7 @@ import pytest
 from hexopt.analysis.bifurcation import _asymmetry_nlp
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.model.dynamics import model
-from hexopt.params import LAYOUT, Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 from hexopt.transcription.periodic import GaitNLP, mean_speed
 from hexopt.transcription.stack import GaitStack, StackBlock
 from hexopt.transcription.terms import (Constraint, Control, ControlHook, DesignMap, Objective,
@@ -42,17 +42,17 @@ def _nlp(g, **kw):
 
 
 def test_parameter_names_reach_the_parameter_vector():
-    """p_slot is the one translation of layout names to positions of p: it reads back
-    every entry of parameter_vector by name (f_hz from Omega)."""
+    """p_slot is the one translation of layout names to positions of p: every entry of a
+    packed p reads back by name, values pass in the layout's units (f_hz in Hz), a whole
+    parameter is not one slot, and positions are not accepted as free variables."""
     P = Params()
-    p = parameter_vector(P, D)
-    view = dict(zip(LAYOUT.names, LAYOUT.pack(P, D)))
-    for name in LAYOUT.names[:len(p)]:
-        assert p_read(p, name) == pytest.approx(view[name], rel=1e-15), name
-    i, omega = p_slot("f_hz", 10.0)
-    assert p[i] == pytest.approx(omega, rel=1e-15)
+    p = LAYOUT.pack(P, D)
+    typed = {"V_des": D.V_des, "f_hz": D.f_hz, "m_kg": 0.0025, "b2_e1": 0.013, "A3_y": 0.0049}
+    for name, value in typed.items():
+        assert p_read(p, name) == value, name
+    assert p_slot("f_hz", 10.0) == (LAYOUT.slice("f_hz").start, 10.0)
     with pytest.raises(KeyError):
-        p_slot("c1_e1", 0.0)                  # joints are not model parameters
+        p_slot("feet", 0.0)                   # a parameter of six entries, not one slot
     with pytest.raises(TypeError):
         GaitNLP(model(P), "symmetric", (StanceGrid(40, False),), free=(0,))
 
@@ -62,7 +62,7 @@ def test_without_free_variables_ipopt_returns_solve_gaits_gait(gait):
     gait solve_gait found by Newton on the condensed equations, and the registered output
     is the Gait's <v> (chord of its exact stride map over the period)."""
     nlp = _nlp(gait, newton=False, outputs={"mean_speed": mean_speed})
-    p = parameter_vector(gait.params, gait.design)
+    p = LAYOUT.pack(gait.params, gait.design)
     w0 = gait.nlp_result.w * (1 + 1e-3)
     res = nlp.solve(p, _lift(gait), w0)
     assert res.success and res.method == "ipopt"
@@ -75,7 +75,7 @@ def test_full_formulation_output_is_the_gaits_mean_speed():
     assert g.success and not g.symmetric
     nlp = GaitNLP(model(g.params), "full", g.grids, outputs={"mean_speed": mean_speed,
                                                             "T_L": lambda n: n.durations[0]})
-    out = nlp.evaluate(g.nlp_result.w, parameter_vector(g.params, g.design))
+    out = nlp.evaluate(g.nlp_result.w, LAYOUT.pack(g.params, g.design))
     assert abs(out["mean_speed"] - g.mean_speed) < 1e-12
     assert out["T_L"] == g.stance_durations[0]
 
@@ -90,7 +90,7 @@ def test_a_free_stiffness_and_an_objective_of_the_test_alone(gait):
         return n.stance(0).T + c * (n.variable("k_N_per_m") - 1.0) ** 2
 
     nlp = _nlp(gait, free=("k_N_per_m",), objectives=[Objective("duration", cost)])
-    p = parameter_vector(gait.params, gait.design)
+    p = LAYOUT.pack(gait.params, gait.design)
     res = nlp.solve(p, _lift(gait), np.r_[gait.nlp_result.w, 1.0],
                     bounds={"k_N_per_m": (0.5, 2.0)})
     assert res.success, res.status
@@ -120,12 +120,12 @@ def test_a_new_variable_setting_two_entries(gait):
     nlp = _nlp(gait, design=hip, outputs={"v": mean_speed},
                objectives=[Objective("speed", lambda n: (mean_speed(n) - target.mean_speed) ** 2,
                                      weight=1e4)])
-    res = nlp.solve(parameter_vector(P, gait.design), _lift(gait), np.r_[gait.nlp_result.w, 0.0],
+    res = nlp.solve(LAYOUT.pack(P, gait.design), _lift(gait), np.r_[gait.nlp_result.w, 0.0],
                     bounds={"hip": (-3e-3, 3e-3)})
     assert res.success, res.status
     assert abs(res.w[nlp.index["hip"]] - 1e-3) < 1e-9
     assert abs(res.outputs["v"] - target.mean_speed) < 1e-12
-    p_opt = nlp.p_value(parameter_vector(P, gait.design), res.w[nlp.index["q"]])
+    p_opt = nlp.p_value(LAYOUT.pack(P, gait.design), res.w[nlp.index["q"]])
     assert p_read(p_opt, "d_shift1") == p_read(p_opt, "d_shift_l1") == res.w[nlp.index["hip"]]
     assert p_read(p_opt, "d_shift2") == 0.0
 
@@ -139,13 +139,13 @@ def test_free_frequency_bounds_the_phase(gait):
     assert nlp.omega_free and "phase" in nlp.constraint_index
     g11 = solve_gait(gait.params, Design(0.25, 11.0), QUICK)
     assert g11.success and g11.grids == gait.grids
-    res = nlp.solve(parameter_vector(gait.params, gait.design), _lift(gait),
+    res = nlp.solve(LAYOUT.pack(gait.params, gait.design), _lift(gait),
                     np.r_[gait.nlp_result.w, 11.0], bounds={"f_hz": (11.0, 11.0)})
     assert res.success
     np.testing.assert_allclose(res.w[:-1], g11.nlp_result.w, rtol=0, atol=1e-8)
     assert res.w[-1] == 11.0
     assert 0.2 <= res.constraints["phase"].item() <= 1.0
-    near = nlp.solve(parameter_vector(gait.params, gait.design), _lift(gait),
+    near = nlp.solve(LAYOUT.pack(gait.params, gait.design), _lift(gait),
                      np.r_[g11.nlp_result.w, 11.0], bounds={"f_hz": (11.0, 11.0)})
     np.testing.assert_allclose(near.w[:-1], g11.nlp_result.w, rtol=0, atol=1e-12)
 
@@ -162,7 +162,7 @@ def test_per_solve_bounds_leave_a_cached_nlp_unchanged(gait):
     """Interleaved solves with different bounds on one cached object give exactly the
     results of separate objects, and the object's own bounds never change."""
     mdl, grid, lift = model(gait.params), gait.grids[0], _lift(gait)
-    p = parameter_vector(gait.params, gait.design)
+    p = LAYOUT.pack(gait.params, gait.design)
     w0 = np.r_[gait.nlp_result.w, 0.25]
     shared = _speed_nlp(mdl, grid)
     assert _speed_nlp(mdl, grid) is shared
@@ -194,7 +194,7 @@ def test_interleaved_circling_solves_on_the_cached_nlp():
     mdl = model(g.params)
     nlp = _asymmetry_nlp(mdl, g.grids)
     assert _asymmetry_nlp(mdl, g.grids) is nlp
-    p = parameter_vector(g.params, g.design)
+    p = LAYOUT.pack(g.params, g.design)
     lift = [(leg - 1) % 3 for leg in g.liftoff_legs]
     w0 = np.r_[g.nlp_result.w, 0.21]
 
@@ -229,7 +229,7 @@ def test_a_control_fixed_at_zero_gives_the_gait_without_controls(gait):
     n = gait.grids[0].n_intervals
     assert nlp.control("push").shape == (1, n + 1)
     assert nlp.index["push"].size == n + 1
-    p = parameter_vector(gait.params, gait.design)
+    p = LAYOUT.pack(gait.params, gait.design)
     w0 = nlp.pack(*nlp.unpack(np.r_[gait.nlp_result.w])[:2]) * (1 + 1e-4)
     res = nlp.solve(p, _lift(gait), w0, bounds={"push": (0.0, 0.0)})
     assert res.success
@@ -244,7 +244,7 @@ def test_a_control_changes_the_gait_as_a_constant_push(gait):
     u0 = 0.05
     nlp = _nlp(gait, controls=[Control("push")], hook=ControlHook(_push))
     n = gait.grids[0].n_intervals
-    p = parameter_vector(gait.params, gait.design)
+    p = LAYOUT.pack(gait.params, gait.design)
     res = nlp.solve(p, _lift(gait), nlp.pack(*nlp.unpack(gait.nlp_result.w)[:2]),
                     bounds={"push": (u0, u0)})
     assert res.success
@@ -284,7 +284,7 @@ def test_a_stack_of_two_blocks_shares_its_design_variable(gait):
         design = Design(V, 10.0)
         nlp = GaitNLP(mdl, "symmetric", (grid,), free=("k_N_per_m",), design_symbol=theta)
         speed = (Constraint("speed", mean_speed(nlp), g.mean_speed, g.mean_speed),)
-        blocks.append(StackBlock(nlp, parameter_vector(P, design), lift, design.omega,
+        blocks.append(StackBlock(nlp, LAYOUT.pack(P, design), lift, design.omega,
                                  constraints=speed if i == 0 else (),
                                  outputs={"T": nlp.stance(0).T}))
         x0.append(solve_gait(P, design, QUICK).nlp_result.w)
@@ -309,7 +309,7 @@ def test_control_interpolation_inside_an_interval(gait):
     from hexopt.transcription.shooting import interval_function
     from hexopt.transcription.terms import controlled_interval_function
     mdl = model(gait.params)
-    p = parameter_vector(gait.params, gait.design)
+    p = LAYOUT.pack(gait.params, gait.design)
     s = np.r_[0.0, 0.0, 0.05, 0.0, 0.27, 1.7]      # a touchdown state near the gait's
     tau0, h, c = 0.01, 0.004, 3.0
 

@@ -23,10 +23,10 @@ from hexopt.maps.stability import spectrum
 from hexopt.model.dynamics import model
 from hexopt.numerics.newton import (Converged, Damping, Outcome, arclength_correct, augmented,
                                     newton)
-from hexopt.params import N_PARAM, Design, Params, parameter_vector
+from hexopt.params import LAYOUT, Design, Params
 from hexopt.sim.simulator import Simulator
 from hexopt.sim.verify import compiled_simulator, section_map
-from hexopt.transcription.shooting import P_omega, propagate_function
+from hexopt.transcription.shooting import propagate_function
 
 P, DES = Params(), Design(0.25, 10.0)
 
@@ -43,7 +43,7 @@ def _inputs(g):
     e = np.eye(3)
     T = np.asarray(g.stance_durations, float)
     sel = np.r_[e[g.liftoff_legs[0] - 1], e[g.liftoff_legs[1] - 4]]
-    return model(g.params), T, parameter_vector(g.params, g.design), sel
+    return model(g.params), T, LAYOUT.pack(g.params, g.design), sel
 
 
 def _full(g, x, T=None):
@@ -153,10 +153,10 @@ def test_symbolic_and_numeric_variants_agree(gait):
     np.testing.assert_allclose(xs, xn, rtol=0, atol=1e-15)
     # lifted: sensitivities as variables on node variables, as in the design NLP
     grid = gait.grids[0]
-    z0, T_s, p_s = ca.MX.sym("z0", 4), ca.MX.sym("T"), ca.MX.sym("p", N_PARAM)
+    z0, T_s, p_s = ca.MX.sym("z0", 4), ca.MX.sym("T"), LAYOUT.sym("p", "MX")
     nodes = ca.MX.sym("nodes", 6, grid.n_intervals)
     s0 = ca.vertcat(0, 0, z0)
-    taus, hs = grid.taus_and_steps(T_s, P_omega(p_s))
+    taus, hs = grid.taus_and_steps(T_s, mdl.omega(p_s))
     lifted = lifted_half_stride_jacobian(mdl, grid, s0, nodes, T_s, 1.0, p_s,
                                          gait.liftoff_legs[0] - 1, taus, hs)
     args = [z0, nodes, T_s, p_s]
@@ -183,7 +183,7 @@ def test_builder_checks_its_inputs(gait):
     with pytest.raises(ValueError):
         from hexopt.maps.poincare import map_expressions
         map_expressions(mdl, gait.grids[:2], ca.MX.sym("x", 4), [ca.MX.sym("T")],
-                        ca.MX.sym("p", N_PARAM), [ca.DM.zeros(3)] * 2)
+                        LAYOUT.sym("p", "MX"), [ca.DM.zeros(3)] * 2)
 
 
 # ---------------------------------------------------------------------------------------

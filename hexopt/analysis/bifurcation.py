@@ -22,12 +22,11 @@ from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.maps.poincare import half_stride_multipliers
 from hexopt.model.dynamics import Model
 from hexopt.numerics.newton import Converged, newton
-from hexopt.params import N_PARAM
 from hexopt.results.records import BifurcationKind, Crossing, CurveEnd, Stop
 from hexopt.sim.simulator import section_to_state
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid
-from hexopt.transcription.terms import Constraint, p_read
+from hexopt.transcription.terms import Constraint
 
 #: Tolerance in V_des [m/s] to which crossings are located.
 XTOL = 1e-7
@@ -36,10 +35,9 @@ XTOL = 1e-7
 def half_multipliers(gait: Gait) -> np.ndarray:
     """Multipliers mu of DR (heading one, mu = -1, removed), sorted by modulus."""
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
-    mu = half_stride_multipliers(model(gait.params), gait.grids[0], gait.fixed_point,
-                                 gait.stance_durations[0],
-                                 parameter_vector(gait.params, gait.design),
+    mdl = model(gait.params)
+    mu = half_stride_multipliers(mdl, gait.grids[0], gait.fixed_point, gait.stance_durations[0],
+                                 mdl.layout.pack(gait.params, gait.design),
                                  gait.liftoff_legs[0] - 1)
     mu = np.delete(mu, np.argmin(np.abs(mu + 1.0)))
     return mu[np.argsort(-np.abs(mu))]
@@ -194,16 +192,15 @@ def circling_family(pitchfork: Gait, v_range, da=0.05, max_points=200):
     """
     from hexopt.analysis.gait import _guess
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
     mdl = model(pitchfork.params)
     grids = pitchfork.grids[:1] * 2
     nlp = _asymmetry_nlp(mdl, grids)
-    p = parameter_vector(pitchfork.params, pitchfork.design)
+    p = mdl.layout.pack(pitchfork.params, pitchfork.design)
     x = pitchfork.fixed_point.copy()
     x[2] = 0.0
     lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
     w = np.r_[_guess(nlp, mdl, section_to_state(x), list(pitchfork.stance_durations), p),
-              p_read(p, "V_des")]
+              mdl.layout.view(p).V_des]
     family, a = [], 0.0
     stop = Stop(CurveEnd.MAX_POINTS, "max_points reached")
     half = math.pi / pitchfork.design.omega
@@ -270,7 +267,7 @@ def _asymmetry_equations(mdl: Model, grids: tuple) -> ca.Function:
     """
     from hexopt.transcription.periodic import condensed_function
     cf = condensed_function(mdl, "full", grids)
-    z, p, dp, e = (ca.MX.sym("z", 5), ca.MX.sym("p", N_PARAM), ca.MX.sym("dp", N_PARAM),
+    z, p, dp, e = (ca.MX.sym("z", 5), mdl.layout.sym("p", "MX"), mdl.layout.sym("dp", "MX"),
                    ca.MX.sym("e", 6))
     r, J, nodes, _ = cf(z, p, e)
     A = nodes[5, grids[0].n_intervals - 1] + z[2]
@@ -292,7 +289,6 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     Returns ``(family, stop)`` as :func:`circling_family`.
     """
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
     mdl, params = model(pitchfork.params), pitchfork.params
     grids = pitchfork.grids[:1] * 2
     lift = [(leg - 1) % 3 for leg in pitchfork.liftoff_legs]
@@ -302,7 +298,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     y = np.r_[section_to_state(x)[3:], pitchfork.stance_durations[:2], pitchfork.design.V_des]
 
     def p_of(V):
-        return parameter_vector(params, design_at(V))
+        return mdl.layout.pack(params, design_at(V))
 
     def solve(y, a, grids):
         fn = _asymmetry_equations(mdl, grids)
@@ -322,7 +318,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
     # along the antisymmetric null vector phi of r_z, scaled so that A = da.
     fn0 = _asymmetry_equations(mdl, grids)
     _, rz, _, _, Az, _ = (np.asarray(o, float) for o in fn0(y[:5], p_of(float(y[5])),
-                                                            np.zeros(N_PARAM), e))
+                                                            np.zeros(mdl.layout.size), e))
     phi = np.linalg.svd(rz)[2][-1]
     step0 = np.r_[phi / float(Az.ravel() @ phi), 0.0]
 

@@ -301,11 +301,10 @@ def stride_frames(gait: AnimatedGait, strides=DEFAULT_STRIDES, *, fps=DEFAULT_FP
 def _sample(res, gait, times, end):
     """Frame arrays at ``times`` from the stances of simulation ``res``."""
     from hexopt.model.dynamics import model
-    from hexopt.params import parameter_vector
     from hexopt.sim.simulator import Simulator
     sim = Simulator(gait.params, gait.design)
-    mdl, p = model(gait.params), parameter_vector(gait.params, gait.design)
-    joints = np.asarray(gait.params.joints, float).ravel()
+    mdl = model(gait.params)
+    p = mdl.layout.pack(gait.params, gait.design)
     n = len(times)
     # Stance of each frame: the last touchdown at or before t (the end belongs to the last).
     k_of = np.clip(np.searchsorted(res.touchdown_times, times, side="right") - 1, 0, len(end) - 1)
@@ -321,7 +320,7 @@ def _sample(res, gait, times, end):
         s0, sigma, taus = res.touchdown_states[k], int(res.sigma[k]), out["tau"][sel]
         S = _stance_states(sim, s0, sigma, taus)
         F, Fx, Fy, _, _, d, l = (np.asarray(v).T for v in mdl.outputs.map(len(sel))(
-            S.T, taus[None, :], s0[:3], sigma, p, joints))
+            S.T, taus[None, :], s0[:3], sigma, p))
         th = S[:, 2]
         e2 = np.stack([-np.sin(th), np.cos(th)], axis=-1)
         out["state"][sel] = S

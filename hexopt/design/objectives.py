@@ -43,14 +43,13 @@ import numpy as np
 from hexopt.maps.poincare import lifted_half_stride_jacobian
 from hexopt.model.dynamics import Model
 from hexopt.transcription.periodic import mean_speed as _mean_speed
-from hexopt.transcription.shooting import P_omega
 from hexopt.transcription.terms import Constraint
 
 
 def stance_times(nlp, k=0):
     """Interval start times and lengths [s] of stance ``k`` (lists of MX)."""
     st, grid = nlp.sym["stances"][k], nlp.grids[k]
-    return grid.taus_and_steps(st["T"], P_omega(nlp.sym["p"]))
+    return grid.taus_and_steps(st["T"], nlp.mdl.omega(nlp.sym["p"]))
 
 
 class HalfStrideJacobian:
@@ -191,18 +190,19 @@ def node_times(nlp, k=0):
     return [ca.MX(0)] + [t + h for t, h in zip(taus, hs)]
 
 
-def node_joint_moments(nlp, joints, k=0, mdl: Model | None = None):
+def node_joint_moments(nlp, k=0, mdl: Model | None = None):
     """Coxa-femur moments [N m] of the stance tripod at touchdown and every node.
 
     Returns an MX of shape (3, n_intervals + 1): legs along rows, nodes along columns.
-    ``joints`` are the joint points of legs 1-3 in body coordinates, shape (3, 2) [m].
+    The joint points are the ``joints`` entries of the NLP's ``p`` (legs 1-3 in body
+    coordinates [m], ``Params.joints``).
     """
     mdl = mdl or nlp.mdl
     st = nlp.sym["stances"][k]
     times = node_times(nlp, k)
     states = ca.horzcat(st["s0"], st["nodes"])
     out = mdl.outputs.map(len(times))(states, ca.horzcat(*times), st["s0"][:3], st["sigma"],
-                                      nlp.sym["p"], ca.DM(np.asarray(joints, float).ravel()))
+                                      nlp.sym["p"])
     return out[4]
 
 
@@ -229,13 +229,13 @@ def quadrature_weights(nlp, k=0):
     return w
 
 
-def stride_moment_cost(nlp, joints, k=0):
+def stride_moment_cost(nlp, k=0):
     """Stride integral of the summed squared coxa-femur moments [N^2 m^2 s] (MX).
 
     Simpson quadrature over the shooting nodes of the left stance, doubled: in a symmetric
     gait the right stance is its mirror image with equal squared moments.
     """
-    Mj = node_joint_moments(nlp, joints, k)
+    Mj = node_joint_moments(nlp, k)
     sq = ca.sum1(Mj * Mj)
     w = quadrature_weights(nlp, k)
     return 2.0 * sum(wi * sq[i] for i, wi in enumerate(w))

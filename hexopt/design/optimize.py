@@ -54,10 +54,10 @@ from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.design import objectives as obj
 from hexopt.design.moments import moment_summary
 from hexopt.model.dynamics import model
-from hexopt.params import Design, Params, parameter_vector
+from hexopt.params import Design, Params
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.stack import GaitStack, StackBlock
-from hexopt.transcription.terms import Constraint, DesignMap, Objective, entry_names, p_read
+from hexopt.transcription.terms import Constraint, DesignMap, Objective, entry_names
 from hexopt.transcription.terms import Variable as StackVariable
 
 OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
@@ -377,7 +377,7 @@ class OptimumResult:
 
 # --- the stacked NLP ------------------------------------------------------------------------
 
-def gait_block(mdl, grid, lift, joints, design=None, design_symbol=None, free=(),
+def gait_block(mdl, grid, lift, design=None, design_symbol=None, free=(),
                margin=False):
     """A symmetric gait NLP with the design measures registered as outputs.
 
@@ -396,9 +396,9 @@ def gait_block(mdl, grid, lift, joints, design=None, design_symbol=None, free=()
     nlp = GaitNLP(mdl, "symmetric", (grid,), free=free, design=design,
                   design_symbol=design_symbol)
     hsj = obj.HalfStrideJacobian(nlp, int(lift)) if margin else None
-    out = {"moment_cost": obj.stride_moment_cost(nlp, joints),
+    out = {"moment_cost": obj.stride_moment_cost(nlp),
            "mean_speed": obj.mean_speed(nlp),
-           "Mj": ca.vec(obj.node_joint_moments(nlp, joints)),
+           "Mj": ca.vec(obj.node_joint_moments(nlp)),
            "F_end": nlp.stance(0).F[:, -1]}
     if hsj is not None:
         out.update(DG=ca.vec(hsj.DG), sensitivity=hsj.residual)
@@ -460,12 +460,11 @@ class DesignNLP:
         theta = ca.MX.sym("theta", len(self.variables))
         self.use_rho = objective == "max_margin" or min_margin is not None
         use_peak = objective == "min_peak_moment"
-        joints = tuple(tuple(j) for j in params.joints)
         rho, peak = ca.MX.sym("rho"), ca.MX.sym("peak")
         blocks, costs, self.hsj, self.nlps = [], [], [], []
         for k, (design, grid, lift) in enumerate(zip(self.designs, grids, lifts)):
             dmap = DesignMap(names, functools.partial(self._entries, k=k))
-            nlp, hsj, out = gait_block(mdl, grid, lift, joints, design=dmap,
+            nlp, hsj, out = gait_block(mdl, grid, lift, design=dmap,
                                        design_symbol=theta, margin=self.use_rho)
             variables, cons = [], []
             if self.use_rho:
@@ -488,7 +487,7 @@ class DesignNLP:
                 cons.append(Constraint("target_speed", out["mean_speed"], target_speed,
                                        target_speed))
             costs.append(out["moment_cost"])
-            blocks.append(StackBlock(nlp, parameter_vector(params, design), (int(lift),),
+            blocks.append(StackBlock(nlp, mdl.layout.pack(params, design), (int(lift),),
                                      design.omega, tuple(variables), tuple(cons),
                                      {n: e for n, e in out.items() if n != "sensitivity"}))
             self.hsj.append(hsj)
@@ -534,14 +533,13 @@ class DesignNLP:
 
     def design_of(self, theta, k) -> Design:
         """The :class:`Design` of block k at design values ``theta``."""
-        p = self.p_of(theta, k)
+        pv = self.nlps[k].mdl.layout.view(self.p_of(theta, k))
         d = self.designs[k]
-        shift = [float(p_read(p, f"d_shift{i}")) for i in (1, 2, 3)]
-        shift_l = [float(p_read(p, f"d_shift_l{i}")) for i in (1, 2, 3)]
+        shift = [float(v) for v in pv.d_shift]
+        shift_l = [float(v) for v in pv.d_shift_l]
         follows = bool(np.allclose(shift_l, shift)) if np.any(shift) else d.l_follows_shift
-        return Design(V_des=d.V_des, f_hz=float(p_read(p, "f_hz")),
-                      feet=tuple((float(p_read(p, f"b{i}_e1")), float(p_read(p, f"b{i}_e2")))
-                                 for i in (1, 2, 3)),
+        return Design(V_des=d.V_des, f_hz=float(pv.f_hz),
+                      feet=tuple((float(e1), float(e2)) for e1, e2 in pv.feet),
                       d_shift=tuple(shift), l_follows_shift=follows)
 
     def initial_guess(self, ws, peak0=1.0, theta=None, rho_factor=1.02):

@@ -49,7 +49,6 @@ import numpy as np
 
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.params import N_PARAM
 from hexopt.transcription.shooting import StanceGrid, interval_function, propagate_stance
 
 #: The reflection S of a straight gait in section coordinates (v, delta, theta, omega).
@@ -136,7 +135,7 @@ def map_expressions(mdl: Model, grids, x, durations, p, selectors, reflect: bool
         Section coordinates at the first touchdown.
     durations : sequence of MX symbols
         Stance durations T_i [s], one per stance.
-    p : MX, shape (N_PARAM,)
+    p : MX, shape (mdl.layout.size,)
         Model parameters.
     selectors : sequence of MX or DM, shape (3,) each
         One-hot selector of the lifting leg (within the tripod) of each stance.
@@ -174,8 +173,8 @@ def map_expressions(mdl: Model, grids, x, durations, p, selectors, reflect: bool
     return MapExpressions(y, DP, g, dT, ends)
 
 
-def _symbols():
-    return ca.MX.sym("x", 4), ca.MX.sym("p", N_PARAM)
+def _symbols(mdl: Model):
+    return ca.MX.sym("x", 4), mdl.layout.sym("p", "MX")
 
 
 @functools.lru_cache(maxsize=None)
@@ -189,7 +188,7 @@ def map_function(mdl: Model, grids: tuple, reflect: bool = False) -> ca.Function
     """
     grids = tuple(grids)
     n = len(grids)
-    x, p = _symbols()
+    x, p = _symbols(mdl)
     T, e = ca.MX.sym("T", n), ca.MX.sym("e", 3 * n)
     Ts = ca.vertsplit(T)
     m = map_expressions(mdl, grids, x, Ts, p, [e[3 * i:3 * i + 3] for i in range(n)], reflect)
@@ -214,7 +213,7 @@ def full_stride_function(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> 
     consistent stride), ``s_mid`` and ``s_end`` the full states (6,) at right touchdown and
     after the stride.
     """
-    x, p = _symbols()
+    x, p = _symbols(mdl)
     TL, TR = ca.MX.sym("TL"), ca.MX.sym("TR")
     eL, eR = ca.MX.sym("eL", 3), ca.MX.sym("eR", 3)
     m = map_expressions(mdl, (grid_l, grid_r), x, [TL, TR], p, [eL, eR])
@@ -241,7 +240,7 @@ def half_stride_jacobian(mdl: Model, grid: StanceGrid) -> ca.Function:
     bifurcations embed a small graph; :func:`map_function` with ``reflect=True`` has every
     output of the same map.
     """
-    x, p, T, e = ca.MX.sym("x", 4), ca.MX.sym("p", N_PARAM), ca.MX.sym("T"), ca.MX.sym("e", 3)
+    x, p, T, e = ca.MX.sym("x", 4), mdl.layout.sym("p", "MX"), ca.MX.sym("T"), ca.MX.sym("e", 3)
     m = map_expressions(mdl, (grid,), x, [T], p, [e], reflect=True)
     return ca.Function("half_map", [x, T, p, e], [m.DP])
 
@@ -269,7 +268,7 @@ def sensitivity_step(mdl: Model, substeps: int) -> ca.Function:
     its start state and ``c = dPhi/dtau0 dtau0/dT + dPhi/dh dh/dT``.  The touchdown anchor
     is not perturbed (only velocities are, see :func:`lifted_half_stride_jacobian`).
     """
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), mdl.layout.sym("p")
     tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
     Y, dtau, dh = ca.SX.sym("Y", 6, 4), ca.SX.sym("dtau"), ca.SX.sym("dh")
     nxt = interval_function(mdl, substeps)(s, tau0, h, td, sigma, p)[0]
@@ -283,7 +282,7 @@ def sensitivity_step(mdl: Model, substeps: int) -> ca.Function:
 @functools.lru_cache(maxsize=None)
 def guard_gradient(mdl: Model) -> ca.Function:
     """``(s, tau, td, sigma, p) -> (dF/ds 3x6, dF/dtau 3x1)`` of the stance leg forces."""
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), mdl.layout.sym("p")
     tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
     F = mdl.forces(s, tau, td, sigma, p)
     return ca.Function("guard_grad", [s, tau, td, sigma, p], [ca.jacobian(F, s), ca.jacobian(F, tau)])

@@ -110,8 +110,7 @@ from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
 from hexopt.numerics.newton import Damping, newton
-from hexopt.params import N_PARAM
-from hexopt.transcription.shooting import P_omega, StanceGrid, shoot_forward, shoot_stance
+from hexopt.transcription.shooting import StanceGrid, shoot_forward, shoot_stance
 from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap, Outputs,
                                         build_term, entry_names, p_read, p_slot,
                                         shoot_controlled)
@@ -189,7 +188,7 @@ def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Functio
     """
     nz = 4 if formulation == "symmetric" else 3
     ns = len(grids)
-    z, p, e = ca.MX.sym("z", nz + ns), ca.MX.sym("p", N_PARAM), ca.MX.sym("e", 3 * ns)
+    z, p, e = ca.MX.sym("z", nz + ns), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3 * ns)
     s0 = _touchdown(formulation, z[:nz])
     s, sigma, nodes, forces, guards = s0, 1.0, [], [], []
     for k, grid in enumerate(grids):
@@ -274,6 +273,8 @@ GAIT_IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
 class GaitNLP:
     """The periodic-gait NLP: build once, solve many times; never changed by a solve.
 
+    ``p`` has the entries that ``mdl.layout`` names, ``mdl.layout.pack(params, design)``.
+
     Parameters
     ----------
     mdl : Model
@@ -353,7 +354,7 @@ class GaitNLP:
             seen.add(n)
         self.variable_names = tuple(n for n, _ in names)
         self.shared = design_symbol is not None
-        self.p_par = ca.MX.sym("p", N_PARAM)
+        self.p_par = mdl.layout.sym("p", "MX")
         if self.shared:
             if design_symbol.numel() != len(names):
                 raise ValueError(f"design_symbol has {design_symbol.numel()} entries, "
@@ -373,9 +374,9 @@ class GaitNLP:
         self.set_entries = tuple(entries)
         slots = {}
         for name, expr in entries.items():
-            i, v = p_slot(name, expr)
+            i, v = p_slot(name, expr, mdl.layout)
             slots[i] = v
-        p = ca.vertcat(*[slots.get(i, self.p_par[i]) for i in range(N_PARAM)])
+        p = ca.vertcat(*[slots.get(i, self.p_par[i]) for i in range(mdl.layout.size)])
         self.p = p
         nz = 4 if formulation == "symmetric" else 3
         z0 = ca.MX.sym("z0", nz)
@@ -420,10 +421,10 @@ class GaitNLP:
         self.constraint_index, self._g_bounds = {}, {}
         # The stride frequency moves with the design: bound each stance's phase T Omega / pi
         # (stay on its side of the kink) instead of T itself.
-        self.omega_free = bool(ca.depends_on(P_omega(p), q)) if q.numel() else False
+        self.omega_free = bool(ca.depends_on(self.mdl.omega(p), q)) if q.numel() else False
         terms = list(self.constraints)
         if self.omega_free:
-            phase = ca.vertcat(*[st.T * P_omega(p) / math.pi for st in stances])
+            phase = ca.vertcat(*[st.T * self.mdl.omega(p) / math.pi for st in stances])
             lo = [1.0 if grid.kink else 0.2 for grid in self.grids]
             hi = [2.0 if grid.kink else 1.0 for grid in self.grids]
             terms.insert(0, Constraint("phase", phase, lo, hi))
@@ -483,12 +484,12 @@ class GaitNLP:
 
     def entry(self, name: str):
         """Entry ``name`` of the parameter vector the dynamics see, in the layout's unit."""
-        return p_read(self.p, name)
+        return p_read(self.p, name, self.mdl.layout)
 
     @property
     def omega(self):
         """Stride angular frequency Omega [rad/s] the dynamics see (MX)."""
-        return P_omega(self.p)
+        return self.mdl.omega(self.p)
 
     # -- derived problems -----------------------------------------------------------------
     def extended(self, objectives=(), constraints=(), outputs=None) -> "GaitNLP":
@@ -649,9 +650,9 @@ class GaitNLP:
 
     def _omega_of(self, p, w0):
         if not self.variable_names:
-            return float(P_omega(np.asarray(p, float)))
+            return float(self.mdl.omega(np.asarray(p, float)))
         q = np.asarray(w0, float)[self.index["q"]]
-        return float(P_omega(self.p_value(p, q)))
+        return float(self.mdl.omega(self.p_value(p, q)))
 
     def evaluate(self, w, p) -> dict:
         """The registered outputs at decision vector ``w`` and NLP parameter ``p``."""
@@ -775,7 +776,7 @@ class GaitNLP:
         e = np.zeros(3 * ns)
         for k, j in enumerate(lift):
             e[3 * k + int(j)] = 1.0
-        f_scale = max(float(np.max(np.abs(np.asarray(p)[11:17]))), 1e-30)
+        f_scale = max(float(np.max(np.abs(np.asarray(p)[self.mdl.layout.slice("amplitudes")]))), 1e-30)
         row_scale = np.ones(len(z))
         row_scale[len(z) - ns:] = 1.0 / f_scale  # guards in N, periodicity in m/s, rad/s
         pz = ca.DM(np.asarray(p, float))

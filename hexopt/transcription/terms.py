@@ -1,8 +1,8 @@
 """Named pieces of a gait NLP: parameter names, design maps, controls, constraint and
 objective terms, outputs.
 
-:func:`p_slot` is the one place where the names of :data:`hexopt.params.LAYOUT` meet
-positions of the model's parameter vector ``p``.  The terms are frozen values: an NLP
+:func:`p_slot` is the one place where the names of the model's layout
+(:data:`hexopt.params.LAYOUT` by default) meet positions of its parameter vector ``p``.  The terms are frozen values: an NLP
 built from them (:class:`~hexopt.transcription.periodic.GaitNLP`,
 :class:`~hexopt.transcription.stack.GaitStack`) never changes them, and per-solve bounds
 are arguments of a solve.
@@ -11,45 +11,32 @@ are arguments of a solve.
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from hexopt.model.dynamics import Model
-from hexopt.params import LAYOUT, N_PARAM
-from hexopt.transcription.shooting import P_omega
+from hexopt.params import LAYOUT, ParamLayout
 
 INF = float("inf")
 
 
 # --- parameter names ---------------------------------------------------------------------
 
-#: Entry names of the model's parameter vector, in order (the first entries of LAYOUT).
-P_NAMES = LAYOUT.names[:N_PARAM]
-_P_POS = {name: i for i, name in enumerate(P_NAMES)}
+def p_slot(name: str, value, layout: ParamLayout = LAYOUT):
+    """Position of entry ``name`` in a parameter vector ``p`` laid out by ``layout``, and
+    ``value`` (every entry of ``p`` is in the layout's own unit, so it passes unchanged)."""
+    if layout.slice(name).stop - layout.slice(name).start != 1:
+        raise KeyError(f"{name!r} is a parameter of {layout.parameter(name).size} entries; "
+                       f"name one of {', '.join(layout.parameter(name).entries)}")
+    return layout.slice(name).start, value
 
 
-def p_slot(name: str, value):
-    """Position of entry ``name`` in the model's parameter vector ``p``, and ``value``
-    (in the layout's unit) converted to the unit ``p`` holds there.
-
-    The one place where layout names meet positions of ``p``: today ``p`` is the 23-entry
-    :func:`~hexopt.params.parameter_vector`, which holds Omega [rad/s] where the layout has
-    f_hz [Hz]; with ``p`` packed by LAYOUT this becomes ``LAYOUT.slice(name).start, value``.
-    """
-    if name not in _P_POS:
-        raise KeyError(f"{name!r} is not an entry of the model's parameter vector "
-                       f"(entries: {', '.join(P_NAMES)})")
-    return _P_POS[name], (2 * math.pi * value if name == "f_hz" else value)
-
-
-def p_read(p, name: str):
-    """Entry ``name`` of a parameter vector ``p`` in the layout's unit (inverse of
+def p_read(p, name: str, layout: ParamLayout = LAYOUT):
+    """Entry ``name`` of a parameter vector ``p`` laid out by ``layout`` (inverse of
     :func:`p_slot`)."""
-    i, _ = p_slot(name, 0.0)
-    return p[i] / (2 * math.pi) if name == "f_hz" else p[i]
+    return p[p_slot(name, 0.0, layout)[0]]
 
 
 def entry_names(names) -> tuple:
@@ -179,7 +166,7 @@ def controlled_interval_function(mdl: Model, substeps: int, controls: tuple,
     with the controls, node values ``ua`` at the interval start and ``ub`` at its end
     (stacked in the order of ``controls``), interpolated in time by each
     :attr:`Control.interpolate`."""
-    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), ca.SX.sym("p", N_PARAM)
+    s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), mdl.layout.sym("p")
     tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
     n_u = sum(c.size for c in controls)
     ua, ub = ca.SX.sym("ua", n_u), ca.SX.sym("ub", n_u)
@@ -212,7 +199,7 @@ def shoot_controlled(mdl, grid, s0, nodes, T, sigma, p, controls, hook, u):
     """:func:`~hexopt.transcription.shooting.shoot_stance` with controls ``u`` (dict name
     -> MX (size, n + 1)) entering through ``hook``."""
     step = controlled_interval_function(mdl, grid.substeps, controls, hook).map(grid.n_intervals)
-    taus, hs = grid.taus_and_steps(T, P_omega(p))
+    taus, hs = grid.taus_and_steps(T, mdl.omega(p))
     starts = ca.horzcat(s0, nodes[:, :-1])
     U = ca.vertcat(*[u[c.name] for c in controls])
     nxt, forces = step(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p,
