@@ -37,3 +37,18 @@ def test_the_points_of_issue_14_are_implausible(params, design, issue):
     res = check_point(params, design)
     assert res.issue is issue and not res.ok
     assert f"{design.V_des:g} m/s" in res.message
+
+
+def test_solve_gait_refuses_an_implausible_point_at_once():
+    """No NLP is built or solved: the answer comes back in well under a second, with the
+    status that says why and the numbers in the solver record."""
+    import time
+
+    from hexopt.analysis.gait import solve_gait
+    from hexopt.results.records import GaitStatus
+    t = time.perf_counter()
+    g = solve_gait(Params(), Design(0.25, 1e6))
+    assert time.perf_counter() - t < 0.5
+    assert not g.success and g.status is GaitStatus.IMPLAUSIBLE
+    assert g.solver["plausibility"]["relative_impulse"] < 1e-4
+    assert g.record().to_dict()["status"] == "implausible"

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hexopt.analysis.plausibility import check_point
 from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
 from hexopt.sim.verify import compiled_simulator, verify_gait
 from hexopt.model.dynamics import Model
@@ -267,6 +268,12 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     opts = options or SolverOptions()
     form = formulation or opts.formulation
     t_start = time.perf_counter()
+    check = check_point(params, design)
+    if not check.ok:  # fail in microseconds, not after minutes of Ipopt
+        return Gait(params, design, form == "symmetric", False, check.message,
+                    solver={"status": "not solved", "plausibility": check.figures,
+                            "total_time_s": time.perf_counter() - t_start},
+                    status=GaitStatus.IMPLAUSIBLE)
     mdl = model if model is not None else standard_model(params)
     p = mdl.layout.pack(params, design)
     half = math.pi / design.omega

@@ -43,6 +43,8 @@ class GaitStatus(enum.Enum):
     OFF_TRACE = "off_trace"
     #: The worker that was to solve the point failed (parallel sweep); no solve result.
     WORKER_FAILED = "worker_failed"
+    #: Not solved: the point cannot have a meaningful gait (hexopt.analysis.plausibility).
+    IMPLAUSIBLE = "implausible"
 
 
 class CurveEnd(enum.Enum):

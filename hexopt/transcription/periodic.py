@@ -108,6 +108,7 @@ import numpy as np
 
 from hexopt import compiled
 from hexopt.compiled import LazyFunction
+from hexopt.interrupt import interruptible
 from hexopt.model.dynamics import Model
 from hexopt.numerics.newton import Damping, newton
 from hexopt.transcription.shooting import StanceGrid, shoot_forward, shoot_stance
@@ -705,7 +706,8 @@ class GaitNLP:
             args.update(lam_g0=lam_g0, lam_x0=lam_x0)
         solver = self.solver
         t = time.perf_counter()
-        sol = solver(**args)
+        with interruptible():  # Ctrl-C stops Ipopt and the run, not just this solve
+            sol = solver(**args)
         elapsed = time.perf_counter() - t
         st = solver.stats()
         return self._finish(NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from hexopt.interrupt import interruptible
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.terms import INF, Outputs
 
@@ -190,8 +191,9 @@ class GaitStack:
         pv = self.p_value if p is None else np.asarray(p, float)
         solver = self.solver
         t = time.perf_counter()
-        sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx), p=pv, lbx=lbx, ubx=ubx,
-                     lbg=lbg, ubg=ubg)
+        with interruptible():  # Ctrl-C stops Ipopt and the run, not just this solve
+            sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx), p=pv, lbx=lbx, ubx=ubx,
+                         lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - t
         st = solver.stats()
         res = NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
