@@ -35,7 +35,7 @@ def test_the_comparison_fails_on_a_changed_number():
     moved["gaits"][0]["eigenvalues"][1][0] *= 1 + 1e-7
     assert any("eigenvalues" in f[0] for f in golden.compare(doc, moved)["failures"])
     noisy = json.loads(json.dumps(doc))
-    noisy["gaits"][0]["verification"]["jacobian_fd_error"] *= 1.01   # beyond its 1e-3
+    noisy["gaits"][0]["verification"]["jacobian_fd_error"] += 1e-7   # beyond its 1e-8
     assert any("jacobian_fd_error" in f[0] for f in golden.compare(doc, noisy)["failures"])
     dropped = json.loads(json.dumps(doc))
     dropped["gaits"] = []

@@ -19,9 +19,9 @@ Comparison rules (see :func:`compare`):
   1e-6 relative or 1e-12 absolute: they measure rounding, and legitimately move with the
   order of floating-point operations;
 - the verification's finite-difference Jacobian error (``FD_DIAGNOSTICS``) agrees to 1e-3
-  relative: it is itself the error of a central difference (about 1e-6 of entries of order
-  1), so its own rounding noise is about 1e-9 absolute; the named layout (f_hz in p where the
-  old vector held 2 pi f) moved it by up to 1.1e-4 relative (dshift, protocol2);
+  relative or 1e-8 absolute: it is itself the error of a central difference (about 1e-6 of
+  entries of order 1), so its own rounding noise is about 1e-9 absolute; the named layout
+  (f_hz in p where the old vector held 2 pi f) moved it by up to 1.8e-9;
 - keys that measure the run, not the answer (``IGNORED``: times, versions, paths) are skipped,
   and so are messages (``MESSAGES``, text for people, compared and reported but not failing);
 - iteration counts are reported, not failed;
@@ -50,7 +50,7 @@ IGNORED = {"time_s", "total_time_s", "hexopt_version", "source", "time", "elapse
            "wall_time_s", "workers", "figure", "columns_time_s", "continuation_time_s"}
 MESSAGES = {"message", "stopped", "reason", "explanation", "note"}
 FD_DIAGNOSTICS = {"jacobian_fd_error"}
-FD_RTOL = 1e-3
+FD_RTOL, FD_ATOL = 1e-3, 1e-8
 DIAGNOSTICS = {"residual", "return_error", "duration_error",
                "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
 COUNTS = {"iterations", "ipopt_iterations", "newton_iterations", "iter_count"}
@@ -159,7 +159,7 @@ def compare(golden, new) -> dict:
                 return
             out["n_numbers"] += 1
             if key in FD_DIAGNOSTICS:
-                if abs(g - n) > FD_RTOL * max(abs(g), abs(n)):
+                if abs(g - n) > max(FD_RTOL * max(abs(g), abs(n)), FD_ATOL):
                     fail(path, g, n, "finite-difference diagnostic")
                 return
             if key in DIAGNOSTICS:
