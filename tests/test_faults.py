@@ -92,3 +92,22 @@ def test_ctrl_c_stops_ipopt_within_a_second(tmp_path):
     assert proc.returncode == 130, out
     assert out.startswith("interrupted")
     assert time.perf_counter() - sent < 2.0
+
+
+def test_ctrl_c_stops_a_solve_with_status_130(tmp_path):
+    """``hexopt solve problems/max_margin.yaml`` spends most of its seconds in Ipopt; a SIGINT
+    two seconds in ends the process within two seconds, exit 130, with the resume hint."""
+    import signal
+    import time
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "hexopt.cli", "solve", "problems/max_margin.yaml",
+                             "--out", str(tmp_path / "out"), "-q"], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    assert proc.poll() is None, "finished before the interrupt: the test needs a longer solve"
+    sent = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert time.perf_counter() - sent < 2.0
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "--resume" in err
