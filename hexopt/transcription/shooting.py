@@ -26,6 +26,24 @@ import casadi as ca
 from hexopt.model.dynamics import Model
 
 
+def rk4_steps(f, force, s, tau0, h, substeps: int):
+    """``substeps`` classic RK4 steps of ds/dt = f(s, t) over [tau0, tau0 + h].
+
+    Returns the end state and ``force(s, t)`` after every step (a list), so that callers
+    can bound the axial forces at each step end.  Works on CasADi expressions or numbers.
+    """
+    dt, x, forces = h / substeps, s, []
+    for j in range(substeps):
+        t = tau0 + j * dt
+        k1 = f(x, t)
+        k2 = f(x + dt / 2 * k1, t + dt / 2)
+        k3 = f(x + dt / 2 * k2, t + dt / 2)
+        k4 = f(x + dt * k3, t + dt)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        forces.append(force(x, t + dt))
+    return x, forces
+
+
 @functools.lru_cache(maxsize=None)
 def interval_function(mdl: Model, substeps: int) -> ca.Function:
     """``(s[6], tau0, h, td[3], sigma, p[mdl.layout.size]) -> (s_next[6], F[3, substeps])``.
@@ -35,16 +53,8 @@ def interval_function(mdl: Model, substeps: int) -> ca.Function:
     """
     s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), mdl.layout.sym("p")
     tau0, h, sigma = ca.SX.sym("tau0"), ca.SX.sym("h"), ca.SX.sym("sigma")
-    f = lambda x, t: mdl.rhs(x, t, td, sigma, p)
-    dt, x, forces = h / substeps, s, []
-    for j in range(substeps):
-        t = tau0 + j * dt
-        k1 = f(x, t)
-        k2 = f(x + dt / 2 * k1, t + dt / 2)
-        k3 = f(x + dt / 2 * k2, t + dt / 2)
-        k4 = f(x + dt * k3, t + dt)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        forces.append(mdl.forces(x, t + dt, td, sigma, p))
+    x, forces = rk4_steps(lambda x, t: mdl.rhs(x, t, td, sigma, p),
+                          lambda x, t: mdl.forces(x, t, td, sigma, p), s, tau0, h, substeps)
     # cse merges the inputs d_i, l_i shared by k2/k3 and by k4/forces: 41 % fewer
     # instructions, bitwise the same results.
     return ca.Function("interval", [s, tau0, h, td, sigma, p], [x, ca.horzcat(*forces)],

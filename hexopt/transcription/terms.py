@@ -18,6 +18,7 @@ import numpy as np
 
 from hexopt.model.dynamics import Model
 from hexopt.params import LAYOUT, ParamLayout
+from hexopt.transcription.shooting import rk4_steps
 
 INF = float("inf")
 
@@ -179,16 +180,9 @@ def controlled_interval_function(mdl: Model, substeps: int, controls: tuple,
                 for i, c in enumerate(controls)}
 
     forces_fn = hook.forces or (lambda m, x, t, td_, sg, pp, u: m.forces(x, t, td_, sg, pp))
-    f = lambda x, t: hook.rhs(mdl, x, t, td, sigma, p, u_at(t))
-    dt, x, forces = h / substeps, s, []
-    for j in range(substeps):
-        t = tau0 + j * dt
-        k1 = f(x, t)
-        k2 = f(x + dt / 2 * k1, t + dt / 2)
-        k3 = f(x + dt / 2 * k2, t + dt / 2)
-        k4 = f(x + dt * k3, t + dt)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        forces.append(forces_fn(mdl, x, t + dt, td, sigma, p, u_at(t + dt)))
+    x, forces = rk4_steps(lambda x, t: hook.rhs(mdl, x, t, td, sigma, p, u_at(t)),
+                          lambda x, t: forces_fn(mdl, x, t, td, sigma, p, u_at(t)),
+                          s, tau0, h, substeps)
     return ca.Function("interval_u", [s, tau0, h, td, sigma, p, ua, ub],
                        [x, ca.horzcat(*forces)],
                        ["s", "tau0", "h", "td", "sigma", "p", "ua", "ub"], ["s_next", "F"],
