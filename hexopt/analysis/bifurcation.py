@@ -19,6 +19,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
+from hexopt.compiled import LazyFunction
 from hexopt.maps.poincare import half_stride_multipliers
 from hexopt.model.dynamics import Model
 from hexopt.numerics.newton import Converged, newton
@@ -275,6 +276,14 @@ def _asymmetry_equations(mdl: Model, grids: tuple) -> ca.Function:
                        [r, J, ca.jtimes(r, p, dp), A, ca.jacobian(A, z), ca.jtimes(A, p, dp)])
 
 
+@functools.lru_cache(maxsize=None)
+def _asymmetry_numeric(mdl: Model, grids: tuple) -> LazyFunction:
+    """:func:`_asymmetry_equations` for numeric use: a family takes hundreds of Newton
+    steps, so it is compiled (``-O1``: gcc spends a minute on ``-O2`` for this graph) once
+    its call count says a sweep is under way, and loaded from the cache afterwards."""
+    return LazyFunction(_asymmetry_equations(mdl, grids), ("-O1",))
+
+
 def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points=200,
                         tol=1e-11, max_iter=20):
     """Trace the circling gaits from a pitchfork with the protocol's own design law.
@@ -301,7 +310,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
         return mdl.layout.pack(params, design_at(V))
 
     def solve(y, a, grids):
-        fn = _asymmetry_equations(mdl, grids)
+        fn = _asymmetry_numeric(mdl, grids)
 
         def system(y):
             V = float(y[5])
@@ -316,7 +325,7 @@ def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points
 
     # The system is singular at the pitchfork itself (both branches cross there): start
     # along the antisymmetric null vector phi of r_z, scaled so that A = da.
-    fn0 = _asymmetry_equations(mdl, grids)
+    fn0 = _asymmetry_numeric(mdl, grids)
     _, rz, _, _, Az, _ = (np.asarray(o, float) for o in fn0(y[:5], p_of(float(y[5])),
                                                             np.zeros(mdl.layout.size), e))
     phi = np.linalg.svd(rz)[2][-1]
