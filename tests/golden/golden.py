@@ -47,7 +47,8 @@ RTOL = 1e-9
 DIAG_RTOL, DIAG_ATOL = 1e-6, 1e-12
 IGNORED = {"time_s", "total_time_s", "hexopt_version", "source", "time", "elapsed_s",
            "schema_version", "compile_s", "build_s", "total_s", "ipopt_s", "newton_s",
-           "wall_time_s", "workers", "figure", "columns_time_s", "continuation_time_s"}
+           "wall_time_s", "workers", "figure", "columns_time_s", "continuation_time_s",
+           "pid"}
 MESSAGES = {"message", "stopped", "reason", "explanation", "note"}
 FD_DIAGNOSTICS = {"jacobian_fd_error"}
 FD_RTOL, FD_ATOL = 1e-3, 1e-8
@@ -189,6 +190,7 @@ def main(argv=None) -> int:
     ap.add_argument("--from-dir", type=Path,
                     help="freeze/check from outputs already in DIR/<case>/ instead of running")
     ap.add_argument("--report", type=Path, help="write a Markdown summary here")
+    ap.add_argument("--keep", type=Path, help="keep the outputs in KEEP/<case>/ (for --from-dir)")
     args = ap.parse_args(argv)
     cases = QUICK if args.quick else FULL
     if args.only:
@@ -199,7 +201,7 @@ def main(argv=None) -> int:
             if args.from_dir:
                 doc = json.loads((args.from_dir / name / out_file).read_text())
             else:
-                doc = run_case(name, cmd, out_file, Path(tmp))
+                doc = run_case(name, cmd, out_file, args.keep or Path(tmp))
             if args.action == "freeze":
                 golden_path(name).write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
                 print(f"froze {golden_path(name).relative_to(ROOT)}")
