@@ -36,7 +36,8 @@ def test_every_speed_the_paper_studies_is_plausible(V, f):
 def test_the_points_of_issue_14_are_implausible(params, design, issue):
     res = check_point(params, design)
     assert res.issue is issue and not res.ok
-    assert f"{design.V_des:g} m/s" in res.message
+    assert "limit" in res.message and res.figures["stance_s"] == pytest.approx(
+        math.pi / (2 * math.pi * design.f_hz), rel=1e-15)
 
 
 def test_solve_gait_refuses_an_implausible_point_at_once():

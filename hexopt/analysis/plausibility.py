@@ -78,17 +78,16 @@ def check_point(params: Params, design: Design, *, max_stride_over_leg=MAX_STRID
     figures = {"stride_over_leg": stride / leg if leg > 0 else math.inf,
                "relative_impulse": rel_impulse, "stance_s": stance, "stride_m": stride,
                "leg_scale_m": leg}
-    where = f"V_des = {design.V_des:g} m/s, f = {design.f_hz:g} Hz"
     if figures["stride_over_leg"] > max_stride_over_leg:
         return Plausibility(
             Implausible.STRIDE_TOO_LONG,
-            f"{where}: the body travels {stride:.3g} m in one stance, "
+            f"the body travels {stride:.3g} m in one stance, "
             f"{figures['stride_over_leg']:.3g} times the farthest foot ({leg:.3g} m); "
             f"a leg cannot reach (limit {max_stride_over_leg:g})", figures)
     if rel_impulse < min_relative_impulse:
         return Plausibility(
             Implausible.IMPULSE_NEGLIGIBLE,
-            f"{where}: the leg forces can change the momentum by only {rel_impulse:.2g} of "
+            f"the leg forces can change the momentum by only {rel_impulse:.2g} of "
             f"itself in one stance (limit {min_relative_impulse:g}); the stride map would be "
             f"the identity to rounding", figures)
     return Plausibility(None, "plausible", figures)
