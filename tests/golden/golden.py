@@ -53,6 +53,8 @@ MESSAGES = {"message", "stopped", "reason", "explanation", "note"}
 FD_DIAGNOSTICS = {"jacobian_fd_error"}
 FD_RTOL, FD_ATOL = 1e-3, 1e-8
 DIAGNOSTICS = {"residual", "return_error", "duration_error",
+               # the region study's checks: differences of two independent computations
+               "rho_error", "rho_curve_error", "abs_diff_hz", "state_error",
                "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
 COUNTS = {"iterations", "ipopt_iterations", "newton_iterations", "iter_count"}
 
