@@ -22,6 +22,15 @@ Comparison rules (see :func:`compare`):
   relative or 1e-8 absolute: it is itself the error of a central difference (about 1e-6 of
   entries of order 1), so its own rounding noise is about 1e-9 absolute; the named layout
   (f_hz in p where the old vector held 2 pi f) moved it by up to 1.8e-9;
+- documented exceptions (``LOOSE``: path prefix -> relative tolerance) where an iterative
+  result legitimately moves: the Sect. 4.3 optimum of the touchdown slopes and frequency
+  knots together (``touchdown.optimised_touchdown_frequency``, and the margin curves drawn
+  from it) maximises the smallest margin over five speeds, a flat optimum in the directions
+  that do not set that minimum.  With f_hz in p (the named layout) where the old vector
+  held 2 pi f, Ipopt takes the same 22 iterations to the same objective (0.663221445955325
+  against ...3232, 2.7e-15), but one knot frequency moves by 3.0e-7 Hz, the slopes by up to
+  2.6e-8 m/(m/s), and the per-speed eigenvalues and re-checks by up to 2.2e-6 relative.
+  Those are held to 1e-5; the objective value itself stays at 1e-9;
 - keys that measure the run, not the answer (``IGNORED``: times, versions, paths) are skipped,
   and so are messages (``MESSAGES``, text for people, compared and reported but not failing);
 - iteration counts are reported, not failed;
@@ -56,6 +65,8 @@ DIAGNOSTICS = {"residual", "return_error", "duration_error",
                # the region study's checks: differences of two independent computations
                "rho_error", "rho_curve_error", "abs_diff_hz", "state_error",
                "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
+LOOSE = {".touchdown.optimised_touchdown_frequency": 1e-5, ".touchdown.curves": 1e-5}
+STRICT = {".touchdown.optimised_touchdown_frequency.value"}
 COUNTS = {"iterations", "ipopt_iterations", "newton_iterations", "iter_count"}
 
 #: name -> (command arguments after ``hexopt``, output file relative to the out dir).
@@ -173,7 +184,9 @@ def compare(golden, new) -> dict:
             rel = abs(g - n) / scale if scale > 0 else abs(g - n)
             if rel > out["worst"][0]:
                 out["worst"] = (rel, path)
-            if rel > RTOL:
+            tol = RTOL if path in STRICT else next(
+                (t for prefix, t in LOOSE.items() if path.startswith(prefix)), RTOL)
+            if rel > tol:
                 fail(path, g, n, f"relative difference {rel:.2e}")
 
     walk(golden, new, "", ())
