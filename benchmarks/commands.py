@@ -78,7 +78,10 @@ def run(argv, out_dir: Path, profile: Path | None = None) -> tuple[float, int, s
 def profile_summary(path: Path, n: int = 12) -> list[str]:
     """The ``n`` functions with the largest cumulative time, as table rows."""
     stats = pstats.Stats(str(path))
-    rows = sorted(stats.stats.items(), key=lambda kv: kv[1][3], reverse=True)
+    # the interpreter's and the CLI's own frames wrap everything: leave them out
+    rows = sorted(((k, v) for k, v in stats.stats.items()
+                   if not k[0].startswith(("<", "~")) and Path(k[0]).name != "cli.py"),
+                  key=lambda kv: kv[1][3], reverse=True)
     out = []
     for (file, line, func), (cc, nc, tt, ct, _) in rows[:n]:
         where = f"{Path(file).name}:{line}" if line else file
