@@ -259,8 +259,9 @@ def test_protocol1_short_solution_reads_back(tmp_path):
 
 
 def test_version_1_documents_are_upgraded():
-    """A file without schema_version (every committed result) reads as version 2."""
-    v1 = read_json(ROOT / "results" / "protocol2" / "solution.json")
+    """A file without schema_version (version 1: the golden files, frozen before the
+    records existed) reads as version 2."""
+    v1 = read_json(ROOT / "tests" / "golden" / "protocol2.json")
     assert "schema_version" not in v1
     sol = Solution.from_dict(v1)
     assert sol.schema_version == SCHEMA_VERSION
@@ -310,12 +311,12 @@ def test_claims_do_not_depend_on_message_wording():
 def test_rewording_a_stored_point_keeps_its_outcome(tmp_path):
     """A resumed sweep reads each point's status, not its message."""
     from hexopt.app.problem import load_problem
-    from hexopt.app.runner import sweep
+    from hexopt.app.runner import run_fingerprint, sweep
     from hexopt.results.io import PointStore
     problem = load_problem(ROOT / "problems" / "preferred.yaml")
     out = tmp_path / "run"
     first = sweep(problem, out_dir=out, progress=False)
-    store = PointStore(out)
+    store = PointStore(out, run_fingerprint(problem))  # rewritten through the store: intact
     (key,) = store.done_keys()
     point = store.load(key)
     store.save(key, {**point, "message": "verification failed: (reworded, but the gait is fine)"})

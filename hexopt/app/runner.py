@@ -21,6 +21,7 @@ solved again to get an object.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -33,7 +34,7 @@ from hexopt.analysis.continuation import arclength_branch, next_point
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.design.optimize import optimize_design, spec_from_problem
 from hexopt.errors import ProblemError
-from hexopt.results.io import PointStore, point_key, write_json_atomic
+from hexopt.results.io import PointStore, PointStoreMismatch, point_key, write_json_atomic
 from hexopt.results.records import (BifurcationKind, CirclingFamily, GaitRecord, GaitStatus,
                                     PeriodicOrbitRecord)
 from hexopt.results.schema import SCHEMA_VERSION, Solution, Summary, upgrade_gait
@@ -43,6 +44,8 @@ from hexopt.app.progress import progress as show_progress
 from hexopt.sim.simulator import section_to_state
 from hexopt.analysis.circling_search import circling_from_simulation, unstable_without_circling
 from hexopt.model.laws import touchdown_feet
+
+log = logging.getLogger(__name__)
 
 
 def solver_options(problem) -> SolverOptions:
@@ -71,6 +74,27 @@ def _outwards(speeds):
     return speeds[start:], speeds[:start][::-1]
 
 
+#: Sections of a problem that do not change a sweep point's answer (left out of the key).
+_NOT_IN_FINGERPRINT = ("name", "description", "output", "simulate")
+
+
+def run_fingerprint(problem) -> dict:
+    """What decides the answer at a sweep point: the validated problem (its physics,
+    protocol, solver and analysis settings) and the hexopt version.  Points are reused on
+    ``--resume`` only under the same fingerprint (:class:`~hexopt.results.io.PointStore`)."""
+    settings = {k: v for k, v in problem.to_dict().items() if k not in _NOT_IN_FINGERPRINT}
+    return {"hexopt_version": __version__, "problem": settings}
+
+
+def _store(problem, out_dir) -> PointStore | None:
+    return PointStore(out_dir, run_fingerprint(problem)) if out_dir is not None else None
+
+
+def _report_rejected(store):
+    for name, why in sorted(store.rejected.items()):
+        log.warning("%s: %s; solving it again", store.root / name, why)
+
+
 def sweep(problem, *, out_dir=None, resume=False, progress=True):
     """Solve the straight gaits of every speed of ``problem`` by continuation.
 
@@ -82,8 +106,10 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
     params, opts = problem.params(), solver_options(problem)
     speeds = list(problem.speeds())
     design_at = _design_at(problem)
-    store = PointStore(out_dir) if out_dir is not None else None
+    store = _store(problem, out_dir)
     done = store.done_keys() if (store is not None and resume) else set()
+    if store is not None:
+        _report_rejected(store)
     key = lambda V: point_key(V=V, f=design_at(V).f_hz)
     results = {}
     with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
@@ -128,7 +154,7 @@ def arclength_sweep(problem, *, out_dir=None, progress=True):
     params, opts = problem.params(), solver_options(problem)
     speeds = sorted(float(v) for v in problem.speeds())
     design_at = _design_at(problem)
-    store = PointStore(out_dir) if out_dir is not None else None
+    store = _store(problem, out_dir)
     step = float(np.min(np.diff(speeds))) if len(speeds) > 1 else 0.01
     seen = {}
     with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
@@ -206,13 +232,15 @@ def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=F
     speeds = [float(v) for v in problem.speeds()]
     n = max(1, min(len(speeds), 4 * (workers if scheduler is None else 8)))
     chunks = [list(c) for c in np.array_split(speeds, n) if len(c)]
-    store = PointStore(out_dir) if out_dir is not None else None
+    store = _store(problem, out_dir)
     if store is not None and not resume:
         store = _FreshStore(store)
     keys = [point_key(V0=c[0], V1=c[-1], n=len(c)) for c in chunks]
     res = map_points(_solve_chunk, [(problem.to_dict(), c) for c in chunks], keys=keys,
                      workers=workers, scheduler=scheduler, store=store, progress=progress,
                      desc=problem.name)
+    if isinstance(store, PointStore):
+        _report_rejected(store)
     gaits, params, design_at = [], problem.params(), _design_at(problem)
     for c, r in zip(chunks, res):
         if r.get("gaits"):
@@ -278,6 +306,10 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     params, opts = problem.params(), solver_options(problem)
     design_at = _design_at(problem)
     arclength = problem.analysis.continuation == "arclength"
+    try:  # before any solve: a resume under another problem is refused at once
+        _store(problem, out).open(resume)
+    except PointStoreMismatch as exc:
+        raise ProblemError(str(exc)) from None
     folds, info = [], {"method": "natural"}
     if arclength:
         if resume:

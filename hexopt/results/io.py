@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as _dt
+import hashlib
 import json
 import math
 import os
@@ -22,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["to_jsonable", "write_json_atomic", "read_json", "write_text_atomic",
-           "prepare_out_dir", "PointStore", "point_key", "write_schedules", "read_schedules",
-           "SCHEDULE_COLUMNS", "SOLVE_MARKERS"]
+           "prepare_out_dir", "PointStore", "PointStoreMismatch", "point_key", "write_schedules",
+           "read_schedules", "SCHEDULE_COLUMNS", "SOLVE_MARKERS"]
 
 #: Entries whose presence marks a directory as holding results of ``hexopt solve``.
 SOLVE_MARKERS = ("solution.json", "points")
@@ -183,43 +184,144 @@ def point_key(**values) -> str:
                     for k, v in values.items())
 
 
+def fingerprint_key(fingerprint: dict) -> str:
+    """Short hash of a run fingerprint (canonical JSON: key order and spacing do not matter)."""
+    text = json.dumps(to_jsonable(fingerprint), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _flat(doc, prefix=""):
+    if isinstance(doc, dict):
+        out = {}
+        for k, v in doc.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: doc}
+
+
+def fingerprint_differences(old: dict, new: dict, most: int = 6) -> list[str]:
+    """``"key: old -> new"`` for the dotted keys where two fingerprints differ."""
+    a, b = _flat(old), _flat(new)
+    keys = sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>"))
+    rows = [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}" for k in keys[:most]]
+    return rows + ([f"... and {len(keys) - most} more"] if len(keys) > most else [])
+
+
+class PointStoreMismatch(ValueError):
+    """``--resume`` in a directory whose points another run (another problem, solver or
+    hexopt version) produced; the message lists what differs."""
+
+
 class PointStore:
-    """One JSON file per finished sweep point, under ``DIR/points/<key>.json``.
+    """One JSON file per finished sweep point, under ``DIR/points/<key>.json``, keyed by
+    the content of the run that produced it.
 
     Each file is written atomically, so after an interruption every file present is a
-    complete point and a resumed sweep skips :meth:`done_keys`.
+    complete point.  A run stamp ``points/run.json`` holds the run's *fingerprint* (the
+    validated problem, the solver settings and the hexopt version: what decides a point's
+    answer) and its hash; every point file holds that hash and a checksum of its own
+    content.  :meth:`open` refuses to resume under another fingerprint, and
+    :meth:`done_keys` reports only points that are intact and of this run: a corrupt,
+    edited or foreign file is named in :attr:`rejected` and solved again, never trusted.
 
     Parameters
     ----------
     directory : str or Path
         The output directory (the points go to its ``points/`` subdirectory).
+    fingerprint : dict or None
+        What identifies the run; None: no check (a store for tests and tools).
     """
 
-    def __init__(self, directory):
+    STAMP = "run.json"
+
+    def __init__(self, directory, fingerprint: dict | None = None):
         self.root = Path(directory) / "points"
+        self.fingerprint = fingerprint
+        self.run_key = fingerprint_key(fingerprint) if fingerprint is not None else None
+        self.rejected: dict[str, str] = {}
+
+    def open(self, resume: bool) -> "PointStore":
+        """Check the run stamp (``resume``) and write this run's.
+
+        Raises
+        ------
+        PointStoreMismatch
+            With ``resume``, when the stamp names another fingerprint.
+        """
+        stamp = self.root / self.STAMP
+        if resume and self.fingerprint is not None and stamp.is_file():
+            try:
+                old = read_json(stamp)
+            except (OSError, ValueError) as exc:
+                old = {"fingerprint": {}, "key": f"unreadable ({exc})"}
+            if old.get("key") != self.run_key:
+                diff = fingerprint_differences(old.get("fingerprint") or {}, self.fingerprint)
+                raise PointStoreMismatch(
+                    f"--resume: the points in {self.root} were solved for another run; "
+                    f"what differs: {'; '.join(diff) or old.get('key')}. "
+                    f"Rerun without --resume (old results move aside), or with the same "
+                    f"problem and settings")
+        if self.fingerprint is not None:
+            write_json_atomic(stamp, {"key": self.run_key, "fingerprint": self.fingerprint})
+        return self
 
     def _file(self, key: str) -> Path:
-        if not isinstance(key, str) or not _KEY.fullmatch(key) or key.startswith("."):
+        if not isinstance(key, str) or not _KEY.fullmatch(key) or key.startswith(".") \
+                or key == Path(self.STAMP).stem:
             raise ValueError(f"point key {key!r}: use letters, digits and _ . + = - "
                              "(see point_key)")
         return self.root / f"{key}.json"
 
+    @staticmethod
+    def _checksum(point) -> str:
+        return fingerprint_key({"point": point})
+
     def save(self, key: str, point: dict) -> Path:
         """Store one finished point (any :func:`to_jsonable` data)."""
-        return write_json_atomic(self._file(key), point)
+        body = to_jsonable(point)
+        return write_json_atomic(self._file(key), {"run": self.run_key,
+                                                   "checksum": self._checksum(body),
+                                                   "point": body})
 
-    def load(self, key: str) -> dict:
-        """A stored point; ``KeyError`` if it was never saved."""
+    def _read(self, key: str):
+        """The point stored under ``key``, or the reason it cannot be trusted (a str)."""
         try:
-            return read_json(self._file(key))
+            doc = read_json(self._file(key))
         except FileNotFoundError:
             raise KeyError(key) from None
+        except (OSError, ValueError) as exc:
+            return f"unreadable ({type(exc).__name__}: {exc})"
+        if not isinstance(doc, dict) or set(doc) != {"run", "checksum", "point"}:
+            return "not a point file of this hexopt version"
+        if doc["run"] != self.run_key:
+            return "solved for another run"
+        if doc["checksum"] != self._checksum(doc["point"]):
+            return "edited since it was written (checksum mismatch)"
+        return doc
+
+    def load(self, key: str) -> dict:
+        """A stored point; ``KeyError`` if it was never saved, ``ValueError`` if it is not
+        intact or not of this run."""
+        doc = self._read(key)
+        if isinstance(doc, str):
+            raise ValueError(f"{self._file(key)}: {doc}")
+        return doc["point"]
 
     def done_keys(self) -> set[str]:
-        """Keys of every stored point (temporary files of unfinished writes are ignored)."""
+        """Keys of every intact point of this run; the others go to :attr:`rejected`
+        (file name -> reason).  Temporary files of unfinished writes are ignored."""
         if not self.root.is_dir():
             return set()
-        return {p.stem for p in self.root.glob("*.json") if not p.name.startswith(".")}
+        done = set()
+        for path in self.root.glob("*.json"):
+            if path.name.startswith(".") or path.name == self.STAMP:
+                continue
+            doc = self._read(path.stem)
+            if isinstance(doc, str):
+                self.rejected[path.name] = doc
+            else:
+                done.add(path.stem)
+        return done
 
     def __contains__(self, key) -> bool:
         return self._file(key).is_file()

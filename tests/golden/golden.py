@@ -31,6 +31,8 @@ Comparison rules (see :func:`compare`):
   against ...3232, 2.7e-15), but one knot frequency moves by 3.0e-7 Hz, the slopes by up to
   2.6e-8 m/(m/s), and the per-speed eigenvalues and re-checks by up to 2.2e-6 relative.
   Those are held to 1e-5; the objective value itself stays at 1e-9;
+- heading changes (``ZERO_BY_SYMMETRY``) are exactly zero on a straight gait, where their
+  value is rounding noise (1e-16 rad); differences below 1e-12 rad pass;
 - keys that measure the run, not the answer (``IGNORED``: times, versions, paths) are skipped,
   and so are messages (``MESSAGES``, text for people, compared and reported but not failing);
 - iteration counts are reported, not failed;
@@ -67,6 +69,8 @@ DIAGNOSTICS = {"residual", "return_error", "duration_error",
                "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
 LOOSE = {".touchdown.optimised_touchdown_frequency": 1e-5, ".touchdown.curves": 1e-5}
 STRICT = {".touchdown.optimised_touchdown_frequency.value"}
+ZERO_BY_SYMMETRY = {"delta_theta_per_stride", "delta_theta_per_period"}
+SYMMETRY_ATOL = 1e-12
 COUNTS = {"iterations", "ipopt_iterations", "newton_iterations", "iter_count"}
 
 #: name -> (command arguments after ``hexopt``, output file relative to the out dir).
@@ -179,6 +183,8 @@ def compare(golden, new) -> dict:
             if key in DIAGNOSTICS:
                 if abs(g - n) > max(DIAG_RTOL * max(abs(g), abs(n)), DIAG_ATOL):
                     fail(path, g, n, "diagnostic")
+                return
+            if key in ZERO_BY_SYMMETRY and abs(g - n) <= SYMMETRY_ATOL:
                 return
             scale = max(abs(g), scales.get(tuple(folded), 0.0))
             rel = abs(g - n) / scale if scale > 0 else abs(g - n)
