@@ -34,11 +34,36 @@ def _out_dir(args, problem, sub=None) -> Path:
 
 
 def _prepare(out, args, markers=None):
-    from hexopt.results.io import SOLVE_MARKERS, prepare_out_dir
+    """Lock the output directory for this process, move or remove earlier outputs, and at
+    exit record what this run wrote (its manifest) and release the lock."""
+    import atexit
+
+    from hexopt.results.io import (SOLVE_MARKERS, OutDirBusy, lock_out_dir, prepare_out_dir,
+                                   snapshot, unlock_out_dir, write_manifest)
     try:
-        return prepare_out_dir(out, resume=getattr(args, "resume", False),
-                               overwrite=getattr(args, "overwrite", False),
-                               markers=markers or SOLVE_MARKERS)
+        Path(out).mkdir(parents=True, exist_ok=True)
+        lock_out_dir(out)
+    except OutDirBusy as err:
+        raise ProblemError(str(err)) from None
+    except OSError as err:
+        raise ProblemError(f"--out {out}: cannot use it as the output directory: {err}") from None
+    state = {"before": None}
+
+    def finish():
+        try:
+            if state["before"] is not None:
+                write_manifest(out, state["before"])
+        except OSError:
+            pass  # a read-only or vanished directory: nothing to record
+        unlock_out_dir(out)
+
+    atexit.register(finish)
+    try:
+        moved = prepare_out_dir(out, resume=getattr(args, "resume", False),
+                                overwrite=getattr(args, "overwrite", False),
+                                markers=markers or SOLVE_MARKERS)
+        state["before"] = snapshot(out)  # after the old outputs left: the rest is not ours
+        return moved
     except OSError as err:
         raise ProblemError(f"--out {out}: cannot use it as the output directory: {err}") from None
 

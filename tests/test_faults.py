@@ -111,3 +111,58 @@ def test_ctrl_c_stops_a_solve_with_status_130(tmp_path):
     assert time.perf_counter() - sent < 2.0
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err
+
+
+def test_moving_old_results_aside_touches_only_hexopt_outputs(tmp_path):
+    """``--out`` on a folder with a .git, notes and the problem file: a second run moves
+    only what the first one wrote (its manifest) to previous/; nothing else moves."""
+    out = tmp_path / "work"
+    (out / ".git").mkdir(parents=True)
+    (out / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+    (out / "notes.txt").write_text("mine")
+    problem = out / "preferred.yaml"
+    problem.write_text((ROOT / "problems" / "preferred.yaml").read_text())
+    for _ in range(2):
+        proc = hexopt("solve", str(problem), "--out", str(out), "-q")
+        assert proc.returncode == 0, proc.stderr
+    assert (out / ".git" / "HEAD").read_text() == "ref: refs/heads/main\n"
+    assert (out / "notes.txt").read_text() == "mine" and problem.exists()
+    (moved,) = (out / "previous").iterdir()
+    assert sorted(p.name for p in moved.iterdir()) == sorted(
+        [".hexopt-manifest.json", "branch.png", "points", "schedules.csv", "schedules.json",
+         "schedules.mat", "solution.json"])
+
+
+def test_overwrite_removes_the_previous_runs_outputs(tmp_path):
+    """A design problem leaves optimum/; --overwrite with another problem removes it."""
+    out = tmp_path / "out"
+    assert hexopt("solve", "problems/max_margin.yaml", "--out", str(out), "-q").returncode == 0
+    assert (out / "optimum").is_dir()
+    assert hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q",
+                  "--overwrite").returncode == 0
+    assert not (out / "optimum").exists() and (out / "solution.json").exists()
+
+
+def test_a_second_run_on_a_locked_directory_is_refused(tmp_path):
+    """Two processes on one --out: the second exits 2 naming the first, and the first run's
+    result is complete.  A lock left by a dead process is taken over."""
+    import time
+    out = tmp_path / "out"
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    first = subprocess.Popen([sys.executable, "-m", "hexopt.cli", "solve",
+                              "problems/max_margin.yaml", "--out", str(out), "-q"], cwd=ROOT,
+                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for _ in range(100):                     # wait until the first run holds the lock
+        if (out / ".hexopt.lock").exists():
+            break
+        time.sleep(0.05)
+    second = hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q")
+    assert second.returncode == 2, second.stderr
+    assert f"pid {first.pid}" in second.stderr and "Traceback" not in second.stderr
+    first.communicate(timeout=300)
+    assert first.returncode == 0
+    doc = json.loads((out / "solution.json").read_text())
+    assert doc["problem"] == "max_margin" and not (out / ".hexopt.lock").exists()
+    (out / ".hexopt.lock").write_text(json.dumps({"pid": 2 ** 22 + 12345, "since": "long ago"}))
+    assert hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q",
+                  "--overwrite").returncode == 0

@@ -94,16 +94,20 @@ def test_prepare_out_dir_creates(tmp_path):
 
 def test_prepare_out_dir_never_overwrites_silently(tmp_path, capsys):
     out = tmp_path / "p"
+    out.mkdir()
+    write_text_atomic(out / "notes.txt", "the user's")           # there before the run
+    before = io.snapshot(out)
     write_json_atomic(out / "solution.json", {"run": 1})
     write_text_atomic(out / "fig11.pdf", "figure 1")
     PointStore(out).save("a", {"run": 1})
+    assert io.write_manifest(out, before) == ["fig11.pdf", "points", "solution.json"]
 
     moved = prepare_out_dir(out, resume=False, overwrite=False)
     assert moved is not None and moved.parent == out / "previous"
     assert read_json(moved / "solution.json") == {"run": 1}
     assert (moved / "fig11.pdf").read_text() == "figure 1"
     assert PointStore(moved).done_keys() == {"a"}
-    assert sorted(p.name for p in out.iterdir()) == ["previous"]
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "previous"]
     note = capsys.readouterr().err
     assert str(moved) in note and note.count("\n") == 1
 
@@ -111,6 +115,19 @@ def test_prepare_out_dir_never_overwrites_silently(tmp_path, capsys):
     moved2 = prepare_out_dir(out, resume=False, overwrite=False)
     assert moved2 != moved and read_json(moved2 / "solution.json") == {"run": 2}
     assert read_json(moved / "solution.json") == {"run": 1}  # history kept
+
+
+def test_without_a_manifest_only_known_outputs_move(tmp_path):
+    """A folder written before manifests existed: hexopt's known file names move, the rest
+    (here a .git and a problem file) stays."""
+    out = tmp_path / "p"
+    write_json_atomic(out / "solution.json", {"run": 1})
+    write_text_atomic(out / "schedules.csv", "t_s\n")
+    write_text_atomic(out / ".git" / "HEAD", "ref")
+    write_text_atomic(out / "mine.yaml", "name: mine")
+    moved = prepare_out_dir(out, resume=False, overwrite=False)
+    assert sorted(p.name for p in moved.iterdir()) == ["schedules.csv", "solution.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".git", "mine.yaml", "previous"]
 
 
 def test_prepare_out_dir_interrupted_sweep_is_kept(tmp_path):

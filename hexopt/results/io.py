@@ -124,9 +124,118 @@ def write_text_atomic(path, text: str) -> Path:
 
 
 # ---------------------------------------------------------------------------------------
+#: The lock a running command holds on its output directory, and the manifest of what it wrote.
+LOCK, MANIFEST = ".hexopt.lock", ".hexopt-manifest.json"
+#: What hexopt commands write, for directories written before manifests existed.
+KNOWN_OUTPUTS = frozenset({
+    "solution.json", "points", "schedules.csv", "schedules.json", "schedules.mat",
+    "branch.png", "optimum", "simulation.json", "export.json", "trajectory.csv",
+    "trajectory.npz", "trajectory.png", "perturbation.png"})
+
+
+class OutDirBusy(ValueError):
+    """Another live hexopt process holds the output directory's lock."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # exists, owned by someone else
+    return True
+
+
+def lock_out_dir(path) -> Path:
+    """Take the lock of output directory ``path`` for this process.
+
+    A lock left by a process that no longer runs is taken over.
+
+    Raises
+    ------
+    OutDirBusy
+        If a live process holds it; the message names the process.
+    """
+    lock = Path(path) / LOCK
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                held = json.loads(lock.read_text())
+                pid = int(held["pid"])
+            except (OSError, ValueError, KeyError, TypeError):
+                held, pid = {}, -1
+            if pid > 0 and pid != os.getpid() and _alive(pid):
+                raise OutDirBusy(f"--out {path}: another hexopt run (pid {pid}, since "
+                                 f"{held.get('since', '?')}) is writing there; wait for it "
+                                 f"or choose another --out") from None
+            lock.unlink(missing_ok=True)  # stale: its process is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump({"pid": os.getpid(), "since": _dt.datetime.now().isoformat(
+                timespec="seconds")}, f)
+        return lock
+    raise OutDirBusy(f"--out {path}: cannot take the lock {lock}")
+
+
+def unlock_out_dir(path):
+    """Release this process's lock (nothing if another process holds it)."""
+    lock = Path(path) / LOCK
+    try:
+        if int(json.loads(lock.read_text())["pid"]) == os.getpid():
+            lock.unlink()
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+
+
+def _manifest(path: Path) -> list[str] | None:
+    try:
+        return list(json.loads((path / MANIFEST).read_text())["entries"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def snapshot(path) -> dict:
+    """``{entry name: modification time [ns]}`` of the top level of ``path``."""
+    path = Path(path)
+    return {e.name: e.stat().st_mtime_ns for e in path.iterdir()} if path.is_dir() else {}
+
+
+def write_manifest(path, before: dict) -> list[str]:
+    """Record the entries of ``path`` that are new or changed since the snapshot ``before``
+    (:func:`snapshot`), with those of the previous manifest that still exist: what hexopt
+    may move aside or remove later."""
+    path = Path(path)
+    old = _manifest(path) or []
+    now = snapshot(path)
+    new = [n for n, t in now.items() if n not in (LOCK, MANIFEST, "previous")
+           and before.get(n) != t]
+    entries = sorted({*new, *(n for n in old if n in now)})
+    write_json_atomic(path / MANIFEST, {"entries": entries,
+                                        "written": _dt.datetime.now().isoformat(timespec="seconds")})
+    return entries
+
+
+def own_outputs(path) -> list[str]:
+    """Entries of ``path`` that hexopt wrote: its manifest, or for older directories the
+    known output names.  Nothing else in the folder is ever moved or removed."""
+    path = Path(path)
+    listed = _manifest(path)
+    names = listed if listed is not None else [e.name for e in path.iterdir()
+                                               if e.name in KNOWN_OUTPUTS]
+    return [n for n in names if (path / n).exists()] + \
+        ([MANIFEST] if (path / MANIFEST).exists() else [])
+
+
 def prepare_out_dir(path, *, resume: bool, overwrite: bool, markers=SOLVE_MARKERS,
                     stream=None):
     """Create the output directory without ever discarding earlier results silently.
+
+    Only hexopt's own outputs are touched (:func:`own_outputs`: the manifest of the run
+    that wrote them, or the known output names): other files in the folder, a ``.git``,
+    the problem file, stay where they are.
 
     Parameters
     ----------
@@ -135,12 +244,11 @@ def prepare_out_dir(path, *, resume: bool, overwrite: bool, markers=SOLVE_MARKER
     resume : bool
         Keep everything (an interrupted sweep continues from its saved points).
     overwrite : bool
-        Keep the files (they are overwritten as the new run writes them) but delete the
-        saved sweep points ``points/``, so none of the old run leaks into the new one.
+        Remove the earlier run's outputs, so none of it is left beside the new run's.
     markers : tuple of str
-        Entries that mark earlier results.  If one exists and neither flag is set, every
-        entry except ``previous/`` moves to ``previous/<timestamp>/`` and a one-line note
-        on ``stream`` (default stderr) says where.
+        Entries that mark earlier results.  If one exists and neither flag is set, the
+        earlier outputs move to ``previous/<timestamp>/`` and a one-line note on ``stream``
+        (default stderr) says where.
 
     Returns
     -------
@@ -155,8 +263,14 @@ def prepare_out_dir(path, *, resume: bool, overwrite: bool, markers=SOLVE_MARKER
     path.mkdir(parents=True, exist_ok=True)
     if resume or not any((path / m).exists() for m in markers):
         return None
+    own = own_outputs(path)
     if overwrite:
-        shutil.rmtree(path / "points", ignore_errors=True)
+        for name in own:
+            target = path / name
+            if target.is_dir() and not target.is_symlink():
+                shutil.rmtree(target)
+            else:
+                target.unlink(missing_ok=True)
         return None
     stamp = _dt.datetime.now().strftime("%Y%m%dT%H%M%S")
     dest = path / "previous" / stamp
@@ -164,9 +278,8 @@ def prepare_out_dir(path, *, resume: bool, overwrite: bool, markers=SOLVE_MARKER
     while dest.exists():
         dest, n = path / "previous" / f"{stamp}-{n}", n + 1
     dest.mkdir(parents=True)
-    for entry in sorted(path.iterdir()):
-        if entry.name != "previous":
-            os.replace(entry, dest / entry.name)
+    for name in own:
+        os.replace(path / name, dest / name)
     print(f"note: earlier results in {path} moved to {dest}", file=stream or sys.stderr)
     return dest
 
