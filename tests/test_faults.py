@@ -166,3 +166,23 @@ def test_a_second_run_on_a_locked_directory_is_refused(tmp_path):
     (out / ".hexopt.lock").write_text(json.dumps({"pid": 2 ** 22 + 12345, "since": "long ago"}))
     assert hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q",
                   "--overwrite").returncode == 0
+
+
+import pytest  # noqa: E402
+
+
+@pytest.mark.parametrize("override, status", [
+    ("protocol.speeds=[50]", "implausible"),
+    ("model.mass_kg=1000", "implausible"),
+    ("solver.intervals=10", "verification_failed"),
+])
+def test_a_run_whose_every_point_fails_still_writes_its_results(tmp_path, override, status):
+    """Issue 14: these crashed in plotting with an IndexError.  Now: exit 1, the reason on
+    the console, solution.json and the figure written for what there is."""
+    out = tmp_path / "out"
+    proc = hexopt("solve", "problems/preferred.yaml", "--set", override, "--out", str(out))
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr and "1 of 1 points failed" in proc.stderr
+    doc = json.loads((out / "solution.json").read_text())
+    assert [g["status"] for g in doc["gaits"]] == [status]
+    assert (out / "branch.png").stat().st_size > 0

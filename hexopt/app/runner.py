@@ -354,12 +354,12 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
                         circling_search=search, periodic_orbits=orbits, optimum=optimum,
                         summary=summary)
     _export_reference(problem, gaits, out)
-    if problem.output.figures:
-        from hexopt.plots.bifurcation import protocol_figure
-        protocol_figure(solution.to_dict(), problem.frequency_law(), out / "branch.png")
     solution = replace(solution, summary=replace(summary, time_s=time.perf_counter() - t0))
     doc = solution.to_dict()
-    write_json_atomic(out / "solution.json", doc)
+    write_json_atomic(out / "solution.json", doc)  # first: a figure never costs the results
+    if problem.output.figures:
+        from hexopt.plots.bifurcation import protocol_figure
+        protocol_figure(doc, problem.frequency_law(), out / "branch.png")
     return doc
 
 

@@ -25,7 +25,7 @@ def _column(axes, doc, law, title):
     v = np.array([g["mean_speed"] for g in gaits])
     delta = np.array([g["fixed_point"]["delta"] for g in gaits])
     mods = np.array([sorted(np.hypot(*np.array(g["eigenvalues"]).T))[::-1] for g in gaits])
-    stable = np.array([g["stable"] for g in gaits])
+    stable = np.array([bool(g["stable"]) for g in gaits], dtype=bool)  # empty: no gait
     ax = axes[0]
     if ax is not None:  # the frequency law (not drawn in Fig. 13)
         grid = np.linspace(vd.min(), vd.max(), 200) if vd.size else np.linspace(0.1, 0.6, 200)
