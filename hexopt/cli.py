@@ -33,20 +33,23 @@ def _out_dir(args, problem, sub=None) -> Path:
     return out / sub if sub else out
 
 
-def _prepare(out, args, markers=None):
-    """Lock the output directory for this process, move or remove earlier outputs, and at
-    exit record what this run wrote (its manifest) and release the lock."""
-    import atexit
+#: What to do when the command ends, however it ends (see :func:`main`).
+_AT_END: list = []
 
+
+def _prepare(out, args, markers=None):
+    """Lock the output directory for this process, move or remove earlier outputs, and
+    when the command ends record what it wrote (its manifest) and release the lock."""
     from hexopt.results.io import (SOLVE_MARKERS, OutDirBusy, lock_out_dir, prepare_out_dir,
                                    snapshot, unlock_out_dir, write_manifest)
+    given, out = out, Path(out).absolute()  # the command may change directory before it ends
     try:
-        Path(out).mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
         lock_out_dir(out)
     except OutDirBusy as err:
         raise ProblemError(str(err)) from None
     except OSError as err:
-        raise ProblemError(f"--out {out}: cannot use it as the output directory: {err}") from None
+        raise ProblemError(f"--out {given}: cannot use it as the output directory: {err}") from None
     state = {"before": None}
 
     def finish():
@@ -57,7 +60,7 @@ def _prepare(out, args, markers=None):
             pass  # a read-only or vanished directory: nothing to record
         unlock_out_dir(out)
 
-    atexit.register(finish)
+    _AT_END.append(finish)
     try:
         moved = prepare_out_dir(out, resume=getattr(args, "resume", False),
                                 overwrite=getattr(args, "overwrite", False),
@@ -65,7 +68,7 @@ def _prepare(out, args, markers=None):
         state["before"] = snapshot(out)  # after the old outputs left: the rest is not ours
         return moved
     except OSError as err:
-        raise ProblemError(f"--out {out}: cannot use it as the output directory: {err}") from None
+        raise ProblemError(f"--out {given}: cannot use it as the output directory: {err}") from None
 
 
 def cmd_validate(args) -> int:
@@ -388,6 +391,9 @@ def main(argv=None) -> int:
         hint = " (rerun with --resume to keep the finished points)" if args.command == "solve" else ""
         print(f"hexopt: interrupted{hint}", file=sys.stderr)
         return 130
+    finally:  # the manifest of what was written, and the output directory's lock
+        while _AT_END:
+            _AT_END.pop()()
 
 
 if __name__ == "__main__":
