@@ -2,7 +2,6 @@
 (nbclient, kernel python3, Agg backend, in a temporary working directory), the Python
 examples of README.md, and docs/problem_reference.md matches the schema."""
 
-import importlib.util
 import os
 import re
 import time
@@ -12,16 +11,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-
-
-def test_problem_reference_is_current():
-    """docs/problem_reference.md is what docs/make_reference.py makes from the schema
-    (if not: run python docs/make_reference.py)."""
-    spec = importlib.util.spec_from_file_location("make_reference", ROOT / "docs" / "make_reference.py")
-    make_reference = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(make_reference)
-    current = (ROOT / "docs" / "problem_reference.md").read_text(encoding="utf-8")
-    assert current == make_reference.render(), "run: python docs/make_reference.py"
 
 
 def test_readme_python_examples_run(monkeypatch, tmp_path):

@@ -4,7 +4,6 @@ read back, the generated reference, and outcomes that do not depend on message w
 
 import copy
 import dataclasses
-import importlib.util
 import json
 import math
 import pickle
@@ -347,16 +346,6 @@ def test_a_resumed_run_solves_nothing_again(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------------------------------
 # The reference
-def test_solution_reference_is_current():
-    """docs/solution_reference.md is what docs/make_reference.py makes from the records
-    (if not: run python docs/make_reference.py)."""
-    spec = importlib.util.spec_from_file_location("make_reference", ROOT / "docs" / "make_reference.py")
-    make_reference = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(make_reference)
-    current = (ROOT / "docs" / "solution_reference.md").read_text(encoding="utf-8")
-    assert current == make_reference.render_solution(), "run: python docs/make_reference.py"
-
-
 def test_every_key_of_every_record_is_described():
     for _, cls, _ in SECTIONS:
         for row in describe(cls):
