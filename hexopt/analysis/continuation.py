@@ -110,8 +110,25 @@ def continue_branch(params: Params, design_at: Callable[[float], Design], speeds
     return branch
 
 
-def next_point(params, design_at, V, options, prev, form=None, min_step=1e-3, initial_state=None):
-    """Solve at V from ``prev`` (or ``initial_state``), halving the step on failure."""
+#: Largest continuation step in V_des [m/s]: requested speeds farther apart are joined by
+#: unreported intermediate points, so that a gait does not depend on which other speeds
+#: were asked for (one step of 0.16 m/s jumped to another straight branch of the upright
+#: posture).  The paper's protocols are spaced 0.01 m/s, within it.
+MAX_STEP = 0.02
+
+
+def next_point(params, design_at, V, options, prev, form=None, min_step=1e-3, initial_state=None,
+               max_step=MAX_STEP):
+    """Solve at V from ``prev`` (or ``initial_state``), in steps of at most ``max_step``
+    [m/s] through unreported intermediate speeds, halving the step on failure."""
+    if prev is not None and prev.success and abs(V - prev.design.V_des) > max_step:
+        n = int(math.ceil(abs(V - prev.design.V_des) / max_step - 1e-9))
+        for Vi in np.linspace(prev.design.V_des, V, n + 1)[1:-1]:
+            step = next_point(params, design_at, float(Vi), options, prev, form, min_step,
+                              max_step=max_step)
+            if not step.success:
+                break  # solve at V from the last good point, as before
+            prev = step
     g = solve_gait(params, design_at(V), options, guess=prev, formulation=form,
                    initial_state=initial_state)
     if g.success or prev is None or not prev.success:
