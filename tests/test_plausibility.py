@@ -53,3 +53,19 @@ def test_solve_gait_refuses_an_implausible_point_at_once():
     assert not g.success and g.status is GaitStatus.IMPLAUSIBLE
     assert g.solver["plausibility"]["relative_impulse"] < 1e-4
     assert g.record().to_dict()["status"] == "implausible"
+
+
+def test_a_sweep_towards_implausible_speeds_fails_fast():
+    """Issue 14: speeds [0.25, 5, 50] took 10 minutes (Ipopt at every intermediate speed
+    the continuation tried).  Now the walk never starts towards a point without a gait."""
+    import time
+
+    from hexopt.analysis.continuation import next_point
+    from hexopt.analysis.gait import SolverOptions, solve_gait
+    from hexopt.results.records import GaitStatus
+    start = solve_gait(Params(), Design(0.25, 10.0))
+    t = time.perf_counter()
+    for V in (5.0, 50.0):
+        g = next_point(Params(), lambda v: Design(v, 10.0), V, SolverOptions(), start)
+        assert g.status is GaitStatus.IMPLAUSIBLE
+    assert time.perf_counter() - t < 1.0

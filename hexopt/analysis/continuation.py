@@ -22,6 +22,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from hexopt.analysis.arclength import CurvePoint, correct, gait_equations, tangent, trace
+from hexopt.analysis.plausibility import check_point
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.maps.poincare import half_stride_multipliers
 from hexopt.model.dynamics import model
@@ -121,6 +122,8 @@ def next_point(params, design_at, V, options, prev, form=None, min_step=1e-3, in
                max_step=MAX_STEP):
     """Solve at V from ``prev`` (or ``initial_state``), in steps of at most ``max_step``
     [m/s] through unreported intermediate speeds, halving the step on failure."""
+    if not check_point(params, design_at(V)).ok:  # no walk towards a point without a gait
+        return solve_gait(params, design_at(V), options, formulation=form)
     if prev is not None and prev.success and abs(V - prev.design.V_des) > max_step:
         n = int(math.ceil(abs(V - prev.design.V_des) / max_step - 1e-9))
         for Vi in np.linspace(prev.design.V_des, V, n + 1)[1:-1]:
