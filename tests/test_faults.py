@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -167,8 +169,6 @@ def test_a_second_run_on_a_locked_directory_is_refused(tmp_path):
     assert hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q",
                   "--overwrite").returncode == 0
 
-
-import pytest  # noqa: E402
 
 
 @pytest.mark.parametrize("override, status", [
