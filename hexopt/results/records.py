@@ -24,7 +24,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-__all__ = ["GaitStatus", "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
+__all__ = ["GaitStatus", "DerivativeStatus", "SensitivityDetails", "BasinRecord", "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
            "GaitRecord", "Crossing", "FoldSheet", "Fold", "CirclingFamily", "SearchRecord",
            "PeriodicOrbitRecord", "OptimumRecord", "bifurcation_from_dict", "describe"]
 
@@ -45,6 +45,18 @@ class GaitStatus(enum.Enum):
     WORKER_FAILED = "worker_failed"
     #: Not solved: the point cannot have a meaningful gait (hexopt.analysis.plausibility).
     IMPLAUSIBLE = "implausible"
+
+
+class DerivativeStatus(enum.Enum):
+    """Whether the derivative of a gait result exists (:mod:`hexopt.analysis.sensitivity`)."""
+
+    #: A simple eigenvalue, or a smooth result: the derivative is exact.
+    EXACT = "exact"
+    #: The eigenvalue is repeated (semisimple or defective): it has no derivative.
+    REPEATED = "repeated"
+    #: Eigenvalues that are not one conjugate pair share the largest modulus: the spectral
+    #: radius has only one-sided derivatives.
+    TIED = "tied"
 
 
 class CurveEnd(enum.Enum):
@@ -312,6 +324,22 @@ class GaitRecord(_Record):
                        "`attempts`; `continuation` where traced", json_type="object")
     feet_body_m: tuple = fld("m", "left-tripod feet [e1, e2] in the body frame (legs 1-3)",
                              decode=pairs, json_type="list of [number, number]")
+    sensitivity: dict | None = fld(
+        "result unit / parameter unit",
+        "exact derivatives (analysis.sensitivity): result (`spectral_radius`, `margin`, "
+        "`mean_speed`, `stride_period`, `fixed_point_v` ... `fixed_point_omega`, "
+        "`abs_eigenvalue_1..3`) -> parameter entry (`V_des`, `f_hz`, `m_kg`, `I_kg_m2`, "
+        "`k_N_per_m`, `b1_e1` ... `c3_e2`) -> derivative in SI units; null where undefined "
+        "(see `sensitivity_details.status`)", default=None, omit_none=True,
+        json_type="object of objects")
+    sensitivity_details: "SensitivityDetails | None" = fld(
+        "", "elasticities, result values, statuses and units of `sensitivity`",
+        decode=lambda d: SensitivityDetails.from_dict(d), default=None, omit_none=True,
+        json_type="object")
+    basin: "BasinRecord | None" = fld(
+        "", "basin of attraction (analysis.basin): largest kicks of v, delta, omega at "
+        "touchdown from which the gait returns, and 2-D slices", decode=lambda d: BasinRecord.from_dict(d),
+        default=None, omit_none=True, json_type="object")
 
     CONSTANTS: ClassVar[dict] = {"units": GAIT_UNITS}
 
@@ -324,6 +352,51 @@ class GaitRecord(_Record):
     def eigenvalues_complex(self) -> tuple:
         """The four eigenvalues as complex numbers."""
         return tuple(complex(re, im) for re, im in self.eigenvalues)
+
+
+@dataclass(frozen=True)
+class SensitivityDetails(_Record):
+    """What goes with a gait's ``sensitivity`` (``sensitivity_details``)."""
+
+    elasticity: dict = fld("", "result -> parameter -> d ln result / d ln parameter; null "
+                           "where the parameter or the result is 0 or the derivative is "
+                           "undefined", json_type="object of objects")
+    values: dict = fld("SI", "result -> its value at the gait", json_type="object")
+    status: dict = fld("", "result -> whether its derivative exists: "
+                       + ", ".join(s.value for s in DerivativeStatus),
+                       decode=lambda d: {k: DerivativeStatus(v) for k, v in d.items()},
+                       json_type="object of strings (enum)")
+    one_sided: dict = fld("result unit / parameter unit", "for a `tied` spectral radius "
+                          "and margin: result -> {`decreasing`, `increasing`} -> parameter "
+                          "-> one-sided derivative", json_type="object")
+    units: dict = fld("", "result -> its unit (a derivative's unit is this over the "
+                      "parameter's)", json_type="object")
+    message: str = fld("", "method and undefined derivatives, for people")
+
+
+@dataclass(frozen=True)
+class BasinRecord(_Record):
+    """Basin of attraction of a gait (``basin``, :mod:`hexopt.analysis.basin`)."""
+
+    strides: int = fld("", "strides N within which the gait must return")
+    tolerance: float = fld("", "return criterion: max over (v/v*, delta, omega/omega_ref) "
+                           "of the distance to the fixed point after at most N strides "
+                           "(see `scales`)", decode=num)
+    scales: dict = fld("m/s, rad, rad/s", "scale of each coordinate in the return "
+                       "criterion", json_type="object")
+    extents: dict = fld("m/s, rad, rad/s", "coordinate (`v`, `delta`, `omega`) -> "
+                        "{`minus`, `plus`}: the largest kick of that sign from which the "
+                        "gait returns (bisection bracket's inner end; null: none up to "
+                        "`max_kick`)", json_type="object")
+    brackets: dict = fld("m/s, rad, rad/s", "coordinate -> sign -> [inside, outside] of the "
+                         "bisection", json_type="object")
+    max_kick: dict = fld("m/s, rad, rad/s", "coordinate -> largest kick searched",
+                         json_type="object")
+    slices: tuple = fld("", "2-D slices: `x`, `y` (coordinate names), `x_values`, "
+                        "`y_values` (kicks), `returns` (rows over y, columns over x; "
+                        "true where the gait returns), `strides_to_return`",
+                        json_type="list of objects")
+    message: str = fld("", "what happened, for people")
 
 
 # --- bifurcations ----------------------------------------------------------------------------
