@@ -351,5 +351,5 @@ def test_every_key_of_every_record_is_described():
         for row in describe(cls):
             assert row["doc"], f"{cls.__name__}.{row['name']} has no description"
             assert row["type"], f"{cls.__name__}.{row['name']} has no type"
-    keys = {r["name"] for r in describe(GaitRecord)}
+    keys = {r["name"] for r in describe(GaitRecord) if not r["optional"]}
     assert set(_gait_record().to_dict()) == keys

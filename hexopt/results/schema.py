@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hexopt.results.records import (CirclingFamily, CurveEnd, GaitRecord, GaitStatus,
+from hexopt.results.records import (BasinRecord, SensitivityDetails, CirclingFamily, CurveEnd, GaitRecord, GaitStatus,
                                     OptimumRecord, PeriodicOrbitRecord, SearchRecord,
                                     SearchStatus, _Record, bifurcation_from_dict, Crossing,
                                     Fold, FoldSheet, describe, fld)
@@ -173,6 +173,8 @@ def _v1_search(r):
 SECTIONS = (
     ("Top level", Solution, ""),
     ("Gait", GaitRecord, "gaits[]"),
+    ("Sensitivity details", SensitivityDetails, "gaits[].sensitivity_details"),
+    ("Basin of attraction", BasinRecord, "gaits[].basin"),
     ("Crossing (pitchfork, fold, Neimark-Sacker, flip)", Crossing, "bifurcations[]"),
     ("Fold of an arclength trace", Fold, "bifurcations[]"),
     ("Fold sheet", FoldSheet, "bifurcations[].sheets[]"),
