@@ -401,6 +401,36 @@ class Region(_Section):
         return laws
 
 
+BasinCoordinate = Literal["v", "delta", "omega"]
+
+
+class BasinSlice(_Section):
+    """One 2-D slice of a basin of attraction: kicks of two section coordinates on a grid."""
+
+    x: BasinCoordinate = Field("delta", description="Coordinate on the horizontal axis: v [m/s], delta [rad] or omega [rad/s]; default 'delta'.")
+    y: BasinCoordinate = Field("omega", description="Coordinate on the vertical axis (not x); default 'omega'.")
+
+    @model_validator(mode="after")
+    def _distinct(self):
+        if self.x == self.y:
+            _reject("y", self.y, f"a coordinate other than x = {self.x!r}")
+        return self
+
+
+class BasinSection(_Section):
+    """Basins of attraction by simulation (``analysis.basin``)."""
+
+    strides: Int = Field(100, ge=1, le=100000, description="N: a kicked gait must come back within this many strides, integer 1-100000; default 100.")
+    tolerance: Num = Field(1e-3, gt=0, description="Back means max(|v - v*| / v*, |delta - delta*| / 1 rad, |omega - omega*| / 1 rad/s) at a left touchdown below this [-], > 0; default 1e-3.")
+    max_kick_v_mps: Num = Field(0.2, gt=0, description="Largest kick of the touchdown speed v searched, each sign [m/s], > 0; default 0.2.")
+    max_kick_delta_rad: Num = Field(1.5, gt=0, description="Largest kick of the velocity heading delta searched, each sign [rad], > 0; default 1.5.")
+    max_kick_omega_radps: Num = Field(30.0, gt=0, description="Largest kick of the yaw rate omega searched, each sign [rad/s], > 0; default 30.")
+    bisection_steps: Int = Field(30, ge=1, le=60, description="Bisection steps on each ray after a coarse scan of 16 kicks (the boundary is found to max_kick * 2^-steps / 16), integer 1-60; default 30.")
+    grid: Int = Field(21, ge=3, le=201, description="Grid points per axis of each slice (odd: the gait itself is a grid point), integer 3-201; default 21.")
+    slices: tuple[BasinSlice, ...] = Field((BasinSlice(), BasinSlice(x="v", y="delta")), description="2-D slices, each {x, y}; default [{x: delta, y: omega}, {x: v, y: delta}]; [] for none.")
+    speeds_mps: Optional[tuple[Num, ...]] = Field(None, description="V_des [m/s] of the straight gaits to analyse (each must be a requested speed); default null: the requested speed nearest 0.25 m/s.")
+
+
 class AnalysisSection(_Section):
     """What to compute about the gaits found."""
 
@@ -409,6 +439,8 @@ class AnalysisSection(_Section):
     circling: Bool = Field(True, description="Follow circling (asymmetric) gaits from symmetry-breaking bifurcations; default true.")
     continuation: Literal["natural", "arclength"] = Field("natural", description="Continuation along the speeds: 'natural' (each speed warm-started from its neighbour, step halved on failure; parallel with --workers, resumable) or 'arclength' (pseudo-arclength trace of the straight branch with steps no larger than the speed spacing, so it passes folds; a verified gait each time the branch passes a requested speed, once per sheet past a fold, in order of arclength; folds reported under bifurcations; one process, no --resume); default 'natural'.")
     region: Optional[Region] = Field(None, description="Optional (V_des, f) stability map {speeds_mps, frequencies_hz, touchdown}; default null (none).")
+    sensitivity: Bool = Field(False, description="Exact derivatives of every verified gait's spectral radius, margin, <v>, stride period, fixed point and eigenvalue moduli with respect to every parameter entry (V_des [m/s], f_hz [Hz], m_kg [kg], I_kg_m2 [kg m^2], k_N_per_m [N/m], b1_e1..b3_e2 [m], A1_x..A3_y [N], d_shift* [m], c* [m]), raw (SI) and as elasticities, written to each gait's `sensitivity` and `sensitivity_details`, with a ranked bar figure of the margin elasticities of the straight gait nearest 0.25 m/s (sensitivity.png); default false.")
+    basin: Optional[BasinSection] = Field(None, description="Basins of attraction by simulation {strides, tolerance, max_kick_*, bisection_steps, grid, slices, speeds_mps}: written to each analysed gait's `basin`, with a figure per slice (basin_<V_des>.png for the first, basin_<V_des>_<x>_<y>.png for the others) marking the kicks of Figs. 9-10; default null (none).")
 
 
 class DesignSection(_Section):
@@ -504,6 +536,12 @@ class Problem(_Section):
             if not fi > 0:
                 _reject("protocol.frequency", _plain(self.protocol.frequency),
                         f"a law with f > 0 Hz at every speed (f = {fi:.4g} Hz at V_des = {v:g} m/s)")
+        basin = self.analysis.basin
+        if basin is not None and basin.speeds_mps is not None:
+            for v in basin.speeds_mps:
+                if not np.any(np.abs(speeds - v) < 1e-9):
+                    _reject("analysis.basin.speeds_mps", list(basin.speeds_mps),
+                            f"requested speeds (protocol.speeds); {v:g} m/s is not one")
         law, breakpoint = self.protocol.touchdown_law()
         for v in speeds:
             bad = _foot_problem(touchdown_feet(v, self.model.feet_body_m, law, breakpoint))

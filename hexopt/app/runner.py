@@ -39,6 +39,7 @@ from hexopt.results.records import (BifurcationKind, CirclingFamily, GaitRecord,
                                     PeriodicOrbitRecord)
 from hexopt.results.schema import SCHEMA_VERSION, Solution, Summary, upgrade_gait
 from hexopt.params import V_PREF, Design
+from hexopt.app.gait_analysis import add_gait_analyses
 from hexopt.app.progress import PointProgress
 from hexopt.app.progress import progress as show_progress
 from hexopt.sim.simulator import section_to_state
@@ -78,11 +79,20 @@ def _outwards(speeds):
 _NOT_IN_FINGERPRINT = ("name", "description", "output", "simulate")
 
 
+#: Analysis keys computed after the sweep from its gaits (they never change a sweep point).
+_PER_GAIT_ANALYSES = ("sensitivity", "basin")
+
+
+def _sweep_analysis(analysis: dict) -> dict:
+    return {k: v for k, v in analysis.items() if k not in _PER_GAIT_ANALYSES}
+
+
 def run_fingerprint(problem) -> dict:
     """What decides the answer at a sweep point: the validated problem (its physics,
     protocol, solver and analysis settings) and the hexopt version.  Points are reused on
     ``--resume`` only under the same fingerprint (:class:`~hexopt.results.io.PointStore`)."""
     settings = {k: v for k, v in problem.to_dict().items() if k not in _NOT_IN_FINGERPRINT}
+    settings["analysis"] = _sweep_analysis(settings["analysis"])
     return {"hexopt_version": __version__, "problem": settings}
 
 
@@ -336,6 +346,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
         all_gaits += circ
         search, orbits, more = _circling_search(params, design_at, all_gaits, opts, progress)
         all_gaits += more
+    all_gaits, figure_jobs = add_gait_analyses(problem, params, design_at, all_gaits, gaits,
+                                               opts, out, progress)
     optimum = _optimum(problem, out) if problem.design.objective != "none" else None
     ok = [g for g in all_gaits if g.success]
     failed = [g for g in records if not g.success]
@@ -360,6 +372,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     if problem.output.figures:
         from hexopt.plots.bifurcation import protocol_figure
         protocol_figure(doc, problem.frequency_law(), out / "branch.png")
+    for job in figure_jobs:
+        job()
     return doc
 
 

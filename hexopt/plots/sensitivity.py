@@ -1,0 +1,100 @@
+"""Figures of gait sensitivities and basins of attraction.  Data in, matplotlib Figure out."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def ranked_bars(rows, result="margin", title=None, top=12):
+    """Horizontal bars of the elasticities d ln y / d ln p, largest |elasticity| on top.
+
+    Parameters
+    ----------
+    rows : sequence of (parameter, derivative, elasticity)
+        As :meth:`hexopt.analysis.sensitivity.Sensitivity.ranked` gives them (NaN
+        elasticities are left out).
+    result : str
+        Name of y, for the axis label.
+    """
+    rows = [r for r in rows if np.isfinite(r[2])][:top]
+    fig, ax = plt.subplots(figsize=(6.0, 0.32 * len(rows) + 1.4))
+    names = [r[0] for r in rows][::-1]
+    el = np.array([r[2] for r in rows][::-1])
+    ax.barh(names, el, color=np.where(el > 0, "tab:blue", "tab:red"))
+    for k, (_, d, e) in enumerate(rows[::-1]):
+        ax.annotate(f"{d:+.3g}", (e, k), xytext=(3 if e >= 0 else -3, 0),
+                    textcoords="offset points", ha="left" if e >= 0 else "right",
+                    va="center", fontsize=7)
+    ax.axvline(0.0, color="k", lw=0.6)
+    ax.set(xlabel=f"elasticity d ln {result} / d ln p  (labels: d {result} / d p, SI)")
+    lo, hi = min(el.min(initial=0), 0), max(el.max(initial=0), 0)
+    pad = 0.25 * (hi - lo or 1.0)
+    ax.set_xlim(lo - pad, hi + pad)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def basin_slice(sl, marks=(), title=None, units=None):
+    """One 2-D basin slice: where the kicked gait returns, with marked kicks.
+
+    Parameters
+    ----------
+    sl : dict
+        A slice of :class:`~hexopt.results.records.BasinRecord` (``x``, ``y``, ``x_values``,
+        ``y_values``, ``returns``, ``strides_to_return``).
+    marks : sequence of (label, dx, dy)
+        Kicks to mark (e.g. the perturbations of Figs. 9-10, projected on the slice).
+    units : dict, optional
+        Coordinate -> unit for the axis labels.
+    """
+    units = units or {"v": "m/s", "delta": "rad", "omega": "rad/s"}
+    x, y = np.asarray(sl["x_values"], float), np.asarray(sl["y_values"], float)
+    ret = np.asarray(sl["returns"], bool)
+    n = np.asarray([[np.nan if s is None else s for s in row] for row in sl["strides_to_return"]],
+                   float)
+    fig, ax = plt.subplots(figsize=(5.2, 4.2))
+    shown = np.where(ret, n, np.nan)
+    mesh = ax.pcolormesh(x, y, shown, shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label="strides to return (white: does not return)")
+    for k, (label, dx, dy) in enumerate(marks):
+        ax.plot(dx, dy, "r*", ms=10)
+        ax.annotate(f"{label}: ({dx:+.3g}, {dy:+.3g})", (dx, dy), xytext=(6, 6 + 12 * k),
+                    textcoords="offset points", color="r", fontsize=7)
+    ax.plot(0, 0, "w+", ms=8)
+    ax.set(xlabel=f"kick of {sl['x']} [{units[sl['x']]}]",
+           ylabel=f"kick of {sl['y']} [{units[sl['y']]}]")
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def basin_extents(rows, title=None):
+    """Basin extents along a speed range: ``rows`` of (V_des, coordinate -> (minus, plus)).
+
+    One panel per coordinate; each sign a line; the spectral radius on a twin axis if a
+    row has it as a third element.
+    """
+    coords = ("v", "delta", "omega")
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
+    V = [r[0] for r in rows]
+    for ax, c in zip(axes, coords):
+        for sign, style in (("plus", "o-"), ("minus", "s--")):
+            vals = [np.nan if r[1][c][sign] is None else abs(r[1][c][sign]) for r in rows]
+            ax.plot(V, vals, style, label=f"{sign} kick")
+        ax.set(xlabel="V_des [m/s]", ylabel=f"largest |kick| of {c}", yscale="log")
+        if len(rows[0]) > 2:
+            tw = ax.twinx()
+            tw.plot(V, [r[2] for r in rows], "k:", lw=0.8)
+            tw.set_ylabel("spectral radius (dotted)", fontsize=8)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig
