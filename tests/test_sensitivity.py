@@ -108,7 +108,7 @@ def _resolve(gait, p):
 
 
 def test_every_parameter_against_shooting_differences(preferred):
-    """All 41 entries, by re-solving the shooting equations at p +- h."""
+    """All 29 entries, by re-solving the shooting equations at p +- h."""
     g, s = preferred
     assert s.parameters == LAYOUT.names
     for j, name in enumerate(s.parameters):
