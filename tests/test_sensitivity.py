@@ -200,3 +200,20 @@ def test_with_entry_refuses_entries_no_field_holds():
         with_entry(Params(), Design(0.25), "A1_y", -0.005)
     p, d = with_entry(Params(), Design(0.25), "b2_e1", 0.014)
     assert LAYOUT.pack(p, d)[LAYOUT.slice("b2_e1")][0] == 0.014
+
+
+def test_claims_foot_table_is_the_exact_derivative():
+    """claims.md's foot-placement table (protocol III, 0.30 m/s) against re-solves at
+    b +- 1e-6 m; the sign pattern is what the claim rests on."""
+    from hexopt.paper.runs import foot_section, foot_sensitivity
+    gait, rows = foot_sensitivity()
+    for leg, ax, d, _, _ in rows[:3]:
+        name = f"b{leg}_{ax}"
+        p0 = dict(zip(LAYOUT.names, LAYOUT.pack(gait.params, gait.design)))[name]
+        hi = solve_gait(*with_entry(gait.params, gait.design, name, p0 + 1e-6), OPTS, guess=gait)
+        lo = solve_gait(*with_entry(gait.params, gait.design, name, p0 - 1e-6), OPTS, guess=gait)
+        assert d == pytest.approx((hi.spectral_radius - lo.spectral_radius) / 2e-6, rel=RTOL)
+    lines = foot_section()
+    assert "every one of those moves raises the spectral radius" in lines[2]
+    assert len([ln for ln in lines if ln.startswith("| 1 |") or ln.startswith("| 2 |")
+                or ln.startswith("| 3 |")]) == 6

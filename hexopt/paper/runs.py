@@ -370,28 +370,50 @@ def gap_section(gap: dict) -> list[str]:
     return out
 
 
-def foot_sensitivity(V=0.30, step=1e-3):
-    """Spectral radius after moving one foot coordinate of legs 1-3 by ``step`` [m].
+def foot_sensitivity(V=0.30):
+    """Exact derivatives of the spectral radius by each foot coordinate of legs 1-3.
 
-    Protocol III's frequency at ``V`` [m/s], Table 1 feet otherwise; a check on why the
-    Appendix touchdown law (protocol IV) destabilises.  Returns rows of
-    (leg, axis, rho, d rho / d b [1/m]).
+    Protocol III's frequency at ``V`` [m/s], Table 1 feet otherwise, the right tripod
+    mirrored (:func:`hexopt.analysis.sensitivity.gait_sensitivity`); a check on why the
+    Appendix touchdown law (protocol IV) destabilises.  Returns ``(gait, rows)`` with rows
+    of (leg, axis, d rho / d b [1/m], elasticity, Appendix slope [m per m/s]).
     """
     from hexopt.analysis.gait import SolverOptions, solve_gait
+    from hexopt.analysis.sensitivity import gait_sensitivity
+    from hexopt.model.laws import APPENDIX_SLOPES, PROTOCOL_FREQUENCY
     from hexopt.params import Design, Params
-    from hexopt.model.laws import PROTOCOL_FREQUENCY
-    params, opts = Params(), SolverOptions(verify=False)
     f = float(PROTOCOL_FREQUENCY[3](V))
-    base = solve_gait(params, Design(V, f), opts)
-    rows = [("-", "-", base.spectral_radius, 0.0)]
+    gait = solve_gait(Params(), Design(V, f), SolverOptions(verify=False))
+    sens = gait_sensitivity(gait)
+    rows = []
     for leg in range(3):
         for ax, name in enumerate(("e1", "e2")):
-            feet = [list(b) for b in params.feet]
-            feet[leg][ax] += step
-            g = solve_gait(params, Design(V, f, feet=feet), opts, guess=base)
-            rows.append((leg + 1, name, g.spectral_radius,
-                         (g.spectral_radius - base.spectral_radius) / step))
-    return rows
+            entry = f"b{leg + 1}_{name}"
+            rows.append((leg + 1, name, sens.derivative("spectral_radius", entry),
+                         sens.elasticity("spectral_radius", entry), APPENDIX_SLOPES[leg][ax]))
+    return gait, rows
+
+
+def foot_section(V=0.30) -> list[str]:
+    """The lines of claims.md's foot-placement section, from :func:`foot_sensitivity`."""
+    gait, rows = foot_sensitivity(V)
+    along = sum(d * slope for *_, d, _, slope in rows)
+    raise_all = all(d * slope > 0 for *_, d, _, slope in rows)
+    lines = ["## Why protocol IV does not help here", "",
+             f"Exact derivatives (implicit function theorem and eigenvalue perturbation, "
+             f"`hexopt.analysis.sensitivity`) of the spectral radius {gait.spectral_radius:.4f} at "
+             f"V_des = {V:.2f} m/s, f = {gait.f_hz:g} Hz (protocol III) by each foot coordinate of "
+             "legs 1-3 (the right tripod mirrored). The Appendix law moves legs 1-3 by "
+             "(+0.02, +0.04), (-0.02, +0.04), (-0.02, +0.03) m per (m/s) times (V_des - 0.25): "
+             + ("in this model every one of those moves raises the spectral radius"
+                if raise_all else "not every one of those moves raises the spectral radius")
+             + f"; together they raise it at {along:+.2f} per m/s of V_des.",
+             "", "| leg | axis | d rho / d b [1/m] | elasticity d ln rho / d ln b | Appendix slope "
+             "[m per m/s] | contribution to d rho / d V_des [1/(m/s)] |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {leg} | {ax} | {d:+.1f} | {el:+.3f} | {slope:+.2f} | {d * slope:+.2f} |"
+              for leg, ax, d, el, slope in rows]
+    return lines
 
 
 def claims_table(docs, path, sensitivity=True, gap: dict | None = None):
@@ -413,13 +435,6 @@ def claims_table(docs, path, sensitivity=True, gap: dict | None = None):
     if gap:
         lines += ["", *gap_section(gap)]
     if sensitivity:
-        sens = foot_sensitivity()
-        lines += ["", "## Why protocol IV does not help here", "",
-                  "Spectral radius at V_des = 0.30 m/s, f = 11.5 Hz (protocol III) after moving one",
-                  "foot coordinate of legs 1-3 by +1 mm (the right tripod mirrored). The Appendix law",
-                  "moves legs 1-3 by (+0.02, +0.04), (-0.02, +0.04), (-0.02, +0.03) m per (m/s) times",
-                  "(V_des - 0.25): in this model every one of those moves raises the spectral radius.",
-                  "", "| leg | axis | spectral radius | d rho / d b [1/m] |", "|---|---|---|---|"]
-        lines += [f"| {leg} | {ax} | {rho:.4f} | {d:+.1f} |" for leg, ax, rho, d in sens]
+        lines += ["", *foot_section()]
     write_text_atomic(path, "\n".join(lines) + "\n")
     return rows
