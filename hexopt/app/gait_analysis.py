@@ -119,7 +119,7 @@ def add_gait_analyses(problem, params, design_at, records, gaits, opts, out_dir,
                 continue
             bar = show_progress(total=2 * 3 + len(spec.slices),
                                 desc=f"basin at V_des = {records[i].V_des:g}", enabled=progress)
-            basin = gait_basin(live, spec, progress=lambda done, total: bar.update(1))
+            basin = gait_basin(live, spec, progress=lambda done, total: bar.update(done - bar.n))
             bar.close()
             records[i] = replace(records[i], basin=basin.record())
             if figures:

@@ -24,6 +24,10 @@ PARTS = {
                "Fig. 14 stability region in the (V_des, f) plane, region.json"),
     "sect43": ("hexopt.paper.sect43", "run_sect43",
                "Fig. 15 moments and the Sect. 4.3 design study, sect43_report.md"),
+    "basins": ("hexopt.paper.basins", "run_basins",
+               "basins of attraction along protocol I and at the preferred gait (with its "
+               "exact sensitivities): basins.md, fig_basins_protocol1.png, the basins_protocol1 "
+               "and basin_preferred solution folders"),
     "animations": ("hexopt.paper.animations", "paper_animations",
                    "anim_*.gif stride animations (preferred gait, its recovery from a perturbation, "
                    "a circling pair, the period-3 orbit, the max_margin optimum beside the paper's "
@@ -66,7 +70,8 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
             else:
                 fn = getattr(importlib.import_module(module), func)
                 kwargs = {"region": {"workers": workers, "progress": progress},
-                          "sect43": {"progress": progress}}.get(name, {})
+                          "sect43": {"progress": progress},
+                          "basins": {"progress": progress}}.get(name, {})
                 info = fn(out, **kwargs)
             report[name] = {"status": "ok", "time_s": time.perf_counter() - t,
                             "message": str(info)[:500] if info else ""}
@@ -112,6 +117,9 @@ FILES = {
     "fig15": ("sect43", "Fig. 15: leg moments about the COM and the coxa-femur joints"),
     "fig_sect43": ("sect43", "Sect. 4.3 study figure (see sect43_report.md)"),
     "sect43": ("sect43", "Sect. 4.3 study: d-shifts, min-moment and max-margin designs, Pareto front"),
+    "basins": ("basins", "basin extents along protocol I and at the preferred gait, against the "
+                         "eigenvalues"),
+    "fig_basins": ("basins", "largest kicks of v, delta, omega that return, along protocol I"),
     "anim_preferred": ("animations", "animation of the preferred gait (3 strides, real time slowed 20x)"),
     "anim_perturb": ("animations", "recovery of the preferred gait after theta is doubled (Fig. 9)"),
     "anim_circling": ("animations", "the two mirror-image circling gaits at 0.35 m/s, side by side"),

@@ -76,24 +76,29 @@ def basin_slice(sl, marks=(), title=None, units=None):
 
 
 def basin_extents(rows, title=None):
-    """Basin extents along a speed range: ``rows`` of (V_des, coordinate -> (minus, plus)).
+    """Basin extents along a speed range.
 
-    One panel per coordinate; each sign a line; the spectral radius on a twin axis if a
-    row has it as a third element.
+    Parameters
+    ----------
+    rows : sequence of (V_des, extents, spectral radius, max_kick)
+        ``extents``: coordinate -> {"minus", "plus"} (None: every kick up to
+        ``max_kick[coordinate]`` returned, drawn there as an open triangle, a lower bound).
     """
     coords = ("v", "delta", "omega")
+    units = {"v": "m/s", "delta": "rad", "omega": "rad/s"}
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
-    V = [r[0] for r in rows]
+    V = np.array([r[0] for r in rows])
     for ax, c in zip(axes, coords):
-        for sign, style in (("plus", "o-"), ("minus", "s--")):
-            vals = [np.nan if r[1][c][sign] is None else abs(r[1][c][sign]) for r in rows]
-            ax.plot(V, vals, style, label=f"{sign} kick")
-        ax.set(xlabel="V_des [m/s]", ylabel=f"largest |kick| of {c}", yscale="log")
-        if len(rows[0]) > 2:
-            tw = ax.twinx()
-            tw.plot(V, [r[2] for r in rows], "k:", lw=0.8)
-            tw.set_ylabel("spectral radius (dotted)", fontsize=8)
-        ax.legend(fontsize=7)
+        for sign, style, color in (("plus", "o-", "tab:blue"), ("minus", "s--", "tab:orange")):
+            vals = np.array([np.nan if r[1][c][sign] is None else abs(r[1][c][sign]) for r in rows])
+            ax.plot(V, vals, style, color=color, label=f"{sign} kick")
+            top = np.array([r[3][c] if r[1][c][sign] is None else np.nan for r in rows])
+            ax.plot(V, top, "^", mfc="none", color=color)
+        ax.set(xlabel="V_des [m/s]", ylabel=f"largest |kick| of {c} [{units[c]}]", yscale="log")
+        tw = ax.twinx()
+        tw.plot(V, [r[2] for r in rows], "k:", lw=0.8, marker=".")
+        tw.set_ylabel("spectral radius (dotted)", fontsize=8)
+        ax.legend(fontsize=7, title="open triangle: >= largest searched", title_fontsize=6)
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
