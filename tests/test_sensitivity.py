@@ -217,3 +217,29 @@ def test_claims_foot_table_is_the_exact_derivative():
     assert "every one of those moves raises the spectral radius" in lines[2]
     assert len([ln for ln in lines if ln.startswith("| 1 |") or ln.startswith("| 2 |")
                 or ln.startswith("| 3 |")]) == 6
+
+
+def test_circling_gait_full_formulation():
+    """A circling gait of protocol I (V_des = 0.13 m/s, full-stride formulation, theta0 = 0
+    gauge), started from a rounded guess of results/protocol1: derivatives of a gait
+    without the mirror symmetry.  Its derivatives are large (rho = 0.97, near the pitchfork
+    at 0.117 m/s) and curved, so h = 1e-5 |p| (the error falls as h^2: 6e-6 at 1e-4)."""
+    from hexopt.sim.simulator import section_to_state
+    g = solve_gait(Params(), Design(0.13, 10.0), OPTS, formulation="full",
+                   initial_state=section_to_state([0.1596, -0.1633, 0.0, 3.445]),
+                   initial_durations=[0.04554, 0.04864], initial_legs=[3, 6])
+    assert g.success and not g.symmetric and abs(g.delta_theta) > 0.1
+    s = gait_sensitivity(g)
+    for name in ("m_kg", "b1_e2", "V_des"):
+        p0 = s.p[s.parameters.index(name)]
+        h = 1e-5 * abs(p0)
+        hi, lo = (solve_gait(*with_entry(g.params, g.design, name, p0 + d), OPTS, guess=g,
+                             formulation="full") for d in (h, -h))
+        for res, get in (("spectral_radius", lambda x: x.spectral_radius),
+                         ("mean_speed", lambda x: x.mean_speed),
+                         ("stride_period", lambda x: x.stride_period),
+                         ("fixed_point_delta", lambda x: x.fixed_point[1]),
+                         ("fixed_point_omega", lambda x: x.fixed_point[3])):
+            fd = (get(hi) - get(lo)) / (2 * h)
+            assert s.derivative(res, name) == pytest.approx(fd, rel=RTOL), (name, res)
+        assert s.derivative("fixed_point_theta", name) == 0.0  # the gauge
