@@ -113,3 +113,24 @@ def test_solve_with_sensitivity_and_basin_writes_them(tmp_path, gait):
     assert basin["strides"] == 20 and len(basin["slices"]) == 1
     assert basin["slices"][0]["returns"][1][1] is True     # the gait itself
     assert (out / "sensitivity.png").exists() and (out / "basin_0.2500.png").exists()
+
+
+def test_analyses_of_records_read_back(gait, tmp_path):
+    """Records from disk or a worker (no grids) are re-solved from themselves first: the
+    sensitivities equal those of the live gait."""
+    from hexopt.analysis.gait import SolverOptions
+    from hexopt.analysis.sensitivity import gait_sensitivity
+    from hexopt.app.gait_analysis import add_gait_analyses
+    from hexopt.app.problem import Problem
+    from hexopt.results.records import GaitRecord
+    problem = Problem.model_validate({"analysis": {"sensitivity": True},
+                                      "output": {"figures": False}})
+    rec = GaitRecord.from_dict(json.loads(json.dumps(gait.record().to_dict())))
+    out, jobs = add_gait_analyses(problem, Params(), lambda V: Design(V, 10.0), [rec], [rec],
+                                  SolverOptions(), tmp_path, progress=False)
+    assert jobs == []
+    live = gait_sensitivity(gait)
+    for res in ("margin", "mean_speed"):
+        for name in ("k_N_per_m", "b2_e1"):
+            assert out[0].sensitivity[res][name] == pytest.approx(live.derivative(res, name),
+                                                                  rel=1e-9)
