@@ -124,7 +124,7 @@ def test_every_parameter_against_shooting_differences(preferred):
             # relative, with a floor for derivatives that vanish (joints: exactly 0)
             scale = abs(hi[res]) * 1e-7 / max(abs(p0), 1e-3)
             assert abs(exact - fd) <= RTOL * abs(fd) + scale, (name, res, exact, fd)
-        if name.startswith("c"):  # joints only enter the moments, never the gait
+        if name.startswith("c"):  # joints only enter the moments, never the gait itself
             assert all(s.derivative(r, name) == 0.0 for r in CONTRACT_RESULTS)
 
 
@@ -243,3 +243,24 @@ def test_circling_gait_full_formulation():
             fd = (get(hi) - get(lo)) / (2 * h)
             assert s.derivative(res, name) == pytest.approx(fd, rel=RTOL), (name, res)
         assert s.derivative("fixed_point_theta", name) == 0.0  # the gauge
+
+
+def test_moment_cost_derivatives(preferred):
+    """The joints enter the moment cost only.  Its value matches the simulated stride's
+    (hexopt.design.moments, DOP853 and Simpson on 401 samples per stance) to 1e-5; its
+    derivatives match re-solves at p +- h both through the same node quadrature (1e-5)
+    and through the independent simulation (3e-5: its quadrature differs by ~1e-6)."""
+    from hexopt.design.moments import moment_summary
+    g, s = preferred
+    assert s.values["moment_cost"] == pytest.approx(moment_summary(g)["cost_N2m2s"], rel=1e-5)
+    for name in ("c1_e1", "c2_e2", "b1_e2", "m_kg"):
+        p0 = s.p[s.parameters.index(name)]
+        h = 1e-4 * abs(p0)
+        hi, lo = (solve_gait(*with_entry(g.params, g.design, name, p0 + d), OPTS, guess=g)
+                  for d in (h, -h))
+        fd = (gait_sensitivity(hi).values["moment_cost"]
+              - gait_sensitivity(lo).values["moment_cost"]) / (2 * h)
+        sim = (moment_summary(hi)["cost_N2m2s"] - moment_summary(lo)["cost_N2m2s"]) / (2 * h)
+        exact = s.derivative("moment_cost", name)
+        assert exact == pytest.approx(fd, rel=RTOL), name
+        assert exact == pytest.approx(sim, rel=3e-5), name

@@ -8,7 +8,9 @@ the joints) of
 - the fixed point x* = (v, delta, theta, omega) [m/s, rad, rad, rad/s];
 - the mean speed <v> [m/s] and the stride period [s];
 - the modulus of each nontrivial eigenvalue of the stride map (the modulus of a complex
-  pair, which both members share), the spectral radius and the margin 1 - rho.
+  pair, which both members share), the spectral radius and the margin 1 - rho;
+- the moment cost of a stride [N^2 m^2 s] (Sect. 4.3: the integral of the summed squared
+  coxa-femur moments, on the shooting nodes), the one result the joints ``c*`` enter.
 
 Method (docs/design.md, "Sensitivities"):
 
@@ -71,7 +73,7 @@ FIXED_POINT_RESULTS = ("fixed_point_v", "fixed_point_delta", "fixed_point_theta"
 RESULT_UNITS = {"spectral_radius": "", "margin": "", "mean_speed": "m/s", "stride_period": "s",
                 "fixed_point_v": "m/s", "fixed_point_delta": "rad", "fixed_point_theta": "rad",
                 "fixed_point_omega": "rad/s", "abs_eigenvalue_1": "", "abs_eigenvalue_2": "",
-                "abs_eigenvalue_3": ""}
+                "abs_eigenvalue_3": "", "moment_cost": "N^2 m^2 s"}
 #: Relative distance below which two eigenvalues count as one repeated eigenvalue.
 REPEATED_TOL = 1e-7
 #: Relative modulus difference below which two eigenvalues tie for the spectral radius.
@@ -95,15 +97,19 @@ def sensitivity_function(mdl: Model, formulation: str, grids: tuple) -> ca.Funct
     ``z`` and ``r`` are those of :func:`~hexopt.transcription.periodic.condensed_function`
     (the Newton system the gait solver solves): symmetric z = (theta0, xdot0, ydot0,
     thetadot0, T), full z = (xdot0, ydot0, thetadot0, T_L, T_R) with theta0 = 0.
-    ``y`` = (v, delta, theta, omega, <v>, stride period, vec(B)) (15,), B the (v, delta,
-    omega) block of the full-stride event-corrected Jacobian DP (column-major vec).
+    ``y`` = (v, delta, theta, omega, <v>, stride period, vec(B), moment cost) (16,), B the
+    (v, delta, omega) block of the full-stride event-corrected Jacobian DP (column-major
+    vec), the moment cost that of :func:`moment_cost_expression`.
     """
     symmetric = formulation == "symmetric"
     nz, ns = (4 if symmetric else 3), len(grids)
     z, p, e = ca.MX.sym("z", nz + ns), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3 * ns)
-    r = condensed_function(mdl, formulation, grids)(z, p, e)[0]
+    r, _, nodes, _ = condensed_function(mdl, formulation, grids)(z, p, e)
     head = ca.vertcat(*([0.0, 0.0] if symmetric else [0.0, 0.0, 0.0]))
     s0 = ca.vertcat(head, z[:nz])
+    cost = moment_cost_expression(mdl, grids, s0, nodes, [z[nz + k] for k in range(ns)], p)
+    if symmetric:
+        cost = 2.0 * cost  # the right stance mirrors the left one: equal squared moments
     x = state_to_section_sym(s0)
     if symmetric:
         durations, stance_grids, sel = [z[4], z[4]], tuple(grids) * 2, [e, e]
@@ -115,11 +121,60 @@ def sensitivity_function(mdl: Model, formulation: str, grids: tuple) -> ca.Funct
     mean = ca.sqrt(end[0] ** 2 + end[1] ** 2) / period
     idx = list(REDUCED)
     B = DP[idx, idx]
-    y = ca.vertcat(x, mean, period, ca.vec(B))
+    y = ca.vertcat(x, mean, period, ca.vec(B), cost)
     return ca.Function(f"gait_sensitivity_{formulation}", [z, p, e],
                        [r, ca.jacobian(r, z), ca.jacobian(r, p), y, ca.jacobian(y, z),
                         ca.jacobian(y, p)],
                        ["z", "p", "e"], ["r", "r_z", "r_p", "y", "y_z", "y_p"])
+
+
+def simpson_weights(grid, hs) -> list:
+    """Quadrature weights on the n + 1 nodes of a stance (touchdown node first).
+
+    Composite Simpson on each run of equal intervals (before and after the kink node) with
+    an even number of intervals, the trapezoidal rule otherwise: the rule of
+    :func:`hexopt.design.objectives.quadrature_weights` (the moment objective), so that the
+    moment cost here is the one the optimiser sees.
+    """
+    segments = [(0, grid.n)] + ([(grid.n, grid.n_after)] if grid.kink else [])
+    w = [0.0] * (grid.n_intervals + 1)
+    for start, m in segments:
+        h = hs[start]
+        if m % 2 == 0:
+            coef, scale = [1.0] + [4.0 if j % 2 else 2.0 for j in range(1, m)] + [1.0], h / 3.0
+        else:
+            coef, scale = [1.0] + [2.0] * (m - 1) + [1.0], h / 2.0
+        for j, c in enumerate(coef):
+            w[start + j] = w[start + j] + c * scale
+    return w
+
+
+def moment_cost_expression(mdl: Model, grids, s0, nodes, durations, p):
+    """Integral of the summed squared coxa-femur moments over the stances [N^2 m^2 s].
+
+    Parameters
+    ----------
+    grids : sequence of StanceGrid
+    s0 : MX (6,)
+        Touchdown state of the first stance.
+    nodes : MX (6, total intervals)
+        The states at every interval end, stances side by side
+        (:func:`~hexopt.transcription.periodic.condensed_function`'s ``nodes``).
+    durations : list of MX
+    p : MX
+        The joints are its ``c*`` entries: this is where they enter.
+    """
+    cost, col, start, sigma = 0.0, 0, s0, 1.0
+    for grid, T in zip(grids, durations):
+        n = grid.n_intervals
+        nk = nodes[:, col:col + n]
+        taus, hs = grid.taus_and_steps(T, mdl.omega(p))
+        times = ca.horzcat(0.0, *[t + h for t, h in zip(taus, hs)])
+        Mj = mdl.outputs.map(n + 1)(ca.horzcat(start, nk), times, start[:3], sigma, p)[4]
+        sq = ca.sum1(Mj * Mj)
+        cost = cost + sum(wi * sq[i] for i, wi in enumerate(simpson_weights(grid, hs)))
+        col, start, sigma = col + n, nk[:, -1], -sigma
+    return cost
 
 
 # --- eigenvalue perturbation ---------------------------------------------------------------
@@ -331,6 +386,7 @@ def gait_sensitivity(gait, model: Model | None = None) -> Sensitivity:
         values[name], derivs[name] = float(y[i]), dy[i]
     values["mean_speed"], derivs["mean_speed"] = float(y[4]), dy[4]
     values["stride_period"], derivs["stride_period"] = float(y[5]), dy[5]
+    values["moment_cost"], derivs["moment_cost"] = float(y[15]), dy[15]
     B = y[6:15].reshape(3, 3, order="F")
     dB = dy[6:15].reshape(3, 3, -1, order="F")
     lam, dlam, dabs, est = eigenvalue_derivatives(B, dB)

@@ -328,7 +328,7 @@ class GaitRecord(_Record):
         "result unit / parameter unit",
         "exact derivatives (analysis.sensitivity): result (`spectral_radius`, `margin`, "
         "`mean_speed`, `stride_period`, `fixed_point_v` ... `fixed_point_omega`, "
-        "`abs_eigenvalue_1..3`) -> parameter entry (`V_des`, `f_hz`, `m_kg`, `I_kg_m2`, "
+        "`abs_eigenvalue_1..3`, `moment_cost` [N^2 m^2 s]) -> parameter entry (`V_des`, `f_hz`, `m_kg`, `I_kg_m2`, "
         "`k_N_per_m`, `b1_e1` ... `c3_e2`) -> derivative in SI units; null where undefined "
         "(see `sensitivity_details.status`)", default=None, omit_none=True,
         json_type="object of objects")
