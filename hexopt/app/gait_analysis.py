@@ -140,7 +140,11 @@ def _basin_figure(basin, gait, record: GaitRecord, out_dir: Path):
     from hexopt.plots.sensitivity import basin_slice
     kicks = figure_kicks(gait)
     for k, sl in enumerate(basin.slices):
-        marks = [(name, kick[sl["x"]], kick[sl["y"]]) for name, kick in kicks.items()]
+        marks = []
+        for name, kick in kicks.items():
+            off = [c for c, v in kick.items() if c not in (sl["x"], sl["y"]) and v != 0.0]
+            marks.append((name + (f", {', '.join(off)} projected out" if off else ""),
+                          kick[sl["x"]], kick[sl["y"]]))
         name = f"basin_{record.V_des:.4f}" + (f"_{sl['x']}_{sl['y']}" if k else "") + ".png"
         save(basin_slice(sl, marks, f"V_des = {record.V_des:g} m/s: returns within "
                          f"{basin.spec.strides} strides to {basin.spec.tolerance:g}"),

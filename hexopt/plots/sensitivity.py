@@ -62,11 +62,12 @@ def basin_slice(sl, marks=(), title=None, units=None):
     shown = np.where(ret, n, np.nan)
     mesh = ax.pcolormesh(x, y, shown, shading="nearest", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label="strides to return (white: does not return)")
-    for k, (label, dx, dy) in enumerate(marks):
-        ax.plot(dx, dy, "r*", ms=10)
-        ax.annotate(f"{label}: ({dx:+.3g}, {dy:+.3g})", (dx, dy), xytext=(6, 6 + 12 * k),
-                    textcoords="offset points", color="r", fontsize=7)
     ax.plot(0, 0, "w+", ms=8)
+    for k, (label, dx, dy) in enumerate(marks):
+        ax.plot(dx, dy, "*^sD"[k % 4], color="r", ms=8, mfc="none" if k % 2 else "r",
+                label=f"{label}: ({dx:+.3g}, {dy:+.3g})")
+    if marks:
+        ax.legend(fontsize=6, loc="lower left", framealpha=0.9)
     ax.set(xlabel=f"kick of {sl['x']} [{units[sl['x']]}]",
            ylabel=f"kick of {sl['y']} [{units[sl['y']]}]")
     if title:
