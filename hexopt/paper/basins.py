@@ -80,7 +80,10 @@ def basin_lines(docs) -> list[str]:
                   f"|omega - omega*| / 1 rad/s) in at most {spec['strides']} strides. Extents are "
                   "the first boundary along each ray (16 kicks, then bisection); `>= X`: every "
                   "kick up to the largest searched, X, returns. A negative v kick cannot exceed "
-                  "v* (the speed must stay positive).", ""]
+                  "v* (the speed must stay positive). A kick fails when it is not back within "
+                  "N strides, when a stance finds no liftoff within two half periods pi/Omega "
+                  "(the simulator's stance limit: the model has no gait there), or when the "
+                  "speed leaves (0, 10 v*).", ""]
     for g in pref:
         b = g["basin"]
         lines += [f"## The preferred gait (V_des = {g['V_des']:g} m/s, f = {g['f_hz']:g} Hz)", "",
@@ -89,6 +92,16 @@ def basin_lines(docs) -> list[str]:
         for c, unit in COORDS:
             e, top = b["extents"][c], b["max_kick"][c]
             lines.append(f"| {c} [{unit}] | {_fmt(e['minus'], -top)} | {_fmt(e['plus'], top)} |")
+        sens = g.get("sensitivity")
+        if sens:
+            el = g["sensitivity_details"]["elasticity"]["margin"]
+            top = sorted((k for k in el if el[k] is not None), key=lambda k: -abs(el[k]))[:8]
+            lines += ["", f"Exact sensitivities of its margin {g['stability_margin']:.4f} "
+                      "(`sensitivity` in basin_preferred/solution.json; figure "
+                      "basin_preferred/sensitivity.png), by |elasticity|:", "",
+                      "| parameter | d margin / d p [1/unit] | elasticity d ln margin / d ln p |",
+                      "|---|---|---|"]
+            lines += [f"| {k} | {sens['margin'][k]:+.4g} | {el[k]:+.3f} |" for k in top]
         for sl in b["slices"]:
             ret = [x for row in sl["returns"] for x in row]
             lines.append("")
