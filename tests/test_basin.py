@@ -113,6 +113,11 @@ def test_solve_with_sensitivity_and_basin_writes_them(tmp_path, gait):
     assert basin["strides"] == 20 and len(basin["slices"]) == 1
     assert basin["slices"][0]["returns"][1][1] is True     # the gait itself
     assert (out / "sensitivity.png").exists() and (out / "basin_0.2500.png").exists()
+    # results/basins.md is written from such documents
+    from hexopt.paper.basins import basin_lines
+    text = "\n".join(basin_lines({"basins_protocol1": doc, "basin_preferred": doc}))
+    assert "| 0.25 |" in text and "rank correlation" in text
+    assert f"{sens['margin']['b1_e2']:+.4g}" in text     # the sensitivity table, from the file
 
 
 def test_analyses_of_records_read_back(gait, tmp_path):

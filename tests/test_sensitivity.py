@@ -264,3 +264,26 @@ def test_moment_cost_derivatives(preferred):
         exact = s.derivative("moment_cost", name)
         assert exact == pytest.approx(fd, rel=RTOL), name
         assert exact == pytest.approx(sim, rel=3e-5), name
+
+
+def test_dominant_complex_pair_near_neimark_sacker():
+    """V_des = 0.58 m/s, 0.01 m/s below protocol I's Neimark-Sacker point (0.5897): the
+    spectral radius is the modulus of a complex pair (rho = 0.977), differentiated as one
+    modulus.  Started from a rounded guess of results/basins_protocol1."""
+    from hexopt.sim.simulator import section_to_state
+    g = solve_gait(Params(), Design(0.58, 10.0), OPTS,
+                   initial_state=section_to_state([0.6088, -0.04414, 0.07198, -0.0819]),
+                   initial_durations=[0.04881], initial_legs=[3])
+    assert g.success
+    lam = g.spectrum.nontrivial
+    top = lam[np.argsort(-np.abs(lam))][:2]
+    assert abs(top[0].imag) > 0.1 and top[0] == pytest.approx(np.conj(top[1]))
+    s = gait_sensitivity(g)
+    assert s.status["spectral_radius"] is DerivativeStatus.EXACT
+    for name in ("m_kg", "b1_e2", "k_N_per_m"):
+        p0 = s.p[s.parameters.index(name)]
+        h = 1e-5 * abs(p0)
+        hi, lo = (solve_gait(*with_entry(g.params, g.design, name, p0 + d), OPTS, guess=g)
+                  for d in (h, -h))
+        fd = (hi.spectral_radius - lo.spectral_radius) / (2 * h)
+        assert s.derivative("spectral_radius", name) == pytest.approx(fd, rel=RTOL), name

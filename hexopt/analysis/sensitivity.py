@@ -450,10 +450,3 @@ def with_entry(params: Params, design: Design, entry: str, value: float):
         return params, replace(design, d_shift=tuple(shift))
     raise ParameterError("entry", entry, "an entry that one field of Params or Design holds "
                          "alone (d_shift_l* never; d_shift* only with l_follows_shift False)")
-
-
-def entry_value(params: Params, design: Design, entry: str) -> float:
-    """The value of one layout entry for ``params`` and ``design``."""
-    from hexopt.params import LAYOUT
-    return float(LAYOUT.pack(params, design)[LAYOUT.slice(entry)][0])
-
