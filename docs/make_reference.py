@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # document this checkout's schema even if not installed
 
 from hexopt.app.problem import Problem  # noqa: E402
+from hexopt.app.scan_problem import ScanProblem  # noqa: E402
 from hexopt.results.schema import reference_markdown  # noqa: E402
 
 OUTPUT = ROOT / "docs" / "problem_reference.md"
@@ -85,6 +86,8 @@ def type_name(tp) -> str:
     origin = typing.get_origin(tp)
     if origin is typing.Literal:
         return "one of " + ", ".join(f"`{a}`" for a in typing.get_args(tp))
+    if origin is dict:
+        return f"mapping of name to {type_name(typing.get_args(tp)[1])}"
     if origin in (tuple, list):
         args = [a for a in typing.get_args(tp) if a is not Ellipsis]
         inner = type_name(args[0]) if args else "value"
@@ -144,6 +147,10 @@ def section(model, path, out, title=None):
         members = [m for m in _union_members(info.annotation) if m is not type(None)]
         forms = [m for m in members if _is_model(m)]
         full = f"{path}.{name}" if path else name
+        if typing.get_origin(_strip(info.annotation)) is dict:  # name -> mapping
+            value = _strip(typing.get_args(_strip(info.annotation))[1])
+            if _is_model(value):
+                children.append((value, f"{full}.<name>", None))
         for m in forms:
             if len(members) == 1:   # always a mapping: an ordinary sub-section
                 children.append((m, full, None))
@@ -158,9 +165,35 @@ def section(model, path, out, title=None):
         section(m, full, out, form)
 
 
+SCAN_HEADER = """
+# Scan files (`hexopt scan FILE`)
+
+A scan file (recognised by its top-level `parameters` mapping) names layout parameters with
+ranges around a nominal design, a sampler and what to compute; every sample is a verified
+gait seeded by continuation from the nominal one.  The rows go to `scan.parquet` (one per
+sample: `sample`, a column per varied parameter under its layout name, `success`, `reason`,
+`spectral_radius`, `margin`, `mean_speed`, `stable`, ...), the stable fraction and Sobol'
+indices to `summary.json`.  Units are SI (the layout's).  Example (`problems/scan_map.yaml`):
+
+```yaml
+name: scan_map
+nominal: {V_des_mps: 0.25, f_hz: 10.0}
+parameters:
+  k_N_per_m: {plus_minus_percent: 40}
+  b3_e2: {plus_minus_percent: 40}
+sampler: {method: grid, points_per_axis: 21}
+```
+"""
+
+
 def render() -> str:
     out = [HEADER]
     section(Problem, "", out)
+    out.append(SCAN_HEADER)
+    scan = []
+    section(ScanProblem, "", scan)
+    out.extend(line.replace("\n## ", "\n### ", 1) if line.startswith("\n## ") else line
+               for line in scan)
     return "\n".join(out).rstrip() + "\n"
 
 

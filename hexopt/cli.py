@@ -72,7 +72,8 @@ def _prepare(out, args, markers=None):
 
 
 def cmd_validate(args) -> int:
-    problem = _load(args)
+    from hexopt.app.scan_problem import is_scan_file, load_scan
+    problem = load_scan(args.file, args.set) if is_scan_file(args.file) else _load(args)
     print(f"{args.file}: valid")
     if not args.quiet:
         print(problem.summary())
@@ -103,6 +104,45 @@ def cmd_solve(args) -> int:
         print(f"results in {out}/", file=stream)
     failed_optimum = bool(doc.get("optimum")) and not doc["optimum"].get("success")
     return _failures(doc) or (EXIT_FAILED if failed_optimum else EXIT_OK)
+
+
+def cmd_scan(args) -> int:
+    from hexopt.app.scan_problem import load_scan
+    from hexopt.results.io import PointStoreMismatch
+    scan = load_scan(args.file, args.set)
+    out = Path(args.out) if args.out is not None else scan.default_out_dir()
+    _prepare(out, args, markers=("scan.parquet", "parts"))
+    from hexopt.app.scan import run_scan
+    try:
+        summary = run_scan(scan, out, workers=args.workers, scheduler=args.scheduler,
+                           resume=args.resume, progress=not args.quiet)
+    except PointStoreMismatch as err:
+        raise ProblemError(str(err)) from None
+    if args.json:
+        print(json.dumps(_jsonable(summary.to_dict()), indent=2, allow_nan=False))
+    if not args.quiet:
+        stream = sys.stderr if args.json else sys.stdout
+        print_scan_summary(summary, stream)
+        print(f"results in {out}/", file=stream)
+    return EXIT_OK
+
+
+def print_scan_summary(summary, stream=None):
+    """A few lines: counts, stable fraction, Sobol' indices."""
+    stream = stream or sys.stdout
+    s = summary
+    reasons = ", ".join(f"{k} {v}" for k, v in s.reasons.items() if v)
+    print(f"{s.n_samples} samples: {reasons}; {s.solved_here} solved now in {s.time_s:.1f} s",
+          file=stream)
+    print(f"stable: {s.n_stable}/{s.n_samples} = {s.stable_fraction:.4f} "
+          f"({s.stable_fraction_of_gaits:.4f} of the gaits)", file=stream)
+    for name, table in s.indices.items():
+        print(f"Sobol' indices of {name} ({table['blocks_used']} blocks, "
+              f"{table['blocks_dropped']} with a failed sample left out; "
+              f"+- {table['conf_level']:.0%} CI):", file=stream)
+        for p, v in sorted(table["indices"].items(), key=lambda kv: -kv[1]["ST"]):
+            print(f"  {p:<12} S1 {v['S1']:7.4f} +- {v['S1_conf']:.4f}   "
+                  f"ST {v['ST']:7.4f} +- {v['ST_conf']:.4f}", file=stream)
 
 
 def cmd_simulate(args) -> int:
@@ -284,6 +324,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run the sweep on this dask.distributed scheduler, e.g. tcp://host:8786")
 
+    p = _command(sub, "scan", cmd_scan, "solve the gait at every sample of a parameter scan "
+                 "(grid, Sobol' or Latin hypercube over named parameters), stream the rows to "
+                 "Parquet, and compute the stable fraction and Sobol' indices",
+                 "hexopt scan problems/scan_variability.yaml --workers 2\n"
+                 "  hexopt scan problems/scan_map.yaml --set sampler.points_per_axis=11\n"
+                 "  hexopt scan problems/scan_variability.yaml --scheduler tcp://head:8786 --resume",
+                 parents=[problem, out, common])
+    p.add_argument("--json", action="store_true",
+                   help="also print the summary (summary.json) to stdout")
+    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                   help="local worker processes (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run the batches on this dask.distributed scheduler, e.g. tcp://host:8786")
+
     p = _command(sub, "simulate", cmd_simulate, "simulate strides from the gait found, with "
                  "the perturbation of the problem file if any",
                  "hexopt simulate problems/preferred.yaml --strides 20",
@@ -388,7 +442,7 @@ def main(argv=None) -> int:
         print(f"hexopt: solve failed: {err}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        hint = " (rerun with --resume to keep the finished points)" if args.command == "solve" else ""
+        hint = " (rerun with --resume to keep the finished points)" if args.command in ("solve", "scan") else ""
         print(f"hexopt: interrupted{hint}", file=sys.stderr)
         return 130
     finally:  # the manifest of what was written, and the output directory's lock

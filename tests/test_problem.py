@@ -326,7 +326,9 @@ def test_speed_grid(tmp_path):
 
 def test_shipped_problem_files_are_valid(capsys):
     from pathlib import Path
-    files = sorted((Path(__file__).parents[1] / "problems").glob("*.yaml"))
+    from hexopt.app.scan_problem import is_scan_file
+    files = [f for f in sorted((Path(__file__).parents[1] / "problems").glob("*.yaml"))
+             if not is_scan_file(f)]  # scan files: tests/test_scan.py
     assert len(files) >= 6
     for path in files:
         assert main(["validate", str(path), "-q"]) == 0, capsys.readouterr().err

@@ -654,6 +654,20 @@ def load_problem(path, overrides=()) -> Problem:
         Naming the file, the key path, the value and what is allowed.
     """
     path = Path(path)
+    raw = read_yaml_mapping(path, overrides)
+    raw.setdefault("name", path.stem)
+    try:
+        problem = Problem.model_validate(raw)
+    except ValidationError as err:
+        raise ProblemError(_explain(err, path, overrides)) from None
+    problem._source = path
+    return problem
+
+
+def read_yaml_mapping(path, overrides=()) -> dict:
+    """The top-level mapping of a YAML file with ``--set`` overrides applied, unvalidated
+    (empty file: ``{}``).  Raises :class:`~hexopt.errors.ProblemError` naming the file."""
+    path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -670,14 +684,7 @@ def load_problem(path, overrides=()) -> Problem:
     if not isinstance(raw, dict):
         raise ProblemError(f"{path}: the top level must be a mapping of sections (name, model, "
                            f"protocol, solver, ...), not a {type(raw).__name__}")
-    raw = apply_overrides(raw, overrides, where=str(path))
-    raw.setdefault("name", path.stem)
-    try:
-        problem = Problem.model_validate(raw)
-    except ValidationError as err:
-        raise ProblemError(_explain(err, path, overrides)) from None
-    problem._source = path
-    return problem
+    return apply_overrides(raw, overrides, where=str(path))
 
 
 # ---------------------------------------------------------------------------------------
@@ -714,9 +721,10 @@ def _join(path, key):
     return f"{path}.{key}" if path else key
 
 
-def _field_description(path):
-    """The description of the schema field at ``path`` (None if there is none)."""
-    classes, info = [Problem], None
+def _field_description(path, root=None):
+    """The description of the field at ``path`` of schema ``root`` (default :class:`Problem`;
+    None if there is none)."""
+    classes, info = [root or Problem], None
     for part in re.findall(r"[A-Za-z_]\w*", path):
         owner = next((c for c in classes if part in c.model_fields), None)
         if owner is None:
@@ -734,7 +742,7 @@ def _models_in(annotation):
         yield from _models_in(arg)
 
 
-def _explain(err: ValidationError, path, overrides) -> str:
+def _explain(err: ValidationError, path, overrides, root=None) -> str:
     """One readable message for the first pydantic error (and how many more there are)."""
     errors = err.errors()
     first = errors[0]
@@ -757,7 +765,7 @@ def _explain(err: ValidationError, path, overrides) -> str:
         if key_path == key or key_path.startswith((key + ".", key + "[")):
             source = f"{path} (with --set {item})"
     lines = [f"{source}: {text}"]
-    description = _field_description(key_path) if kind != "hexopt_unknown_key" else None
+    description = _field_description(key_path, root) if kind != "hexopt_unknown_key" else None
     if description:
         lines.append(f"  {key_path}: {description}")
     if len(errors) > 1:

@@ -24,7 +24,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-__all__ = ["GaitStatus", "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
+__all__ = ["GaitStatus", "SampleReason", "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
            "GaitRecord", "Crossing", "FoldSheet", "Fold", "CirclingFamily", "SearchRecord",
            "PeriodicOrbitRecord", "OptimumRecord", "bifurcation_from_dict", "describe"]
 
@@ -45,6 +45,23 @@ class GaitStatus(enum.Enum):
     WORKER_FAILED = "worker_failed"
     #: Not solved: the point cannot have a meaningful gait (hexopt.analysis.plausibility).
     IMPLAUSIBLE = "implausible"
+
+
+class SampleReason(enum.Enum):
+    """Outcome of one sample of a parameter scan (``hexopt scan``): the ``reason`` column."""
+
+    #: A verified gait was found at the sample's parameters.
+    FOUND = "found"
+    #: Newton and Ipopt did not converge, also along the homotopy from the nominal gait.
+    NO_CONVERGENCE = "no_convergence"
+    #: A gait was found but the event-detecting simulation did not confirm it.
+    VERIFICATION_FAILED = "verification_failed"
+    #: Not solved: the sample cannot have a meaningful gait (hexopt.analysis.plausibility).
+    IMPLAUSIBLE = "implausible"
+    #: The parameter values are not a valid model (e.g. fore-aft impulses that do not cancel).
+    INVALID_PARAMETERS = "invalid_parameters"
+    #: The solve raised an unexpected error (the message says which).
+    ERROR = "error"
 
 
 class CurveEnd(enum.Enum):
