@@ -7,6 +7,7 @@ import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -249,6 +250,43 @@ def test_pool_of_two_workers_gives_the_local_rows(small, tmp_path, local_rows):
     _assert_same_rows(_rows(tmp_path / "pool" / "scan.parquet"), local_rows[1])
 
 
+def _kill_when_first_part(parts: Path, victims, seen):
+    """In a thread: SIGKILL one process of ``victims()`` once the first batch is on disk."""
+    def run():
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60:
+            done = list(parts.glob("part-*.parquet")) if parts.is_dir() else []
+            pids = victims()
+            if done and pids:
+                seen["parts_at_kill"], seen["pid"] = len(done), pids[0]
+                os.kill(pids[0], signal.SIGKILL)
+                return
+            time.sleep(0.005)
+    thread = threading.Thread(target=run)
+    thread.start()
+    return thread
+
+
+def test_a_killed_pool_worker_is_replaced_and_nothing_is_lost(tmp_path, caplog):
+    import multiprocessing
+    path = tmp_path / "kill.yaml"
+    path.write_text(SMALL.replace("n: 16", "n: 256").replace("batch_size: 4", "batch_size: 8"))
+    scan = load_scan(path)
+    run_scan(scan, tmp_path / "serial", progress=False)
+    before = {p.pid for p in multiprocessing.active_children()}
+    seen = {}
+    victims = lambda: [p.pid for p in multiprocessing.active_children()  # noqa: E731
+                       if p.pid not in before]
+    thread = _kill_when_first_part(tmp_path / "pool" / "parts", victims, seen)
+    run_scan(scan, tmp_path / "pool", workers=2, progress=False)
+    thread.join()
+    assert 0 < seen["parts_at_kill"] < 32, "the worker was not killed mid-run"
+    assert "submitted again" in caplog.text  # the pool was rebuilt
+    rows = _rows(tmp_path / "pool" / "scan.parquet")
+    assert rows["sample"] == list(range(256))
+    _assert_same_rows(rows, _rows(tmp_path / "serial" / "scan.parquet"))
+
+
 @pytest.fixture(scope="module")
 def cluster():
     distributed = pytest.importorskip("distributed")
@@ -271,21 +309,8 @@ def test_a_killed_dask_worker_loses_and_duplicates_nothing(tmp_path, cluster):
     serial = tmp_path / "serial"
     run_scan(scan, serial, progress=False)
     pids = list(client.run(os.getpid).values())
-    parts = tmp_path / "dask" / "parts"
     seen = {}
-
-    def killer():  # kill one worker as soon as the first batch is on disk
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 60:
-            done = list(parts.glob("part-*.parquet")) if parts.is_dir() else []
-            if done:
-                seen["parts_at_kill"] = len(done)
-                os.kill(pids[0], signal.SIGKILL)
-                return
-            time.sleep(0.005)
-
-    thread = threading.Thread(target=killer)
-    thread.start()
+    thread = _kill_when_first_part(tmp_path / "dask" / "parts", lambda: pids, seen)
     run_scan(scan, tmp_path / "dask", scheduler=client, progress=False)
     thread.join()
     assert 0 < seen["parts_at_kill"] < 64, "the worker was not killed mid-run"

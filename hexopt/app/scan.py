@@ -133,7 +133,10 @@ def _run_pool(tasks, results_cb, workers, in_flight):
                 while queue or pending:
                     while queue and not lost and len(pending) < workers * in_flight:
                         b, task = queue.pop()
-                        pending[pool.submit(solve_batch, task)] = (b, task)
+                        try:
+                            pending[pool.submit(solve_batch, task)] = (b, task)
+                        except BrokenProcessPool:  # broke before a future told us
+                            lost.append((b, task))
                     if not pending:
                         break
                     finished, _ = wait(pending, return_when=FIRST_COMPLETED)
