@@ -18,4 +18,4 @@ parameters:
   b3_e2: {plus_minus_percent: 20}
 sampler: {method: sobol, n: 512, seed: 2004}
 indices: {sobol: true, outputs: [margin, mean_speed, stable]}
-figures: {map: [k_N_per_m, b3_e2]}
+figures: {map: [b1_e1, b1_e2]}   # the two that matter most for the margin

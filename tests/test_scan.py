@@ -167,6 +167,53 @@ def test_a_row_equals_an_independent_solve_gait(local_rows):
         assert rows["v"][k] == pytest.approx(g.fixed_point[0], rel=1e-9)
 
 
+# --- the homotopy -------------------------------------------------------------------------
+def test_homotopy_walks_where_a_direct_start_fails(monkeypatch):
+    """With a solver that only converges from guesses within 0.1 N/m of k, a sample 0.35 N/m
+    from the nominal is reached by the walk p(s), and it is the gait solve_gait finds there."""
+    import hexopt.analysis.scan as scan_mod
+    from hexopt.analysis.gait import Gait
+    real = scan_mod._solve
+    tried = []
+
+    def short_sighted(setup, values, guess):
+        tried.append(float(values[0]))
+        if abs(values[0] - guess.params.k) > 0.1:
+            return Gait(guess.params, guess.design, True, False, "too far (test)")
+        return real(setup, values, guess)
+
+    monkeypatch.setattr(scan_mod, "_solve", short_sighted)
+    setup = scan_mod.ScanSetup(Params(), Design(0.25, 10.0), ("k_N_per_m",), (0.5,), (1.5,))
+    nom = scan_mod.nominal_gait(setup.params, setup.design, setup.options)
+    row, g = scan_mod.solve_sample(setup, 0, (1.35,), nom, (1.0,))
+    assert row.success and row.homotopy_steps >= 4  # 0.35 / 0.1 -> at least 4 steps
+    assert tried[0] == 1.35 and max(np.diff(tried[1:])) <= 0.35 / 8 + 1e-12  # s steps <= 1/8
+    ref = solve_gait(Params(k=1.35), Design(0.25, 10.0))
+    assert row.spectral_radius == pytest.approx(ref.spectral_radius, rel=1e-8)
+    assert row.mean_speed == pytest.approx(ref.mean_speed, rel=1e-9)
+
+
+def test_homotopy_gives_up_with_the_reason(monkeypatch):
+    import hexopt.analysis.scan as scan_mod
+    from hexopt.analysis.gait import Gait
+    monkeypatch.setattr(scan_mod, "_solve", lambda setup, values, guess: Gait(
+        guess.params, guess.design, True, False, "never (test)"))
+    setup = scan_mod.ScanSetup(Params(), Design(0.25, 10.0), ("k_N_per_m",), (0.5,), (1.5,))
+    nom = scan_mod.nominal_gait(setup.params, setup.design, setup.options)
+    row, g = scan_mod.solve_sample(setup, 0, (1.35,), nom, (1.0,))
+    # direct, then 1/8 halved to 1/64: 1 + 4 tries; nothing found
+    assert g is None and row.reason.value == "no_convergence" and row.homotopy_steps == 4
+    assert math.isnan(row.spectral_radius) and not row.stable
+
+
+def test_invalid_parameter_values_are_a_reason_not_a_crash():
+    import hexopt.analysis.scan as scan_mod
+    setup = scan_mod.ScanSetup(Params(), Design(0.25, 10.0), ("A1_x",), (-0.01,), (0.01,))
+    rows = scan_mod.solve_batch(scan_mod.BatchTask(setup, 0, ((0.0,), (0.0051,))))
+    assert [r.reason.value for r in rows] == ["invalid_parameters", "found"]
+    assert "A_x" in rows[0].message or "amplitudes" in rows[0].message
+
+
 # --- resume and Ctrl-C ---------------------------------------------------------------------
 def _interrupt_after(monkeypatch, batches):
     import hexopt.app.scan as app_scan

@@ -7,8 +7,8 @@ Every sample is solved from an already-known gait, never from a cold start:
 1. from the nearest already-solved sample of its batch (distance in the unit cube of the
    ranges), or the nominal gait when it is nearer;
 2. if that fails, by a homotopy p(s) = p_seed + s (p_sample - p_seed), 0 <= s <= 1, from
-   the seed: steps of 1/2 halved on failure down to ``min_step``, each point warm-started
-   from the last one solved;
+   the seed: a walk in steps of at most ``max_step`` (1/8) in s, halved on failure down to
+   ``min_step`` (1/64), each point warm-started from the last one solved;
 3. if the seed was a sample and the homotopy failed too, the same homotopy from the
    nominal gait.
 
@@ -110,8 +110,10 @@ class ScanSetup:
     lower, upper : tuple of float
         Range of each entry [SI]; sets the unit cube in which "nearest" is measured.
     options : SolverOptions
-    min_step : float
-        Smallest homotopy step in s (0 < s <= 1).
+    min_step, max_step : float
+        Smallest and largest homotopy step in s (0 < s <= 1): like the speed steps of
+        :data:`hexopt.analysis.continuation.MAX_STEP`, a bounded step keeps the walk on
+        the branch of the seed.
     """
 
     params: Params
@@ -120,7 +122,8 @@ class ScanSetup:
     lower: tuple
     upper: tuple
     options: SolverOptions = field(default_factory=SolverOptions)
-    min_step: float = 1.0 / 32.0
+    min_step: float = 1.0 / 64.0
+    max_step: float = 1.0 / 8.0
 
     def unit(self, values) -> np.ndarray:
         """Values [SI] -> coordinates in the unit cube of the ranges."""
@@ -210,27 +213,29 @@ def _solve(setup: ScanSetup, values, guess: Gait) -> Gait:
 
 
 def _homotopy(setup, seed_gait, seed_values, target):
-    """Solve at ``target`` from ``seed_gait`` (at ``seed_values``): directly, else along
-    p(s) with halving steps.  Returns (gait, intermediate solves)."""
+    """Solve at ``target`` from ``seed_gait`` (at ``seed_values``): directly, else by a walk
+    along p(s) in steps of at most ``setup.max_step`` in s, each warm-started from the last
+    point solved, halved on failure down to ``setup.min_step`` (and doubled again, up to
+    ``max_step``, after a success).  Returns (gait, intermediate solves)."""
     g = _solve(setup, target, seed_gait)
     if g.success or g.status is GaitStatus.IMPLAUSIBLE:
         return g, 0
     a, b = np.asarray(seed_values, float), np.asarray(target, float)
-    s, step, cur, steps = 0.0, 0.5, seed_gait, 0
+    s, step, cur, steps = 0.0, setup.max_step, seed_gait, 0
     while step >= setup.min_step:
+        t = min(1.0, s + step)
         try:
-            trial = _solve(setup, a + (s + step) * (b - a), cur)
+            trial = _solve(setup, b if t == 1.0 else a + t * (b - a), cur)
         except ParameterError:  # an intermediate point is not a valid model: go smaller
             trial = None
         steps += 1
         if trial is not None and trial.success:
-            cur, s = trial, s + step
-            g = _solve(setup, b, cur)
-            steps += 1
-            if g.success:
-                return g, steps
-            step = (1.0 - s) / 2.0
+            if t == 1.0:
+                return trial, steps
+            cur, s, step = trial, t, min(2.0 * step, setup.max_step)
         else:
+            if t == 1.0 and trial is not None:
+                g = trial
             step /= 2.0
     return g, steps
 

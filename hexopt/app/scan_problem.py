@@ -101,7 +101,8 @@ class RunSection(_Section):
     batch_size: Int = Field(128, ge=1, description="Samples per task; within a batch each sample starts from the nearest gait already solved in it; default 128.")
     in_flight_per_worker: Int = Field(2, ge=1, description="Tasks submitted per worker at any time (bounds the scheduler's queue for 10^6 samples); default 2.")
     fd_jacobian: Bool = Field(True, description="Verification includes the finite-difference check of the Poincare Jacobian; default true.")
-    min_homotopy_step: Num = Field(1.0 / 32.0, gt=0, le=0.5, description="Smallest step in s of the homotopy p(s) from the seed's parameters to the sample's, 0 < step <= 0.5; default 1/32.")
+    min_homotopy_step: Num = Field(1.0 / 64.0, gt=0, le=0.5, description="Smallest step in s of the homotopy p(s) = p_seed + s (p - p_seed), 0 <= s <= 1, used when a sample does not converge from its seed directly, 0 < step <= 0.5; default 1/64.")
+    max_homotopy_step: Num = Field(1.0 / 8.0, gt=0, le=1, description="Largest step in s of that homotopy (a bounded step keeps it on the seed's branch), min_homotopy_step <= step <= 1; default 1/8.")
 
 
 class ScanProblem(_Section):
@@ -142,6 +143,9 @@ class ScanProblem(_Section):
             if q.lower == 0.0 and not lo > 0:
                 _reject(f"parameters.{name}", _plain_range(self.parameters[name]),
                         f"a range of values > 0 [{q.unit}] (it reaches {lo:g})")
+        if self.run.max_homotopy_step < self.run.min_homotopy_step:
+            _reject("run.max_homotopy_step", self.run.max_homotopy_step,
+                    f"a step >= run.min_homotopy_step = {self.run.min_homotopy_step}")
         s = self.sampler
         if s.method == "sobol" and not sampling.is_power_of_two(s.n):
             _reject("sampler.n", s.n, "a power of two for Sobol' points (e.g. 256, 512, 4096)")
@@ -229,7 +233,7 @@ class ScanProblem(_Section):
         lo, hi = self.bounds()
         return ScanSetup(self.model.params(), self.nominal_design(), self.names,
                          tuple(map(float, lo)), tuple(map(float, hi)), self.solver_options(),
-                         self.run.min_homotopy_step)
+                         self.run.min_homotopy_step, self.run.max_homotopy_step)
 
     def map_axes(self) -> Optional[tuple]:
         """The two parameters of the margin map, or None."""

@@ -67,7 +67,8 @@ def margin_map(cols, x, y, units, path, grid_shape=None, title=""):
     if (~ok).any():
         ax.plot(X[~ok], Y[~ok], "kx", ms=4, label="no gait")
         ax.legend(loc="best", fontsize=8)
-    fig.colorbar(pc, ax=ax, label=LABELS["margin"] + " (black line: rho = 1)")
+    fig.colorbar(pc, ax=ax, label=LABELS["margin"] + (" (black line: rho = 1)"
+                                                      if grid_shape is not None else ""))
     ax.set_xlabel(f"{x} [{units.get(x, '')}]")
     ax.set_ylabel(f"{y} [{units.get(y, '')}]")
     ax.set_title(title, fontsize=9)
