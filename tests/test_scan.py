@@ -165,6 +165,11 @@ def test_a_row_equals_an_independent_solve_gait(local_rows):
         assert rows["spectral_radius"][k] == pytest.approx(g.spectral_radius, rel=1e-8)
         assert rows["mean_speed"][k] == pytest.approx(g.mean_speed, rel=1e-9)
         assert rows["v"][k] == pytest.approx(g.fixed_point[0], rel=1e-9)
+        lam = sorted((z for i, z in enumerate(g.spectrum.eigenvalues) if i != g.spectrum.trivial),
+                     key=abs, reverse=True)
+        got = [complex(rows[f"lambda{j}_re"][k], rows[f"lambda{j}_im"][k]) for j in (1, 2, 3)]
+        np.testing.assert_allclose(np.abs(got), np.abs(lam), rtol=1e-8)
+        assert abs(got[0]) == pytest.approx(rows["spectral_radius"][k], rel=1e-12)
 
 
 # --- the homotopy -------------------------------------------------------------------------

@@ -161,6 +161,9 @@ class SampleResult:
         [s].
     fixed_point : tuple of 3 float
         (v [m/s], delta [rad], omega [rad/s]) at left touchdown.
+    eigenvalues : tuple of 3 complex
+        The nontrivial eigenvalues of the stride map, by decreasing modulus (NaN without a
+        gait); the heading eigenvalue 1 is left out.
     seed : int
         Sample whose gait seeded this one; -1: the nominal gait.
     homotopy_steps : int
@@ -177,6 +180,7 @@ class SampleResult:
     mean_speed: float = float("nan")
     stride_period: float = float("nan")
     fixed_point: tuple = (float("nan"),) * 3
+    eigenvalues: tuple = (complex("nan"),) * 3
     seed: int = -1
     homotopy_steps: int = 0
     time_s: float = 0.0
@@ -269,9 +273,12 @@ def solve_sample(setup: ScanSetup, sample: int, values, seed_gait: Gait, seed_va
         return SampleResult(sample, values, reason, g.message, seed=seed, homotopy_steps=steps,
                             time_s=time.perf_counter() - t0), None
     fp = np.asarray(g.fixed_point, float)
+    eig = np.delete(np.asarray(g.spectrum.eigenvalues, complex), g.spectrum.trivial)
+    eig = tuple(complex(z) for z in eig[np.argsort(-np.abs(eig), kind="stable")])
     return SampleResult(sample, values, reason, g.message, spectral_radius=g.spectral_radius,
                         mean_speed=float(g.mean_speed), stride_period=g.stride_period,
-                        fixed_point=(float(fp[0]), float(fp[1]), float(fp[3])), seed=seed,
+                        fixed_point=(float(fp[0]), float(fp[1]), float(fp[3])),
+                        eigenvalues=eig, seed=seed,
                         homotopy_steps=steps, time_s=time.perf_counter() - t0), g
 
 

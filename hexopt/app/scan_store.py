@@ -24,6 +24,8 @@ from hexopt.results.io import (PointStoreMismatch, fingerprint_differences, fing
 
 __all__ = ["ScanStore", "rows_table", "COLUMN_UNITS", "SCAN_FILE", "PARTS"]
 
+#: Version of the row layout: part files of another layout are never resumed into a file.
+ROWS_VERSION = 2
 SCAN_FILE = "scan.parquet"
 PARTS = "parts"
 _META = b"hexopt_scan"
@@ -32,7 +34,8 @@ _META = b"hexopt_scan"
 COLUMN_UNITS = {"sample": "-", "success": "-", "reason": "-", "message": "-",
                 "spectral_radius": "-", "margin": "-", "mean_speed": "m/s",
                 "stride_period": "s", "v": "m/s", "delta": "rad", "omega": "rad/s",
-                "stable": "-", "seed": "-", "homotopy_steps": "-", "time_s": "s"}
+                "stable": "-", "seed": "-", "homotopy_steps": "-", "time_s": "s",
+                **{f"lambda{k}_{part}": "-" for k in (1, 2, 3) for part in ("re", "im")}}
 
 
 def rows_table(results, names, units: dict) -> pa.Table:
@@ -41,7 +44,9 @@ def rows_table(results, names, units: dict) -> pa.Table:
     Columns: ``sample``, one per varied parameter (``names``), then ``success``,
     ``reason`` (a :class:`~hexopt.results.records.SampleReason` value), ``message``,
     ``spectral_radius``, ``margin``, ``mean_speed``, ``stride_period``, the fixed point
-    ``v``, ``delta``, ``omega``, ``stable``, ``seed``, ``homotopy_steps``, ``time_s``.
+    ``v``, ``delta``, ``omega``, the nontrivial eigenvalues by decreasing modulus
+    ``lambda1_re``, ``lambda1_im``, ... ``lambda3_im``, ``stable``, ``seed``,
+    ``homotopy_steps``, ``time_s``.
     The schema metadata ``units`` maps every column to its SI unit.
     """
     values = np.array([r.values for r in results], float).reshape(len(results), len(names))
@@ -60,6 +65,8 @@ def rows_table(results, names, units: dict) -> pa.Table:
         "v": f64(r.fixed_point[0] for r in results),
         "delta": f64(r.fixed_point[1] for r in results),
         "omega": f64(r.fixed_point[2] for r in results),
+        **{f"lambda{k + 1}_{short}": f64(getattr(r.eigenvalues[k], part) for r in results)
+           for k in range(3) for short, part in (("re", "real"), ("im", "imag"))},
         "stable": pa.array([r.stable for r in results], pa.bool_()),
         "seed": pa.array([r.seed for r in results], pa.int64()),
         "homotopy_steps": pa.array([r.homotopy_steps for r in results], pa.int32()),
@@ -99,8 +106,8 @@ class ScanStore:
     def __init__(self, directory, fingerprint: dict):
         self.directory = Path(directory)
         self.root = self.directory / PARTS
-        self.fingerprint = fingerprint
-        self.run_key = fingerprint_key(fingerprint)
+        self.fingerprint = {**fingerprint, "rows_version": ROWS_VERSION}
+        self.run_key = fingerprint_key(self.fingerprint)
         self.rejected: dict[str, str] = {}
 
     def open(self, resume: bool) -> "ScanStore":
