@@ -370,3 +370,24 @@ def test_a_killed_dask_worker_loses_and_duplicates_nothing(tmp_path, cluster):
     rows = _rows(tmp_path / "dask" / "scan.parquet")
     assert rows["sample"] == list(range(512))  # nothing lost, nothing twice
     _assert_same_rows(rows, _rows(serial / "scan.parquet"))
+
+
+def test_sobol_scan_writes_indices_and_figures(small, tmp_path, capsys):
+    out = tmp_path / "sobol"
+    code = main(["scan", str(small), "--out", str(out), "--json", "-q", "--set", "sampler.n=8",
+                 "--set", "indices.sobol=true", "--set", "figures={map: [k_N_per_m, m_kg]}"])
+    assert code == 0
+    import json
+    doc = json.loads(capsys.readouterr().out)
+    rows = _rows(out / "scan.parquet")
+    assert len(rows["sample"]) == 8 * (3 + 2)  # Saltelli: N (d + 2)
+    for name in ("margin", "mean_speed"):
+        table = doc["indices"][name]
+        assert table["blocks_used"] + table["blocks_dropped"] == 8
+        assert set(table["indices"]) == set(NAMES)
+        expect = sobol_indices(np.array(rows[name], float), NAMES, num_resamples=200, seed=3)
+        assert [table["indices"][n]["ST"] for n in NAMES] == pytest.approx(list(expect.ST))
+    for f in ("summary.json", "margin_histogram.png", "map_k_N_per_m_m_kg.png",
+              "sobol_indices.png"):
+        assert (out / f).is_file(), f
+    assert doc["stable_fraction"] == sum(rows["stable"]) / 40
