@@ -167,8 +167,9 @@ def _run_dask(tasks, results_cb, scheduler, in_flight):
     client = connect(scheduler) if own else scheduler
     live = {}
     try:
-        n_threads = sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
-        limit = max(1, n_threads) * in_flight
+        def limit():  # workers may come and go (an adaptive cluster): ask each time
+            return max(1, sum(client.nthreads().values())) * in_flight
+
         run = uuid.uuid4().hex[:12]  # keys must not collide with an earlier run's
         queue, ac = _Queue(tasks), as_completed()
 
@@ -180,14 +181,19 @@ def _run_dask(tasks, results_cb, scheduler, in_flight):
             live[fut.key] = (b, fut)
             ac.add(fut)
 
-        while queue and len(live) < limit:
+        while queue and len(live) < limit():
             submit()
         for fut in ac:
             b, _ = live.pop(fut.key)
-            rows = fut.result()  # a batch that failed even after its retries raises here
+            try:
+                rows = fut.result()
+            except Exception as err:  # failed even after retries (e.g. workers kept dying)
+                raise SolveError(f"batch {b} failed on the dask cluster: {type(err).__name__}: "
+                                 f"{err}; the finished batches are saved, rerun with --resume") \
+                    from None
             fut.release()
             results_cb(b, rows)
-            if queue:
+            while queue and len(live) < limit():
                 submit()
     except BaseException:
         if live:
