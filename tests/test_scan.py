@@ -391,3 +391,19 @@ def test_sobol_scan_writes_indices_and_figures(small, tmp_path, capsys):
               "sobol_indices.png"):
         assert (out / f).is_file(), f
     assert doc["stable_fraction"] == sum(rows["stable"]) / 40
+
+
+def test_cli_scheduler_address_gives_the_local_rows(small, tmp_path, local_rows, cluster):
+    c, _ = cluster
+    out = tmp_path / "cli"
+    assert main(["scan", str(small), "--out", str(out), "--scheduler", c.scheduler_address,
+                 "-q"]) == 0
+    _assert_same_rows(_rows(out / "scan.parquet"), local_rows[1])
+
+
+def test_cli_unreachable_scheduler_is_bad_input(small, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("HEXOPT_SCHEDULER_TIMEOUT", "0.5")
+    code = main(["scan", str(small), "--out", str(tmp_path / "x"), "--scheduler",
+                 "tcp://127.0.0.1:9", "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and "tcp://127.0.0.1:9" in err and "Traceback" not in err
