@@ -370,3 +370,25 @@ def test_problem_is_frozen():
     problem = Problem()
     with pytest.raises(Exception):
         problem.solver.intervals = 3
+
+
+@pytest.mark.parametrize("file_name, name", [("my problem.yaml", "my_problem"),
+                                             ("été 2 (copy).yaml", "t_2_copy"),
+                                             ("-odd-.yaml", "odd")])
+def test_a_file_without_a_name_gets_a_valid_one_from_its_file_name(tmp_path, file_name, name):
+    """Issue 14: ``my problem.yaml`` without ``name:`` was rejected over the key ``name``,
+    which the user never wrote.  The derived name passes the name pattern and is the
+    stem with every run of other characters made one '_'."""
+    path = tmp_path / file_name
+    path.write_text("protocol: {speeds: [0.25]}\n", encoding="utf-8")
+    problem = load_problem(path)
+    assert problem.name == name
+    assert Problem.model_validate({"name": problem.name}).name == name  # a valid name
+
+
+def test_a_file_name_without_letters_is_a_message_about_the_file_name(tmp_path, capsys):
+    path = tmp_path / "(( )).yaml"
+    path.write_text("protocol: {speeds: [0.25]}\n")
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "file name gives no study name" in err and "name:" in err

@@ -480,7 +480,7 @@ class Problem(_Section):
     came from (None when built in Python).
     """
 
-    name: str = Field("problem", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="Name of the study; results go to results/<name>/. Letters, digits, '_', '.', '-'; default: the file's stem.")
+    name: str = Field("problem", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="Name of the study; results go to results/<name>/. Letters, digits, '_', '.', '-'; default: the file's stem, each run of other characters made one '_' (\"my problem.yaml\" -> my_problem).")
     description: str = Field("", description="Free text; default empty.")
     model: ModelSection = Field(default_factory=ModelSection, description="Animal and force pattern; defaults = Table 1.")
     protocol: ProtocolSection = Field(default_factory=ProtocolSection, description="Speeds, frequency law, touchdown law, hip shifts.")
@@ -638,6 +638,29 @@ def apply_overrides(raw: dict, overrides, where="") -> dict:
     return out
 
 
+#: What a problem name may hold (the ``name`` key's pattern).
+_NAME_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def name_from_file(path) -> str:
+    """The study name of a problem file without ``name:``: its stem, with every run of
+    characters a name may not hold (spaces, ``/``, accents ...) made one ``_``.
+
+    >>> name_from_file("my problem (v2).yaml")
+    'my_problem_v2'
+
+    Raises
+    ------
+    ProblemError
+        When the stem has no letter or digit to build a name from.
+    """
+    name = _NAME_CHARS.sub("_", Path(path).stem).strip("_.-")
+    if not name:
+        raise ProblemError(f"{path}: the file name gives no study name (it needs a letter or "
+                           f"digit); add a line 'name: <letters, digits, _ . ->' to the file")
+    return name
+
+
 def load_problem(path, overrides=()) -> Problem:
     """Read, override and validate a problem file.
 
@@ -671,7 +694,8 @@ def load_problem(path, overrides=()) -> Problem:
         raise ProblemError(f"{path}: the top level must be a mapping of sections (name, model, "
                            f"protocol, solver, ...), not a {type(raw).__name__}")
     raw = apply_overrides(raw, overrides, where=str(path))
-    raw.setdefault("name", path.stem)
+    if "name" not in raw:
+        raw["name"] = name_from_file(path)
     try:
         problem = Problem.model_validate(raw)
     except ValidationError as err:
