@@ -194,9 +194,9 @@ def test_a_record_warm_starts_like_its_gait(preferred):
 def test_failed_solve_has_a_status_and_its_record_round_trips():
     opts = SolverOptions(max_iter=1, max_attempts=1, method="ipopt")
     g = solve_gait(Params(), Design(0.25, 10.0), opts)
-    assert not g.success and g.status is GaitStatus.NO_CONVERGENCE
+    assert not g.success and g.status is GaitStatus.ITERATION_LIMIT  # max_iter=1: the named budget
     d = through_json(g.to_dict())
-    assert d["status"] == "no_convergence"
+    assert d["status"] == "iteration_limit"
     assert through_json(GaitRecord.from_dict(d).to_dict()) == d
 
 

@@ -34,7 +34,7 @@ def check_gait_entry(g):
     for key in ("symmetric", "stable"):
         assert isinstance(g[key], bool), key
     assert g["status"] in {"found", "no_convergence", "verification_failed", "off_trace",
-                           "worker_failed"}
+                           "worker_failed", "implausible", "iteration_limit", "time_limit"}
     assert (g["status"] == "found") == g["success"]
     assert set(g["fixed_point"]) >= {"v", "delta", "theta", "omega"}
     assert all(_is_number(g["fixed_point"][k]) for k in ("v", "delta", "theta", "omega"))

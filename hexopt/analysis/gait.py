@@ -45,6 +45,13 @@ class SolverOptions:
     tol : float
         Ipopt tolerance.
     max_iter : int
+        Ipopt iteration budget per NLP solve; a point that exhausts it fails with status
+        ``iteration_limit``.
+    max_wall_time : float or None
+        Wall-time budget [s] of one point: each Ipopt call stops at it
+        (``Maximum_WallTime_Exceeded``), and no further lifting leg is tried once the
+        point's solves have used it; such a point fails with status ``time_limit``.  None:
+        no limit.
     verify : bool
         Run the independent simulation check.
     fd_jacobian : bool
@@ -62,6 +69,7 @@ class SolverOptions:
     formulation: str = "symmetric"
     tol: float = 1e-12
     max_iter: int = 200
+    max_wall_time: float | None = None
     verify: bool = True
     fd_jacobian: bool = True
     max_attempts: int = 4
@@ -74,6 +82,9 @@ class SolverOptions:
             raise ValueError(f"intervals = {self.intervals!r}: need a whole number >= 4")
         if self.formulation not in ("symmetric", "full"):
             raise ValueError(f"formulation = {self.formulation!r}: 'symmetric' or 'full'")
+        if self.max_wall_time is not None and not self.max_wall_time > 0:
+            raise ValueError(f"max_wall_time = {self.max_wall_time!r}: need a number > 0 [s] "
+                             f"or None")
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,10 +220,35 @@ class Gait:
 
 @functools.lru_cache(maxsize=64)
 def gait_nlp(mdl: Model, formulation: str, grids: tuple, tol: float, max_iter: int,
-             method: str = "auto") -> GaitNLP:
-    """One NLP per model structure, formulation, grid and method, reused across speeds."""
-    return GaitNLP(mdl, formulation, grids, ipopt={"tol": tol, "max_iter": max_iter},
-                   newton=method == "auto")
+             method: str = "auto", max_wall_time: float | None = None) -> GaitNLP:
+    """One NLP per model structure, formulation, grid, method and budget, reused across
+    speeds."""
+    ipopt = {"tol": tol, "max_iter": max_iter}
+    if max_wall_time is not None:
+        ipopt["max_wall_time"] = float(max_wall_time)
+    return GaitNLP(mdl, formulation, grids, ipopt=ipopt, newton=method == "auto")
+
+
+#: Ipopt's return statuses of an exhausted budget, and the gait status each gives.
+BUDGET_STATUS = {"Maximum_Iterations_Exceeded": GaitStatus.ITERATION_LIMIT,
+                 "Maximum_WallTime_Exceeded": GaitStatus.TIME_LIMIT,
+                 "Maximum_CpuTime_Exceeded": GaitStatus.TIME_LIMIT}
+
+
+def _failure(opts: SolverOptions, attempts: list, elapsed: float) -> tuple[GaitStatus, str]:
+    """Status and message of a point no attempt solved: a named budget where one ran out
+    (time first: it ends the attempts), else no convergence."""
+    statuses = [a["status"] for a in attempts]
+    timed_out = any(BUDGET_STATUS.get(s) is GaitStatus.TIME_LIMIT for s in statuses) or (
+        opts.max_wall_time is not None and elapsed >= opts.max_wall_time)
+    if timed_out:
+        return GaitStatus.TIME_LIMIT, (f"time budget exceeded: {elapsed:.3g} s of "
+                                       f"solver.max_wall_time = {opts.max_wall_time:g} s")
+    if statuses and BUDGET_STATUS.get(statuses[-1]) is GaitStatus.ITERATION_LIMIT:
+        return GaitStatus.ITERATION_LIMIT, (f"iteration budget exceeded: solver.max_iter = "
+                                            f"{opts.max_iter} Ipopt iterations "
+                                            f"({len(attempts)} lifting-leg attempt(s))")
+    return GaitStatus.NO_CONVERGENCE, f"NLP failed: {statuses[-1] if statuses else 'not run'}"
 
 
 def _grids(opts: SolverOptions, kinks):
@@ -296,7 +332,11 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     for _ in range(opts.max_attempts):
         key = (tuple(kinks), tuple(lift))
         tried.add(key)
-        nlp = gait_nlp(mdl, form, _grids(opts, kinks), opts.tol, opts.max_iter, opts.method)
+        if opts.max_wall_time is not None and attempts and \
+                time.perf_counter() - t_start >= opts.max_wall_time:
+            break  # the point's time budget is spent: no further lifting leg
+        nlp = gait_nlp(mdl, form, _grids(opts, kinks), opts.tol, opts.max_iter, opts.method,
+                       opts.max_wall_time)
         w0 = _guess(nlp, mdl, s0, [min(max(T, 0.2 * half), 2 * half) for T in durations], p)
         warm = guess is not None and getattr(guess, "nlp_result", None) is not None \
             and guess.grids == nlp.grids \
@@ -361,9 +401,9 @@ def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_sta
               "time_s": res.time_s if res else 0.0, "attempts": attempts}
     if res is None or not res.success:
         solver["total_time_s"] = time.perf_counter() - t_start
-        return Gait(params, design, symmetric, False, f"NLP failed: {solver['status']}",
-                    solver=solver, grids=nlp.grids, nlp_result=res,
-                    status=GaitStatus.NO_CONVERGENCE)
+        status, message = _failure(opts, attempts, solver["total_time_s"])
+        return Gait(params, design, symmetric, False, message, solver=solver, grids=nlp.grids,
+                    nlp_result=res, status=status)
     s0, stances, _ = nlp.unpack(res.w)
     x = state_to_section(s0)
     T = [st[1] for st in stances]

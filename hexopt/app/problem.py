@@ -382,7 +382,8 @@ class SolverSection(_Section):
     intervals: Int = Field(40, ge=4, description="Multiple-shooting intervals per stance, integer >= 4; default 40.")
     formulation: Literal["symmetric", "full"] = Field("symmetric", description="'symmetric': half stride with the mirror symmetry (straight gaits); 'full': whole stride (also circling gaits); default 'symmetric'.")
     tol: Num = Field(1e-10, gt=0, description="Ipopt tolerance on the shooting equations [-], > 0; default 1e-10.")
-    max_iter: Int = Field(200, ge=1, description="Ipopt iteration limit per point, integer >= 1; default 200.")
+    max_iter: Int = Field(200, ge=1, description="Ipopt iteration budget per NLP solve of a point, integer >= 1; a point that exhausts it fails with status iteration_limit; default 200.")
+    max_wall_time: Optional[Num] = Field(60.0, gt=0, description="Wall-time budget of one point's gait solve [s], > 0, or null for none: each Ipopt call stops at it and no further lifting leg is tried once it is spent; the point then fails with status time_limit; default 60.")
     method: Literal["auto", "ipopt"] = Field("auto", description="'auto': Newton on the square shooting equations first, kept only if every force and bound of the NLP holds, else Ipopt; 'ipopt': always Ipopt on the full NLP; default 'auto'.")
 
 

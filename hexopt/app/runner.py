@@ -51,7 +51,7 @@ log = logging.getLogger(__name__)
 def solver_options(problem) -> SolverOptions:
     s = problem.solver
     return SolverOptions(intervals=s.intervals, formulation=s.formulation, tol=s.tol,
-                         max_iter=s.max_iter, verify=problem.analysis.verify, method=s.method)
+                         max_iter=s.max_iter, max_wall_time=s.max_wall_time, verify=problem.analysis.verify, method=s.method)
 
 
 def _design_at(problem):

@@ -45,6 +45,10 @@ class GaitStatus(enum.Enum):
     WORKER_FAILED = "worker_failed"
     #: Not solved: the point cannot have a meaningful gait (hexopt.analysis.plausibility).
     IMPLAUSIBLE = "implausible"
+    #: The NLP used its iteration budget (``solver.max_iter``) without converging.
+    ITERATION_LIMIT = "iteration_limit"
+    #: The point used its wall-time budget (``solver.max_wall_time``) without a gait.
+    TIME_LIMIT = "time_limit"
 
 
 class CurveEnd(enum.Enum):
