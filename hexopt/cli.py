@@ -41,8 +41,14 @@ def _prepare(out, args, markers=None):
     """Lock the output directory for this process, move or remove earlier outputs, and
     when the command ends record what it wrote (its manifest) and release the lock."""
     from hexopt.results.io import (SOLVE_MARKERS, OutDirBusy, lock_out_dir, prepare_out_dir,
-                                   snapshot, unlock_out_dir, write_manifest)
+                                   snapshot, unlock_out_dir, unwritable, write_manifest)
     given, out = out, Path(out).absolute()  # the command may change directory before it ends
+    # Before any solve: every directory the command writes into must take a file.
+    for d in [out] + [out / m for m in (markers or SOLVE_MARKERS)]:
+        why = unwritable(d)
+        if why is not None:
+            raise ProblemError(f"--out {given}: {d} is not writable ({why}); nothing was "
+                               f"solved; choose another --out or make it writable")
     try:
         out.mkdir(parents=True, exist_ok=True)
         lock_out_dir(out)

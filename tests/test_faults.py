@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from faults import read_only
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -186,3 +188,30 @@ def test_a_run_whose_every_point_fails_still_writes_its_results(tmp_path, overri
     doc = json.loads((out / "solution.json").read_text())
     assert [g["status"] for g in doc["gaits"]] == [status]
     assert (out / "branch.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("flags", [[], ["--resume"], ["--overwrite"]])
+def test_a_read_only_out_fails_before_any_solve(tmp_path, flags):
+    """Issue 14: a read-only --out with --resume or --overwrite failed in a traceback after
+    the whole solve.  Now exit 2 at once, naming the directory; the earlier results stay."""
+    import time
+    out = tmp_path / "out"
+    assert hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q").returncode == 0
+    before = (out / "solution.json").read_text()
+    with read_only(out):
+        t = time.perf_counter()
+        proc = hexopt("solve", "problems/max_margin.yaml", "--out", str(out), "-q", *flags)
+        elapsed = time.perf_counter() - t
+    assert proc.returncode == 2, proc.stderr
+    assert "is not writable" in proc.stderr and str(out) in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert elapsed < 4.0      # max_margin alone solves for about 5 s
+    assert (out / "solution.json").read_text() == before
+
+
+def test_a_read_only_points_folder_fails_a_resume_up_front(tmp_path):
+    out = tmp_path / "out"
+    assert hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q").returncode == 0
+    with read_only(out / "points"):
+        proc = hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q", "--resume")
+    assert proc.returncode == 2 and f"{out / 'points'} is not writable" in proc.stderr

@@ -180,6 +180,24 @@ def lock_out_dir(path) -> Path:
     raise OutDirBusy(f"--out {path}: cannot take the lock {lock}")
 
 
+def unwritable(path) -> str | None:
+    """Why files cannot be created in directory ``path`` (None if they can).
+
+    A real write of a temporary file, not :func:`os.access`: root passes ``os.access``
+    on a read-only mount.  A missing directory is not a reason (it will be created).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return None
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path, prefix=".hexopt-probe-")
+    except OSError as err:
+        return err.strerror or str(err)
+    os.close(fd)
+    os.unlink(tmp)
+    return None
+
+
 def unlock_out_dir(path):
     """Release this process's lock (nothing if another process holds it)."""
     lock = Path(path) / LOCK
