@@ -199,18 +199,40 @@ def _fmt(value, spec):
     return "-" if value is None else str(value)
 
 
+def gait_label(g: dict) -> str:
+    """What a gait entry is, for the table: ``straight``, ``circling left`` (heading
+    change per stride > 0, counter-clockwise) or ``circling right``; a straight gait on a
+    sheet past a fold adds its ``branch``."""
+    if g.get("symmetric", True):
+        branch = g.get("branch")
+        return "straight" if branch in (None, "design") else f"straight, {branch}"
+    turn = g.get("delta_theta_per_stride")
+    side = "" if not isinstance(turn, (int, float)) or turn != turn else \
+        " left" if turn > 0 else " right"
+    return "circling" + side
+
+
 def print_gait_table(doc, stream=None):
-    """Print one row per gait: V_des, f, <v>, spectral radius, stable, solver status."""
+    """Print one row per gait: what it is (:func:`gait_label`), V_des, f, <v>, spectral
+    radius, stable, solver status."""
     stream = stream or sys.stdout
-    columns = (("V_des [m/s]", "V_des", ".4f"), ("f [Hz]", "f_hz", ".3f"),
+    columns = (("gait", "label", ""), ("V_des [m/s]", "V_des", ".4f"), ("f [Hz]", "f_hz", ".3f"),
                ("<v> [m/s]", "mean_speed", ".4f"), ("spectral radius", "spectral_radius", ".4f"),
                ("stable", "stable", ""), ("status", "status", ""))
-    rows = [[_fmt(g.get("solver", {}).get("status") if key == "status" else g.get(key), spec)
-             for _, key, spec in columns] for g in doc.get("gaits", [])]
+    def cell(g, key):
+        if key == "label":
+            return gait_label(g)
+        return g.get("solver", {}).get("status") if key == "status" else g.get(key)
+
+    rows = [[_fmt(cell(g, key), spec) for _, key, spec in columns] for g in doc.get("gaits", [])]
     widths = [max([len(title)] + [len(r[j]) for r in rows]) for j, (title, _, _) in enumerate(columns)]
-    print("  ".join(t.rjust(w) for (t, _, _), w in zip(columns, widths)), file=stream)
+    def line(cells):  # the label left-aligned, the numbers right-aligned
+        return "  ".join(c.ljust(w) if j == 0 else c.rjust(w)
+                         for j, (c, w) in enumerate(zip(cells, widths)))
+
+    print(line([t for t, _, _ in columns]), file=stream)
     for row in rows:
-        print("  ".join(c.rjust(w) for c, w in zip(row, widths)), file=stream)
+        print(line(row), file=stream)
     summary = doc.get("summary", {})
     if summary:
         print(f"{summary.get('n_points', len(rows))} points, {summary.get('n_failed', 0)} failed",
