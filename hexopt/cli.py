@@ -115,12 +115,20 @@ def cmd_simulate(args) -> int:
     overrides = list(args.set) + ([f"simulate.strides={args.strides}"] if args.strides else [])
     from hexopt.app.problem import load_problem
     problem = load_problem(args.file, overrides)
+    from hexopt.app.simulate import simulated_design
+    design = simulated_design(problem, args.speed)  # before anything is written
     out = _out_dir(args, problem, "simulate")
     _prepare(out, args, markers=("simulation.json",))
     from hexopt.app.runner import run_simulate
-    run_simulate(problem, out, strides=problem.simulate.strides, progress=not args.quiet)
+    doc = run_simulate(problem, out, strides=problem.simulate.strides, progress=not args.quiet,
+                       speed=design.V_des)
+    if not doc["gait_found"]:
+        print(f"hexopt: warning: no periodic gait at V_des = {design.V_des:g} m/s; simulated "
+              f"from the {doc['start']}", file=sys.stderr)
     if not args.quiet:
-        print(f"simulation of {problem.simulate.strides} strides in {out}/")
+        print(f"simulated {problem.simulate.strides} strides at V_des = {design.V_des:g} m/s, "
+              f"f = {design.f_hz:g} Hz, from the {doc['start']}; wrote "
+              f"{', '.join(doc['files'])} in {out}/")
     return EXIT_OK
 
 
@@ -131,7 +139,7 @@ def cmd_export(args) -> int:
     from hexopt.app.runner import run_export
     doc = run_export(problem, out)
     if not args.quiet:
-        print(f"schedules in {out}/ (schedules.csv, schedules.json, schedules.mat)")
+        print(f"wrote in {out}/: {', '.join(doc['files'])}")
     return _failures(doc)
 
 
@@ -314,10 +322,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "simulate", cmd_simulate, "simulate strides from the gait found, with "
                  "the perturbation of the problem file if any",
-                 "hexopt simulate problems/preferred.yaml --strides 20",
+                 "hexopt simulate problems/preferred.yaml --strides 20\n"
+                 "  hexopt simulate problems/protocol1.yaml --speed 0.3",
                  parents=[problem, out, common])
     p.add_argument("--strides", type=_positive_int, default=None, metavar="N",
                    help="number of strides (same as --set simulate.strides=N)")
+    p.add_argument("--speed", type=float, default=None, metavar="V",
+                   help="V_des [m/s] to simulate, one of FILE's speeds (required when FILE "
+                        "has several)")
 
     _command(sub, "validate", cmd_validate, "check a problem file and summarise it, without "
              "solving", "hexopt validate problems/protocol1.yaml --set solver.intervals=60",

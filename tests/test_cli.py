@@ -28,7 +28,7 @@ def runner(monkeypatch):
 
     def run_simulate(problem, out_dir, **kw):
         fake.calls.append(("simulate", problem, out_dir, kw))
-        return {}
+        return {"gait_found": True, "start": "fixed point of the periodic gait", "files": []}
 
     fake.run_solve, fake.run_simulate = run_solve, run_simulate
     monkeypatch.setitem(sys.modules, "hexopt.app.runner", fake)

@@ -35,7 +35,8 @@ def run_export(problem, out_dir) -> dict:
     dict
         ``exports`` (per speed: ``V_des``, ``f_hz``, ``success``, ``status`` (a
         :class:`~hexopt.results.records.GaitStatus` value), ``message``, ``dir``) and
-        ``summary`` (``n_points``, ``n_failed``, ``failed_points``), also written to
+        ``summary`` (``n_points``, ``n_failed``, ``failed_points``) and ``files`` (every
+        file written, relative to ``out_dir``, ``export.json`` included), also written to
         ``out_dir/export.json``.
     """
     out = Path(out_dir)
@@ -50,23 +51,29 @@ def run_export(problem, out_dir) -> dict:
         g = solve_gait(params, designs[k], opts, guess=prev)
         gaits[k] = g
         prev = g if g.success else prev
-    rows, failed = [], []
+    rows, failed, files = [], [], []
+
+    def write(g, directory):
+        for path in export_gait(g, directory).values():
+            files.append(Path(path).relative_to(out).as_posix())
+
     for k, d in enumerate(designs):
         g = gaits[k]
         row = {"V_des": d.V_des, "f_hz": d.f_hz, "success": g.success,
                "status": g.status.value, "message": g.message}
         if g.success:
             if k == ref:
-                export_gait(g, out)
+                write(g, out)
                 row["dir"] = str(out)
             if len(designs) > 1:
                 sub = out / "speeds" / point_key(V=d.V_des)
-                export_gait(g, sub)
+                write(g, sub)
                 row.setdefault("dir", str(sub))
         else:
             failed.append({"V_des": d.V_des, "f_hz": d.f_hz, "message": g.message})
         rows.append(row)
     doc = {"problem": problem.name, "exports": rows,
-           "summary": {"n_points": len(designs), "n_failed": len(failed), "failed_points": failed}}
+           "summary": {"n_points": len(designs), "n_failed": len(failed), "failed_points": failed},
+           "files": sorted(files) + ["export.json"]}
     write_json_atomic(out / "export.json", doc)
     return doc

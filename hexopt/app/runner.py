@@ -453,6 +453,6 @@ def run_export(problem, out_dir) -> dict:
     return _run(problem, out_dir)
 
 
-def run_simulate(problem, out_dir, *, strides=None, progress=True) -> dict:
+def run_simulate(problem, out_dir, *, strides=None, progress=True, speed=None) -> dict:
     from hexopt.app.simulate import run_simulate as _run
-    return _run(problem, out_dir, strides=strides, progress=progress)
+    return _run(problem, out_dir, strides=strides, progress=progress, speed=speed)

@@ -355,8 +355,40 @@ def save_trajectory(result: SimulationResult, path) -> tuple[Path, Path]:
 
 # --- command line ----------------------------------------------------------------------------
 
-def run_simulate(problem, out_dir, *, strides=None, progress=True, samples=200) -> dict:
-    """Library side of ``hexopt simulate``: simulate the problem's first design.
+def simulated_design(problem, speed=None):
+    """The design ``hexopt simulate`` simulates: the problem's only speed, or ``speed``.
+
+    Parameters
+    ----------
+    problem : hexopt.app.problem.Problem
+    speed : float, optional
+        V_des [m/s]; must be one of the problem's speeds.  Required when it has several.
+
+    Raises
+    ------
+    ProblemError
+        Several speeds and no ``speed``, or a ``speed`` the problem does not have; the
+        message lists the speeds.
+    """
+    from hexopt.errors import ProblemError
+    designs = problem.designs()
+    listed = ", ".join(f"{d.V_des:g}" for d in designs)
+    if speed is None:
+        if len(designs) == 1:
+            return designs[0]
+        raise ProblemError(f"{problem.name} has {len(designs)} speeds ({listed} m/s); "
+                           f"choose the one to simulate with --speed V")
+    match = [d for d in designs if abs(d.V_des - float(speed)) <= 1e-9 * max(1.0, abs(speed))]
+    if not match:
+        raise ProblemError(f"--speed {speed:g}: not a speed of {problem.name} ({listed} m/s); "
+                           f"add it with --set protocol.speeds=[{speed:g}]")
+    return match[0]
+
+
+def run_simulate(problem, out_dir, *, strides=None, progress=True, samples=200,
+                 speed=None) -> dict:
+    """Library side of ``hexopt simulate``: simulate the problem's design at one speed
+    (:func:`simulated_design`: its only speed, or ``speed``).
 
     The simulation starts at the fixed point of the periodic gait (``solve_gait`` with the
     problem's solver settings); if no gait is found it starts at the design touchdown
@@ -374,24 +406,27 @@ def run_simulate(problem, out_dir, *, strides=None, progress=True, samples=200) 
         Show a progress bar on stderr.
     samples : int
         Samples per stance.
+    speed : float, optional
+        V_des [m/s] to simulate, one of the problem's speeds (required with several).
 
     Returns
     -------
     dict
-        Summary: start point, liftoff legs and durations of the first stances, final
-        section state, files written.
+        Summary: ``V_des`` [m/s], ``f_hz`` [Hz], ``gait_found`` (whether the start is the
+        periodic gait's fixed point), ``start`` (what the simulation starts from, for
+        people), liftoff legs and durations of the first stances, final section state,
+        ``files`` written.
     """
     from hexopt.results.io import write_json_atomic
     from hexopt.app.progress import progress as bar
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    params, design = problem.params(), problem.designs()[0]
+    from hexopt.app.runner import solver_options
+    params, design = problem.params(), simulated_design(problem, speed)
     n = int(strides if strides is not None else problem.simulate.strides)
     pert = Perturbation.coerce(problem.simulate.perturbation)
-    sv = problem.solver
-    opts = SolverOptions(intervals=sv.intervals, formulation=sv.formulation, tol=sv.tol,
-                         max_iter=sv.max_iter, verify=problem.analysis.verify)
+    opts = solver_options(problem)
     with bar(total=n + 1, desc="simulate", enabled=progress) as pb:
         gait = solve_gait(params, design, opts)
         pb.update(1)
@@ -409,7 +444,8 @@ def run_simulate(problem, out_dir, *, strides=None, progress=True, samples=200) 
         files.append(save_figure(plot_trajectory(res), out / "trajectory.png").name)
         if pert is not None:
             files.append(save_figure(plot_perturbation(res), out / "perturbation.png").name)
-    summary = {"V_des": design.V_des, "f_hz": design.f_hz, "start": start,
+    summary = {"V_des": design.V_des, "f_hz": design.f_hz, "gait_found": gait.success,
+               "start": start,
                "initial_state": dict(zip(STATE_NAMES, map(float, s0))),
                "fixed_point": dict(zip(("v", "delta", "theta", "omega"),
                                        map(float, gait.fixed_point))) if gait.success else None,
