@@ -209,11 +209,12 @@ def _fmt(value, spec):
 
 def gait_label(g: dict) -> str:
     """What a gait entry is, for the table: ``straight``, ``circling left`` (heading
-    change per stride > 0, counter-clockwise) or ``circling right``; a straight gait on a
-    sheet past a fold adds its ``branch``."""
+    change per stride > 0, counter-clockwise) or ``circling right``; a straight gait
+    traced by arclength adds its ``branch`` (``straight (design)``, ``straight (past fold
+    0.09997 m/s)``)."""
     if g.get("symmetric", True):
         branch = g.get("branch")
-        return "straight" if branch in (None, "design") else f"straight, {branch}"
+        return "straight" if branch is None else f"straight ({branch})"
     turn = g.get("delta_theta_per_stride")
     side = "" if not isinstance(turn, (int, float)) or turn != turn else \
         " left" if turn > 0 else " right"

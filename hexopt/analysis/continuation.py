@@ -98,14 +98,14 @@ def continue_branch(params: Params, design_at: Callable[[float], Design], speeds
     """
     form = formulation or options.formulation
     branch = Branch(symmetric=form == "symmetric")
-    prev = start
+    prev, before = start, None
     for V in speeds:
-        g = next_point(params, design_at, V, options, prev, form, min_step)
+        g = next_point(params, design_at, V, options, prev, form, min_step, before=before)
         branch.gaits.append(g)
         if on_point is not None:
             on_point(g)
         if g.success:
-            prev = g
+            prev, before = g, prev
         elif prev is not None and not branch.ended:
             branch.ended = f"no convergence at V_des = {V:.4g} m/s: {g.message}"
     return branch
@@ -117,38 +117,159 @@ def continue_branch(params: Params, design_at: Callable[[float], Design], speeds
 #: posture).  The paper's protocols are spaced 0.01 m/s, within it.
 MAX_STEP = 0.02
 
+#: The on-branch check of a natural-continuation step (:func:`off_branch`).  The mean
+#: speed may miss its prediction by ``BRANCH_SPEED_SLACK`` per m/s of step, plus
+#: ``|slope - 1|`` per m/s (a steep branch, near a fold, is predicted less well), plus
+#: ``BRANCH_SPEED_FLOOR`` [m/s]; the fixed point may miss its prediction by
+#: ``BRANCH_STATE_SLACK`` scale units per ``MAX_STEP`` of step plus half the predicted move.
+BRANCH_SPEED_SLACK = 0.5
+BRANCH_SPEED_FLOOR = 2e-3
+BRANCH_STATE_SLACK = 3.0
+#: Scales of the section coordinates (v [m/s], delta [rad], theta [rad], omega [rad/s]) in
+#: the distance of the on-branch check.
+BRANCH_SCALE = np.array([0.05, 0.05, 0.05, 1.0])
+
+
+def off_branch(prev, gait, before=None) -> str:
+    """Why ``gait`` is not on the branch continued from ``prev`` ("" if it is).
+
+    The prediction is the secant through ``before`` and ``prev`` where both are given,
+    else ``prev`` itself with d<v>/dV_des = 1 (the design path's mean speed is V_des).
+    Two tests, each with the tolerances of the module constants:
+
+    - <v> continuity: |<v> - <v>_pred| <= (BRANCH_SPEED_SLACK + |slope - 1|) |dV| +
+      BRANCH_SPEED_FLOOR;
+    - distance: max_k |x_k - x_pred,k| / BRANCH_SCALE_k <= BRANCH_STATE_SLACK |dV| /
+      MAX_STEP + 0.5 max_k |x_pred,k - x_prev,k| / BRANCH_SCALE_k, over the section state
+      x = (v, delta, theta, omega) at left touchdown.
+
+    Parameters
+    ----------
+    prev, gait : Gait or GaitRecord
+        The last point of the branch and the new one (both successful).
+    before : Gait or GaitRecord, optional
+        The point before ``prev`` on the branch (a secant prediction).
+    """
+    Vp, dV = prev.V_des, gait.V_des - prev.V_des
+    if not (gait.success and prev.success) or dV == 0:
+        return ""
+    x_prev = np.asarray(prev.fixed_point, float)
+    slope, tangent = 1.0, np.zeros(4)
+    if before is not None and before.success:
+        Vb = before.V_des
+        if Vb != Vp:
+            slope = (prev.mean_speed - before.mean_speed) / (Vp - Vb)
+            tangent = (x_prev - np.asarray(before.fixed_point, float)) / (Vp - Vb)
+    v_pred = prev.mean_speed + slope * dV
+    v_tol = (BRANCH_SPEED_SLACK + abs(slope - 1.0)) * abs(dV) + BRANCH_SPEED_FLOOR
+    if not abs(gait.mean_speed - v_pred) <= v_tol:
+        return (f"<v> = {gait.mean_speed:.4g} m/s where the branch predicts {v_pred:.4g} m/s "
+                f"(+- {v_tol:.2g}) from V_des = {Vp:.4g} m/s")
+    x_pred = x_prev + tangent * dV
+    dist = float(np.max(np.abs(np.asarray(gait.fixed_point, float) - x_pred) / BRANCH_SCALE))
+    allowed = BRANCH_STATE_SLACK * abs(dV) / MAX_STEP + \
+        0.5 * float(np.max(np.abs(x_pred - x_prev) / BRANCH_SCALE))
+    if not dist <= allowed:
+        return (f"the fixed point is {dist:.3g} scale units from the branch's prediction "
+                f"(allowed {allowed:.3g}) from V_des = {Vp:.4g} m/s")
+    return ""
+
+
+def _on_branch(g, prev, before):
+    """``g``, or, where it is off the branch continued from ``prev``, a failed copy."""
+    why = off_branch(prev, g, before) if prev is not None else ""
+    if not why:
+        return g
+    return replace(g, success=False, status=GaitStatus.OFF_BRANCH,
+                   message=f"off the continued branch: {why}")
+
 
 def next_point(params, design_at, V, options, prev, form=None, min_step=1e-3, initial_state=None,
-               max_step=MAX_STEP):
+               max_step=MAX_STEP, before=None):
     """Solve at V from ``prev`` (or ``initial_state``), in steps of at most ``max_step``
-    [m/s] through unreported intermediate speeds, halving the step on failure."""
+    [m/s] through unreported intermediate speeds, halving the step on failure.
+
+    Every step is checked to stay on the branch it continues (:func:`off_branch`, with
+    ``before`` the point before ``prev`` if known); a step that lands elsewhere counts as
+    failed and is halved.  A point that cannot be reached on the branch is returned with
+    status ``off_branch``."""
     if not check_point(params, design_at(V)).ok:  # no walk towards a point without a gait
         return solve_gait(params, design_at(V), options, formulation=form)
     if prev is not None and prev.success and abs(V - prev.design.V_des) > max_step:
         n = int(math.ceil(abs(V - prev.design.V_des) / max_step - 1e-9))
         for Vi in np.linspace(prev.design.V_des, V, n + 1)[1:-1]:
             step = next_point(params, design_at, float(Vi), options, prev, form, min_step,
-                              max_step=max_step)
+                              max_step=max_step, before=before)
             if not step.success:
                 break  # solve at V from the last good point, as before
-            prev = step
-    g = solve_gait(params, design_at(V), options, guess=prev, formulation=form,
-                   initial_state=initial_state)
+            prev, before = step, prev
+    g = _on_branch(solve_gait(params, design_at(V), options, guess=prev, formulation=form,
+                              initial_state=initial_state), prev, before)
     if g.success or prev is None or not prev.success:
         return g
     V0, step = prev.design.V_des, (V - prev.design.V_des) / 2
-    cur = prev
+    cur, last = prev, before
     while abs(step) >= min_step:
-        trial = solve_gait(params, design_at(V0 + step), options, guess=cur, formulation=form)
+        trial = _on_branch(solve_gait(params, design_at(V0 + step), options, guess=cur,
+                                      formulation=form), cur, last)
         if trial.success:
-            cur, V0 = trial, V0 + step
-            g = solve_gait(params, design_at(V), options, guess=cur, formulation=form)
+            cur, last, V0 = trial, cur, V0 + step
+            g = _on_branch(solve_gait(params, design_at(V), options, guess=cur, formulation=form),
+                           cur, last)
             if g.success:
                 return g
             step = (V - V0) / 2
         else:
             step /= 2
     return g
+
+
+def sheet_labels(speeds, start: int, folds=()) -> list[str]:
+    """Name the sheet of every point of a branch traced by arclength.
+
+    The sheets are the pieces of the branch on which V_des is monotone; two meet at a
+    fold, where the direction of travel in V_des turns.  The sheet holding the start
+    point (continued from the design state) is ``design``; another is ``past fold V m/s``
+    with the folds crossed from the design sheet to it (comma-separated), V from the
+    located fold nearest the turn where one is given, else the turning point.
+
+    Parameters
+    ----------
+    speeds : sequence of float
+        V_des [m/s] of the points in order of arclength.
+    start : int
+        Index of the start point.
+    folds : sequence of Fold, optional
+        Located folds (their ``V_des``).
+
+    Examples
+    --------
+    >>> sheet_labels([0.3, 0.2, 0.1, 0.2, 0.3], start=0)
+    ['design', 'design', 'design', 'past fold 0.1 m/s', 'past fold 0.1 m/s']
+    >>> sheet_labels([0.3, 0.1, 0.1, 0.3], start=3)
+    ['past fold 0.1 m/s', 'past fold 0.1 m/s', 'design', 'design']
+    """
+    sheet, turns, direction = [0], [], 0
+    for a, b in zip(speeds, speeds[1:]):
+        d = int(np.sign(b - a))
+        if d == 0:  # one speed twice in a row: the fold lies between (a sheet is monotone)
+            turns.append(a)
+        elif direction and d != direction:
+            turns.append(a)
+        direction = d
+        sheet.append(len(turns))
+    located = [f.V_des for f in folds if np.isfinite(f.V_des)]
+
+    def fold_at(V):
+        return min(located, key=lambda f: abs(f - V)) if located else V
+
+    home = sheet[start]
+    labels = []
+    for k in sheet:
+        crossed = turns[home:k] if k > home else turns[k:home][::-1]
+        labels.append("design" if k == home else
+                      "past fold " + ", ".join(f"{fold_at(V):.4g}" for V in crossed) + " m/s")
+    return labels
 
 
 # --- pseudo-arclength continuation ---------------------------------------------------------

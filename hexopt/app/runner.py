@@ -30,7 +30,7 @@ import numpy as np
 
 from hexopt import __version__
 from hexopt.analysis.bifurcation import circling_at, circling_family_law, locate_crossings
-from hexopt.analysis.continuation import arclength_branch, next_point
+from hexopt.analysis.continuation import MAX_STEP, arclength_branch, next_point, sheet_labels
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.design.optimize import optimize_design, spec_from_problem
 from hexopt.errors import ProblemError
@@ -120,18 +120,19 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
             bar.advance(ok=g.success)
 
         for part in _outwards(speeds):
-            prev, init = None, None
+            prev, before, init = None, None, None
             for V in part:
                 if key(V) in done:  # finished by an earlier run: reuse, warm-start from it
                     old = GaitRecord.from_dict(upgrade_gait(store.load(key(V))))
                     results[round(V, 12)] = old
                     bar.advance(ok=old.success)
-                    prev, init = None, _state_of(old)
+                    prev, before, init = None, None, _state_of(old)
                     continue
-                g = next_point(params, design_at, V, opts, prev, initial_state=init)
+                g = next_point(params, design_at, V, opts, prev, initial_state=init,
+                               before=before)
                 record(g)
                 if g.success:
-                    prev, init = g, None
+                    prev, before, init = g, prev, None
     return [results[round(V, 12)] for V in speeds]
 
 
@@ -155,7 +156,8 @@ def arclength_sweep(problem, *, out_dir=None, progress=True):
     speeds = sorted(float(v) for v in problem.speeds())
     design_at = _design_at(problem)
     store = _store(problem, out_dir)
-    step = float(np.min(np.diff(speeds))) if len(speeds) > 1 else 0.01
+    # as a natural sweep does: no step longer than MAX_STEP, whatever the speeds' spacing
+    step = min(float(np.min(np.diff(speeds))) if len(speeds) > 1 else 0.01, MAX_STEP)
     seen = {}
     with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
         def record(g):
@@ -172,6 +174,7 @@ def arclength_sweep(problem, *, out_dir=None, progress=True):
                 break
         record(start)
         info = {"method": "arclength", "start_V_des": start.design.V_des, "legs": []}
+        info["start_index"] = 0
         if not start.success:
             return [start], [], info
         legs, folds = [], []
@@ -184,6 +187,7 @@ def arclength_sweep(problem, *, out_dir=None, progress=True):
             info["legs"].append({"direction": "down" if direction < 0 else "up",
                                  "ended": b.ended, "status": b.ended.end.value,
                                  "events": b.events})
+    info["start_index"] = len(legs[0])
     return legs[0][::-1] + [start] + legs[1], folds, info
 
 
@@ -212,11 +216,12 @@ def _solve_chunk(task) -> dict:
     params, opts, design_at = problem.params(), solver_options(problem), _design_at(problem)
     out = {}
     for part in _outwards(speeds):
-        prev = None
+        prev = before = None
         for V in part:
-            g = next_point(params, design_at, V, opts, prev)
+            g = next_point(params, design_at, V, opts, prev, before=before)
             out[V] = g.to_dict()
-            prev = g if g.success else prev
+            if g.success:
+                prev, before = g, prev
     return {"status": "ok", "gaits": [out[V] for V in speeds]}
 
 
@@ -323,6 +328,9 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     else:
         gaits = sweep(problem, out_dir=out, resume=resume, progress=progress)
     records = [_record(g) for g in gaits]
+    if arclength:  # a speed between folds has a gait per sheet: name the sheet of each
+        labels = sheet_labels([g.V_des for g in gaits], info["start_index"], folds)
+        records = [replace(r, branch=b) for r, b in zip(records, labels)]
     located = []
     if problem.analysis.bifurcations and len(gaits) > 1:
         for run in _monotone_runs(gaits) if arclength else [gaits]:

@@ -49,6 +49,9 @@ class GaitStatus(enum.Enum):
     ITERATION_LIMIT = "iteration_limit"
     #: The point used its wall-time budget (``solver.max_wall_time``) without a gait.
     TIME_LIMIT = "time_limit"
+    #: Natural continuation: the gait found is not on the branch continued (it lies on
+    #: another one); the step was halved and no on-branch gait was reached.
+    OFF_BRANCH = "off_branch"
 
 
 class CurveEnd(enum.Enum):
@@ -316,6 +319,11 @@ class GaitRecord(_Record):
                        "`attempts`; `continuation` where traced", json_type="object")
     feet_body_m: tuple = fld("m", "left-tripod feet [e1, e2] in the body frame (legs 1-3)",
                              decode=pairs, json_type="list of [number, number]")
+    branch: str | None = fld("", "arclength continuation only: the sheet of the straight "
+                             "branch the gait lies on, `design` (the sheet continued from the "
+                             "design state near V_pref) or `past fold <V_des> m/s` (beyond "
+                             "that fold, seen from the design sheet); a speed between two "
+                             "folds has one gait per sheet", default=None, omit_none=True)
 
     CONSTANTS: ClassVar[dict] = {"units": GAIT_UNITS}
 
