@@ -352,4 +352,5 @@ def test_every_key_of_every_record_is_described():
             assert row["doc"], f"{cls.__name__}.{row['name']} has no description"
             assert row["type"], f"{cls.__name__}.{row['name']} has no type"
     keys = {r["name"] for r in describe(GaitRecord)}
-    assert set(_gait_record().to_dict()) == keys
+    required = {r["name"] for r in describe(GaitRecord) if not r["optional"]}
+    assert required <= set(_gait_record().to_dict()) <= keys  # optional keys: where they apply
