@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hexopt.analysis.numerical_warnings import gait_warnings
 from hexopt.analysis.plausibility import check_point
 from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
 from hexopt.sim.verify import compiled_simulator, verify_gait
@@ -121,6 +122,9 @@ class Gait:
     solver : dict
         ``status``, ``iterations``, ``time_s`` (NLP wall time), ``total_time_s``,
         ``attempts`` (what was tried).
+    warnings : tuple of dict
+        Why the numbers may be numerically meaningless, each ``{kind, message}``
+        (:mod:`hexopt.analysis.numerical_warnings`); empty for most gaits.
     """
 
     params: Params
@@ -141,6 +145,7 @@ class Gait:
     nlp_result: NLPResult | None = None
     s_end: np.ndarray | None = None
     status: GaitStatus | None = None
+    warnings: tuple = ()
 
     def __post_init__(self):
         if self.status is None:
@@ -198,7 +203,8 @@ class Gait:
             spectral_radius=self.spectral_radius, stability_margin=1.0 - self.spectral_radius,
             stable=self.stable, residual=self.residual, verification=self.verification,
             solver=self.solver,
-            feet_body_m=tuple(tuple(b) for b in self.design.feet_of(self.params)))
+            feet_body_m=tuple(tuple(b) for b in self.design.feet_of(self.params)),
+            warnings=tuple(self.warnings))
 
     def to_dict(self) -> dict:
         """The gait entry of ``solution.json`` (:class:`~hexopt.results.records.GaitRecord`)."""
@@ -213,7 +219,8 @@ class Gait:
                    stance_durations=np.asarray(record.stance_durations, float),
                    liftoff_legs=list(record.liftoff_legs), mean_speed=record.mean_speed,
                    delta_theta=record.delta_theta_per_stride, residual=record.residual,
-                   verification=record.verification, solver=record.solver, status=record.status)
+                   verification=record.verification, solver=record.solver, status=record.status,
+                   warnings=tuple(record.warnings))
 
 
 # --- NLP cache ---------------------------------------------------------------------------
@@ -429,8 +436,19 @@ def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_sta
             success, status = False, GaitStatus.VERIFICATION_FAILED
             message = "verification failed: " + verification["message"]
     solver["total_time_s"] = time.perf_counter() - t_start
+    spec = spectrum(DP)
+    warnings = ()
+    if success:
+        errors = [spec.invariance_error] + ([verification.get("jacobian_fd_error")]
+                                            if verification else [])
+        errors = [e for e in errors if e is not None]
+        warnings = tuple(gait_warnings(
+            stride_m=chord, leg_m=max(math.hypot(*b) for b in design.feet_of(params)),
+            eigenvalues=spec.eigenvalues, trivial=spec.trivial, eigenvectors=spec.eigenvectors,
+            jacobian_error=max(errors) if verification and
+            verification.get("jacobian_fd_error") is not None else None))
     return Gait(params, design, symmetric, success, message, fixed_point=x,
                 stance_durations=np.asarray(T), liftoff_legs=legs, mean_speed=chord / sum(T),
-                delta_theta=float(x_next[2] - x[2]), spectrum=spectrum(DP), residual=residual,
+                delta_theta=float(x_next[2] - x[2]), spectrum=spec, residual=residual,
                 verification=verification, solver=solver, grids=grids, nlp_result=res,
-                s_end=s_end, status=status)
+                s_end=s_end, status=status, warnings=warnings)

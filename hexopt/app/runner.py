@@ -345,6 +345,7 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
         search, orbits, more = _circling_search(params, design_at, all_gaits, opts, progress)
         all_gaits += more
     optimum = _optimum(problem, out) if problem.design.objective != "none" else None
+    _warn_meaningless(all_gaits)
     ok = [g for g in all_gaits if g.success]
     failed = [g for g in records if not g.success]
     summary = Summary(n_points=len(gaits), n_failed=len(failed),
@@ -369,6 +370,15 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
         from hexopt.plots.bifurcation import protocol_figure
         protocol_figure(doc, problem.frequency_law(), out / "branch.png")
     return doc
+
+
+def _warn_meaningless(records):
+    """Each numerically meaningless result (a gait record's ``warnings``) on the console."""
+    for g in records:
+        for w in g.warnings:
+            kind = "straight" if g.symmetric else "circling"
+            log.warning("%s gait at V_des = %.6g m/s, f = %.6g Hz: %s (%s)", kind, g.V_des,
+                        g.f_hz, w["message"], w["kind"])
 
 
 def _circling(params, design_at, located, speeds, opts):

@@ -24,7 +24,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-__all__ = ["GaitStatus", "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
+__all__ = ["GaitStatus", "GaitWarning", "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
            "GaitRecord", "Crossing", "FoldSheet", "Fold", "CirclingFamily", "SearchRecord",
            "PeriodicOrbitRecord", "OptimumRecord", "bifurcation_from_dict", "describe"]
 
@@ -52,6 +52,16 @@ class GaitStatus(enum.Enum):
     #: Natural continuation: the gait found is not on the branch continued (it lies on
     #: another one); the step was halved and no on-branch gait was reached.
     OFF_BRANCH = "off_branch"
+
+
+class GaitWarning(enum.Enum):
+    """Why a found gait's numbers may be numerically meaningless
+    (:mod:`hexopt.analysis.numerical_warnings`)."""
+
+    #: The stride is tiny beside the legs: the body hardly moves while the feet are down.
+    SHORT_STRIDE = "short_stride"
+    #: A nontrivial eigenvalue is within its own error estimate of 1.
+    EIGENVALUE_AT_ONE = "eigenvalue_at_one"
 
 
 class CurveEnd(enum.Enum):
@@ -273,6 +283,10 @@ GAIT_UNITS = {"V_des": "m/s", "f_hz": "Hz", "v": "m/s", "delta": "rad", "theta":
 SECTION = ("v", "delta", "theta", "omega")
 
 
+def _warning_list(x) -> tuple:
+    return tuple(dict(w) for w in x)
+
+
 def _fixed_point(d):
     return tuple(num(d[k]) for k in SECTION)
 
@@ -319,6 +333,10 @@ class GaitRecord(_Record):
                        "`attempts`; `continuation` where traced", json_type="object")
     feet_body_m: tuple = fld("m", "left-tripod feet [e1, e2] in the body frame (legs 1-3)",
                              decode=pairs, json_type="list of [number, number]")
+    warnings: tuple = fld("", "why the numbers may be numerically meaningless, each "
+                          "{`kind`: " + ", ".join(w.value for w in GaitWarning) +
+                          ", `message`}; empty when none", default=(),
+                          decode=_warning_list, json_type="list of objects")
     branch: str | None = fld("", "arclength continuation only: the sheet of the straight "
                              "branch the gait lies on, `design` (the sheet continued from the "
                              "design state near V_pref) or `past fold <V_des> m/s` (beyond "
