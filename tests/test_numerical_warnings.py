@@ -22,20 +22,32 @@ def test_the_preferred_gait_has_no_warning():
     assert g.success and g.warnings == ()
 
 
-def test_a_megahertz_gait_past_the_plausibility_check_warns_twice(monkeypatch):
+def test_a_megahertz_gait_past_the_plausibility_check_warns_of_its_short_stride(monkeypatch):
     """The plausibility check refuses f = 1 MHz before solving; with it switched off the
-    solve "succeeds", and both warnings say why the answer means nothing: the stride is
-    a thousandth of a leg, and an eigenvalue is within its error of 1."""
+    solve "succeeds" and the warning says why the answer means nothing: the stride is a
+    thousandth of a leg.  Its eigenvalues are 1e-10 to 6e-8 from 1 and their distances fall
+    smoothly, by 30 to 100 per decade of f from 10 kHz on: resolved, not rounding noise,
+    so no eigenvalue warning."""
     monkeypatch.setattr(gait_module, "check_point", lambda p, d: Plausibility(None, "", {}))
-    g = gait_module.solve_gait(Params(), Design(V_des=0.25, f_hz=1e6))
-    assert g.success
-    assert kinds(g) == ["eigenvalue_at_one", "short_stride"]
-    lam = np.delete(g.spectrum.eigenvalues, g.spectrum.trivial)
-    assert np.min(np.abs(lam - 1)) < 1e-9          # the map is the identity to rounding
-    # 100 kHz: still a short stride, but its eigenvalues are told from 1 (1e-8 away,
-    # a thousand times the Jacobian's error)
-    g5 = gait_module.solve_gait(Params(), Design(V_des=0.25, f_hz=1e5))
-    assert kinds(g5) == ["short_stride"]
+    dist = {}
+    for f in (1e4, 1e5, 1e6):
+        g = gait_module.solve_gait(Params(), Design(V_des=0.25, f_hz=f))
+        assert g.success and kinds(g) == ["short_stride"]
+        dist[f] = np.sort(np.abs(np.delete(g.spectrum.eigenvalues, g.spectrum.trivial) - 1))
+    for lo, hi in ((1e4, 1e5), (1e5, 1e6)):
+        ratio = dist[lo] / dist[hi]
+        assert np.all((ratio > 25) & (ratio < 120)), ratio
+
+
+def test_an_eigenvalue_at_a_pitchfork_cannot_be_told_from_one():
+    """Protocol I's pitchfork lies at 0.2074 m/s (located by bisection in the bifurcation
+    module).  There an eigenvalue is within its error of 1 and the gait warns; 0.01 m/s to
+    either side it is told apart and no warning is given."""
+    at = gait_module.solve_gait(Params(), Design(V_des=0.2074, f_hz=10.0))
+    lam = np.delete(at.spectrum.eigenvalues, at.spectrum.trivial)
+    assert np.min(np.abs(lam - 1)) < 1e-3 and kinds(at) == ["eigenvalue_at_one"]
+    for V in (0.1974, 0.2174):
+        assert gait_module.solve_gait(Params(), Design(V_des=V, f_hz=10.0)).warnings == ()
 
 
 def test_the_warning_is_in_the_solution_and_on_the_console(tmp_path, capsys):

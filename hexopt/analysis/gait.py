@@ -444,7 +444,7 @@ def _analyse(params, design, opts, form, nlp, res, sim, attempts, p, lift, t_sta
         errors = [e for e in errors if e is not None]
         warnings = tuple(gait_warnings(
             stride_m=chord, leg_m=max(math.hypot(*b) for b in design.feet_of(params)),
-            eigenvalues=spec.eigenvalues, trivial=spec.trivial, eigenvectors=spec.eigenvectors,
+            DP=DP, trivial=spec.eigenvalues[spec.trivial],
             jacobian_error=max(errors) if verification and
             verification.get("jacobian_fd_error") is not None else None))
     return Gait(params, design, symmetric, success, message, fixed_point=x,

@@ -13,46 +13,65 @@ with a message, run on every found gait (``Gait.warnings``, ``warnings`` in
     0.25 m/s and 10 Hz: about 1.1 (two stances); at 0.25 m/s the limit 0.01 is reached
     between 1 and 10 kHz.
 ``eigenvalue_at_one``
-    A nontrivial eigenvalue lies within ``EIGENVALUE_MARGIN`` times its error estimate of
-    1.  The error estimate is the Bauer-Fike bound kappa(V) * ||E||_2, with V the
-    eigenvectors and E the measured error of the Jacobian: the largest of the
-    finite-difference check's difference (``verification.jacobian_fd_error``) and the
-    rotation-invariance error, times 4 (the 2-norm of a 4 x 4 matrix is at most 4 times
-    its largest entry).  Stability read from such an eigenvalue is a coin toss.
+    A nontrivial eigenvalue lies within its error estimate of 1.  The estimate is
+    first-order perturbation theory: kappa_i ||E||_2, with kappa_i = 1 / |y_i^H x_i| the
+    condition number of eigenvalue i (unit left and right eigenvectors y_i, x_i) and E
+    the measured error of the Jacobian, bounded by 4 times its largest entry (a 4 x 4
+    matrix): the largest of the finite-difference check's difference from the exact
+    Jacobian (``verification.jacobian_fd_error``, which also holds the RK4 error of the
+    transcription) and the rotation-invariance error.  Stability read from such an
+    eigenvalue cannot be told.  At the preferred gait the nearest eigenvalue is 0.11 from 1
+    with an estimate of 9e-5; at protocol I's pitchfork (0.2074 m/s, 10 Hz) one is 1.5e-5
+    from 1 with an estimate of 0.48 (kappa is large there) and the check warns.  At 1 MHz
+    the eigenvalues are 1.3e-10 to 5.8e-8 from 1 with estimates of 8e-11 to 9e-10: told
+    apart from 1 (their distances fall smoothly, by 30 to 100 per decade of f), so there
+    the warning is short_stride.
 
->>> [w["kind"] for w in gait_warnings(stride_m=1e-5, leg_m=0.03, eigenvalues=[0.5, 1.0],
-...                                    trivial=1, eigenvectors=None, jacobian_error=1e-12)]
+>>> import numpy as np
+>>> [w["kind"] for w in gait_warnings(stride_m=1e-5, leg_m=0.03, DP=np.diag([0.5, 1.0]),
+...                                    trivial=1.0, jacobian_error=1e-12)]
 ['short_stride']
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from hexopt.results.records import GaitWarning
 
 #: Stride length over leg scale below which a stride is "short" (module docstring).
 MIN_STRIDE_OVER_LEG = 1e-2
 #: An eigenvalue closer to 1 than this many error estimates is "at one".
-EIGENVALUE_MARGIN = 10.0
+EIGENVALUE_MARGIN = 1.0
 
 
-def eigenvalue_error(eigenvectors, jacobian_error: float) -> float:
-    """Bauer-Fike bound on the eigenvalue error from a Jacobian error [-].
+def eigenvalue_errors(DP, jacobian_error: float):
+    """Eigenvalues of ``DP`` and their first-order error estimates [-].
 
     Parameters
     ----------
-    eigenvectors : ndarray, shape (4, 4) or None
-        Columns: the eigenvectors of the Jacobian (None: kappa taken as 1).
+    DP : ndarray, shape (n, n)
+        The Jacobian.
     jacobian_error : float
         Largest entry of the Jacobian's error.
+
+    Returns
+    -------
+    eigenvalues : ndarray of complex, shape (n,)
+    errors : ndarray, shape (n,)
+        kappa_i * n * jacobian_error per eigenvalue (module docstring).
     """
-    kappa = 1.0 if eigenvectors is None else float(np.linalg.cond(np.asarray(eigenvectors)))
-    return kappa * 4.0 * float(jacobian_error)
+    DP = np.asarray(DP, float)
+    w, vl, vr = scipy.linalg.eig(DP, left=True, right=True)
+    dots = np.abs(np.einsum("ij,ij->j", vl.conj(), vr)) / (
+        np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0))
+    kappa = 1.0 / np.maximum(dots, np.finfo(float).tiny)
+    floor = np.finfo(float).eps * float(np.max(np.abs(DP)))  # rounding, at the least
+    return w, kappa * DP.shape[0] * max(float(jacobian_error), floor)
 
 
-def gait_warnings(*, stride_m: float, leg_m: float, eigenvalues, trivial, eigenvectors,
-                  jacobian_error) -> list[dict]:
+def gait_warnings(*, stride_m: float, leg_m: float, DP, trivial, jacobian_error) -> list[dict]:
     """The warnings of one found gait (module docstring), each ``{kind, message}``.
 
     Parameters
@@ -61,10 +80,11 @@ def gait_warnings(*, stride_m: float, leg_m: float, eigenvalues, trivial, eigenv
         Stride length [m].
     leg_m : float
         Leg scale [m]: the farthest foot's distance from the COM.
-    eigenvalues : sequence of complex, shape (4,)
-    trivial : int or None
-        Index of the heading eigenvalue (left out of the eigenvalue check).
-    eigenvectors : ndarray, shape (4, 4) or None
+    DP : ndarray, shape (4, 4)
+        Jacobian of the stride map.
+    trivial : complex or None
+        The heading eigenvalue (1; the eigenvalue of DP nearest it is left out of the
+        check).
     jacobian_error : float or None
         Largest entry of the measured Jacobian error (None: no eigenvalue check).
     """
@@ -77,14 +97,16 @@ def gait_warnings(*, stride_m: float, leg_m: float, eigenvalues, trivial, eigenv
                                f"moves during a stance and the stride map is nearly the "
                                f"identity"})
     if jacobian_error is not None and np.isfinite(jacobian_error):
-        err = eigenvalue_error(eigenvectors, jacobian_error)
-        lam = [complex(z) for k, z in enumerate(eigenvalues) if k != trivial]
-        near = [z for z in lam if abs(z - 1.0) <= EIGENVALUE_MARGIN * err]
+        lam, err = eigenvalue_errors(DP, jacobian_error)
+        keep = np.ones(len(lam), bool)
+        if trivial is not None:
+            keep[int(np.argmin(np.abs(lam - trivial)))] = False
+        near = [(z, e) for z, e, k in zip(lam, err, keep)
+                if k and abs(z - 1.0) <= EIGENVALUE_MARGIN * e]
         if near:
-            worst = min(near, key=lambda z: abs(z - 1.0))
+            z, e = min(near, key=lambda ze: abs(ze[0] - 1.0))
             out.append({"kind": GaitWarning.EIGENVALUE_AT_ONE.value,
-                        "message": f"eigenvalue {worst.real:.12g}{worst.imag:+.2g}j is "
-                                   f"{abs(worst - 1):.2g} from 1, within {EIGENVALUE_MARGIN:g} "
-                                   f"times its error estimate {err:.2g}: stability cannot be "
-                                   f"told"})
+                        "message": f"eigenvalue {z.real:.12g}{z.imag:+.2g}j is "
+                                   f"{abs(z - 1):.2g} from 1, within its error estimate "
+                                   f"{e:.2g}: stability cannot be told"})
     return out

@@ -39,7 +39,7 @@ from hexopt.results.records import (BifurcationKind, CirclingFamily, GaitRecord,
                                     PeriodicOrbitRecord)
 from hexopt.results.schema import SCHEMA_VERSION, Solution, Summary, upgrade_gait
 from hexopt.params import V_PREF, Design
-from hexopt.app.progress import PointProgress
+from hexopt.app.progress import PointProgress, RunProgress
 from hexopt.app.progress import progress as show_progress
 from hexopt.sim.simulator import section_to_state
 from hexopt.analysis.circling_search import circling_from_simulation, unstable_without_circling
@@ -95,7 +95,7 @@ def _report_rejected(store):
         log.warning("%s: %s; solving it again", store.root / name, why)
 
 
-def sweep(problem, *, out_dir=None, resume=False, progress=True):
+def sweep(problem, *, out_dir=None, resume=False, progress=True, desc=None):
     """Solve the straight gaits of every speed of ``problem`` by continuation.
 
     Returns
@@ -112,11 +112,12 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
         _report_rejected(store)
     key = lambda V: point_key(V=V, f=design_at(V).f_hz)
     results = {}
-    with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
+    with PointProgress(len(speeds), desc=desc or problem.name, enabled=progress) as bar:
         def record(g):
             results[round(g.design.V_des, 12)] = g
             if store is not None:
                 store.save(key(g.design.V_des), g.to_dict())
+            _log_point(g)
             bar.advance(ok=g.success)
 
         for part in _outwards(speeds):
@@ -125,6 +126,7 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
                 if key(V) in done:  # finished by an earlier run: reuse, warm-start from it
                     old = GaitRecord.from_dict(upgrade_gait(store.load(key(V))))
                     results[round(V, 12)] = old
+                    log.debug("V_des = %.6g m/s: reused from %s", V, store.root)
                     bar.advance(ok=old.success)
                     prev, before, init = None, None, _state_of(old)
                     continue
@@ -136,7 +138,7 @@ def sweep(problem, *, out_dir=None, resume=False, progress=True):
     return [results[round(V, 12)] for V in speeds]
 
 
-def arclength_sweep(problem, *, out_dir=None, progress=True):
+def arclength_sweep(problem, *, out_dir=None, progress=True, desc=None):
     """The straight branch over the speed range of ``problem`` by pseudo-arclength.
 
     Traced up and down from the first speed nearest V_pref with a verified gait; the
@@ -159,8 +161,9 @@ def arclength_sweep(problem, *, out_dir=None, progress=True):
     # as a natural sweep does: no step longer than MAX_STEP, whatever the speeds' spacing
     step = min(float(np.min(np.diff(speeds))) if len(speeds) > 1 else 0.01, MAX_STEP)
     seen = {}
-    with PointProgress(len(speeds), desc=problem.name, enabled=progress) as bar:
+    with PointProgress(len(speeds), desc=desc or problem.name, enabled=progress) as bar:
         def record(g):
+            _log_point(g)
             V = round(g.design.V_des, 12)
             seen[V] = seen.get(V, 0) + 1
             if store is not None:
@@ -189,6 +192,25 @@ def arclength_sweep(problem, *, out_dir=None, progress=True):
                                  "events": b.events})
     info["start_index"] = len(legs[0])
     return legs[0][::-1] + [start] + legs[1], folds, info
+
+
+def _log_point(g):
+    """One line per solved sweep point at DEBUG level (``-v``)."""
+    if g.success:
+        log.debug("V_des = %.6g m/s, f = %.6g Hz: %s, <v> = %.6g m/s, spectral radius %.6g, "
+                  "%s in %.3g s", g.V_des, g.f_hz, g.status.value, g.mean_speed,
+                  g.spectral_radius, g.solver.get("method"), g.solver.get("total_time_s", 0.0))
+    else:
+        log.debug("V_des = %.6g m/s, f = %.6g Hz: %s: %s", g.V_des, g.f_hz, g.status.value,
+                  g.message)
+
+
+def run_phases(problem) -> list[str]:
+    """The phases of ``hexopt solve`` for ``problem``, in order (for :class:`RunProgress`)."""
+    a = problem.analysis
+    return (["sweep"] + (["bifurcations"] if a.bifurcations else [])
+            + (["circling families", "circling search"] if a.circling else [])
+            + (["optimum"] if problem.design.objective != "none" else []) + ["outputs"])
 
 
 def _monotone_runs(gaits):
@@ -225,7 +247,8 @@ def _solve_chunk(task) -> dict:
     return {"status": "ok", "gaits": [out[V] for V in speeds]}
 
 
-def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=False, progress=True):
+def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=False, progress=True,
+                   desc=None):
     """The sweep split into contiguous chunks, each continued on its own worker.
 
     Chunks run on a process pool (``workers``) or a dask.distributed cluster
@@ -243,7 +266,7 @@ def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=F
     keys = [point_key(V0=c[0], V1=c[-1], n=len(c)) for c in chunks]
     res = map_points(_solve_chunk, [(problem.to_dict(), c) for c in chunks], keys=keys,
                      workers=workers, scheduler=scheduler, store=store, progress=progress,
-                     desc=problem.name)
+                     desc=desc or problem.name)
     if isinstance(store, PointStore):
         _report_rejected(store)
     gaits, params, design_at = [], problem.params(), _design_at(problem)
@@ -316,35 +339,58 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     except PointStoreMismatch as exc:
         raise ProblemError(str(exc)) from None
     folds, info = [], {"method": "natural"}
-    if arclength:
-        if resume:
-            raise ProblemError("--resume is not supported with analysis.continuation: "
-                               "arclength (the trace restarts from the first point); "
-                               "rerun without --resume")
-        gaits, folds, info = arclength_sweep(problem, out_dir=out, progress=progress)
-    elif (workers > 1 or scheduler is not None) and len(problem.speeds()) > 2:
-        gaits = parallel_sweep(problem, workers=workers, scheduler=scheduler, out_dir=out,
-                               resume=resume, progress=progress)
-    else:
-        gaits = sweep(problem, out_dir=out, resume=resume, progress=progress)
+    run = RunProgress(run_phases(problem), desc=problem.name, enabled=progress, logger=log)
+    speeds = problem.speeds()
+    with run.phase("sweep", bar=False, what=f"{len(speeds)} speeds by "
+                   f"{problem.analysis.continuation} continuation from the one nearest "
+                   f"{V_PREF} m/s"):
+        if arclength:
+            if resume:
+                raise ProblemError("--resume is not supported with analysis.continuation: "
+                                   "arclength (the trace restarts from the first point); "
+                                   "rerun without --resume")
+            gaits, folds, info = arclength_sweep(problem, out_dir=out, progress=progress,
+                                                 desc=run.label("sweep"))
+        elif (workers > 1 or scheduler is not None) and len(speeds) > 2:
+            gaits = parallel_sweep(problem, workers=workers, scheduler=scheduler, out_dir=out,
+                                   resume=resume, progress=progress, desc=run.label("sweep"))
+        else:
+            gaits = sweep(problem, out_dir=out, resume=resume, progress=progress,
+                          desc=run.label("sweep"))
     records = [_record(g) for g in gaits]
     if arclength:  # a speed between folds has a gait per sheet: name the sheet of each
         labels = sheet_labels([g.V_des for g in gaits], info["start_index"], folds)
         records = [replace(r, branch=b) for r, b in zip(records, labels)]
     located = []
-    if problem.analysis.bifurcations and len(gaits) > 1:
-        for run in _monotone_runs(gaits) if arclength else [gaits]:
-            if len(run) > 1:
-                located += locate_crossings(params, design_at, run, opts)
+    if problem.analysis.bifurcations:
+        runs = [r for r in (_monotone_runs(gaits) if arclength else [gaits]) if len(r) > 1]
+        with run.phase("bifurcations", total=len(runs), what="eigenvalue crossings of the "
+                       "unit circle between neighbouring gaits, located by bisection") as bar:
+            for r in runs:
+                located += locate_crossings(params, design_at, r, opts)
+                bar.advance()
+        for lc in located:
+            log.debug("%s at V_des = %.6g m/s", lc.crossing.type.value, lc.crossing.V_des)
     bifurcations = [lc.crossing for lc in located] + list(folds)
     all_gaits = list(records)
     circling, search, orbits = (), None, None
     if problem.analysis.circling:
-        circling, circ = _circling(params, design_at, located, problem.speeds(), opts)
+        with run.phase("circling families", what="circling families continued in amplitude "
+                       "from each pitchfork, both directions"):
+            circling, circ = _circling(params, design_at, located, speeds, opts)
+        log.debug("%d circling families, %d circling gaits", len(circling), len(circ))
         all_gaits += circ
-        search, orbits, more = _circling_search(params, design_at, all_gaits, opts, progress)
+        with run.phase("circling search", bar=False, what="kicked long runs from unstable "
+                       "straight gaits without a circling gait"):
+            search, orbits, more = _circling_search(params, design_at, all_gaits, opts,
+                                                    progress, desc=run.label("circling search"))
+        log.debug("circling search: %d runs, %d gaits, %d periodic orbits",
+                  len(search), len(more), len(orbits))
         all_gaits += more
-    optimum = _optimum(problem, out) if problem.design.objective != "none" else None
+    optimum = None
+    if problem.design.objective != "none":
+        with run.phase("optimum", what=f"design optimisation: {problem.design.objective}"):
+            optimum = _optimum(problem, out)
     _warn_meaningless(all_gaits)
     ok = [g for g in all_gaits if g.success]
     failed = [g for g in records if not g.success]
@@ -362,13 +408,14 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
                         circling=tuple(circling), continuation=info,
                         circling_search=search, periodic_orbits=orbits, optimum=optimum,
                         summary=summary)
-    _export_reference(problem, gaits, out)
-    solution = replace(solution, summary=replace(summary, time_s=time.perf_counter() - t0))
-    doc = solution.to_dict()
-    write_json_atomic(out / "solution.json", doc)  # first: a figure never costs the results
-    if problem.output.figures:
-        from hexopt.plots.bifurcation import protocol_figure
-        protocol_figure(doc, problem.frequency_law(), out / "branch.png")
+    with run.phase("outputs", what=f"schedules, solution.json and figures in {out}/"):
+        _export_reference(problem, gaits, out)
+        solution = replace(solution, summary=replace(summary, time_s=time.perf_counter() - t0))
+        doc = solution.to_dict()
+        write_json_atomic(out / "solution.json", doc)  # first: a figure never costs the results
+        if problem.output.figures:
+            from hexopt.plots.bifurcation import protocol_figure
+            protocol_figure(doc, problem.frequency_law(), out / "branch.png")
     return doc
 
 
@@ -417,7 +464,7 @@ def _circling(params, design_at, located, speeds, opts):
     return section, gaits
 
 
-def _circling_search(params, design_at, gaits, opts, progress=True):
+def _circling_search(params, design_at, gaits, opts, progress=True, desc="circling search"):
     """Circling gaits where the families from the pitchforks did not reach.
 
     At every straight gait with a real eigenvalue above 1 and no circling gait yet, the
@@ -428,7 +475,7 @@ def _circling_search(params, design_at, gaits, opts, progress=True):
     """
     todo = unstable_without_circling([g.to_dict() for g in gaits])[1]
     records, orbits, found = [], [], []
-    for g in show_progress(todo, desc="circling search", enabled=progress and bool(todo)):
+    for g in show_progress(todo, desc=desc, enabled=progress and bool(todo)):
         fp = g["fixed_point"]
         res = circling_from_simulation(params, design_at(g["V_des"]),
                                        [fp["v"], fp["delta"], fp["theta"], fp["omega"]], opts)
