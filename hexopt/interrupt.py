@@ -4,7 +4,8 @@ CasADi catches a SIGINT while Ipopt runs: Ipopt stops within an iteration, but t
 returns normally (status ``NonIpopt_Exception_Thrown``) and Python never sees the
 ``KeyboardInterrupt``, so a sweep would go on to the next point.  :func:`interruptible`
 notes the interrupt while the solver runs and raises ``KeyboardInterrupt`` once it has
-returned:
+returned (and turns the ``RuntimeError`` CasADi raises when the signal lands while it
+evaluates a function, outside Ipopt's iterations, into the ``KeyboardInterrupt`` it is):
 
 >>> with interruptible():                      # doctest: +SKIP
 ...     sol = solver(x0=w0, ...)               # Ctrl-C here raises after the call returns
@@ -39,6 +40,12 @@ def interruptible():
     previous = signal.signal(signal.SIGINT, handler)
     try:
         yield
+    except Exception as exc:
+        # A SIGINT that lands in CasADi outside Ipopt's iterations (while a function is
+        # evaluated) comes back as a RuntimeError naming the KeyboardInterrupt: it is one.
+        if handler.seen:
+            raise KeyboardInterrupt from exc
+        raise
     finally:
         signal.signal(signal.SIGINT, previous)
     if handler.seen:

@@ -215,3 +215,28 @@ def test_a_read_only_points_folder_fails_a_resume_up_front(tmp_path):
     with read_only(out / "points"):
         proc = hexopt("solve", "problems/preferred.yaml", "--out", str(out), "-q", "--resume")
     assert proc.returncode == 2 and f"{out / 'points'} is not writable" in proc.stderr
+
+
+def test_an_interrupt_inside_a_casadi_call_is_an_interrupt():
+    """A SIGINT that lands while CasADi evaluates a function (outside Ipopt's iterations)
+    came back as a RuntimeError and a traceback (1 run in 16 of an interrupted sweep);
+    interruptible() turns it into the KeyboardInterrupt it is."""
+    import signal
+    from hexopt.interrupt import interruptible
+
+    with pytest.raises(KeyboardInterrupt):
+        with interruptible():
+            signal.raise_signal(signal.SIGINT)   # the handler notes it (and raises) ...
+    try:
+        with interruptible():
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except KeyboardInterrupt:            # ... CasADi wraps what it caught
+                raise RuntimeError("Error in Function::call for 'gait': KeyboardInterrupt")
+    except KeyboardInterrupt as exc:
+        assert isinstance(exc.__cause__, RuntimeError)
+    else:
+        pytest.fail("the wrapped interrupt was not raised as KeyboardInterrupt")
+    with pytest.raises(RuntimeError):            # other errors pass through unchanged
+        with interruptible():
+            raise RuntimeError("not an interrupt")

@@ -91,6 +91,9 @@ def _store(problem, out_dir) -> PointStore | None:
 
 
 def _report_rejected(store):
+    if store.stamp_unreadable:
+        log.warning("%s: %s; every point is checked against this run by its own key",
+                    store.root / store.STAMP, store.stamp_unreadable)
     for name, why in sorted(store.rejected.items()):
         log.warning("%s: %s; solving it again", store.root / name, why)
 
@@ -335,9 +338,11 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     design_at = _design_at(problem)
     arclength = problem.analysis.continuation == "arclength"
     try:  # before any solve: a resume under another problem is refused at once
-        _store(problem, out).open(resume)
+        opened = _store(problem, out).open(resume)
     except PointStoreMismatch as exc:
         raise ProblemError(str(exc)) from None
+    if opened.stamp_unreadable:
+        _report_rejected(opened)
     folds, info = [], {"method": "natural"}
     run = RunProgress(run_phases(problem), desc=problem.name, enabled=progress, logger=log)
     speeds = problem.speeds()

@@ -370,9 +370,16 @@ class PointStore:
         self.fingerprint = fingerprint
         self.run_key = fingerprint_key(fingerprint) if fingerprint is not None else None
         self.rejected: dict[str, str] = {}
+        #: Why the run stamp could not be read (None if it could): each point is then
+        #: checked against this run by the run key it carries.
+        self.stamp_unreadable: str | None = None
 
     def open(self, resume: bool) -> "PointStore":
         """Check the run stamp (``resume``) and write this run's.
+
+        A stamp that cannot be read (a corrupt ``run.json``) is no reason to refuse: every
+        point file carries the key of the run that wrote it, so each is still checked on
+        its own (:meth:`done_keys`); the reason is kept in :attr:`stamp_unreadable`.
 
         Raises
         ------
@@ -383,8 +390,11 @@ class PointStore:
         if resume and self.fingerprint is not None and stamp.is_file():
             try:
                 old = read_json(stamp)
+                if not isinstance(old, dict):
+                    raise ValueError(f"a JSON {type(old).__name__}, not an object")
             except (OSError, ValueError) as exc:
-                old = {"fingerprint": {}, "key": f"unreadable ({exc})"}
+                self.stamp_unreadable = f"unreadable ({type(exc).__name__}: {exc})"
+                old = {"key": self.run_key}
             if old.get("key") != self.run_key:
                 diff = fingerprint_differences(old.get("fingerprint") or {}, self.fingerprint)
                 raise PointStoreMismatch(
