@@ -21,9 +21,18 @@ def solution(out):
     return json.loads((Path(out) / "solution.json").read_text())
 
 
-def same(clean, out):
+def same(clean, out, fd_rtol=None):
+    """The golden rules (timings aside).  ``fd_rtol``: the finite-difference diagnostic
+    (|exact - FD Jacobian|, mostly the adaptive integrator's noise) compared to this
+    relative tolerance instead of the golden one (1e-3)."""
     res = golden.compare(solution(clean), solution(out))
-    assert res["n_numbers"] > 50 and not res["failures"], res["failures"][:5]
+    failures = res["failures"]
+    if fd_rtol is not None:
+        fd = [f for f in failures if f[3] == "finite-difference diagnostic"]
+        for path, g, n, _ in fd:
+            assert abs(g - n) <= fd_rtol * max(abs(g), abs(n)), (path, g, n)
+        failures = [f for f in failures if f not in fd]
+    assert res["n_numbers"] > 50 and not failures, failures[:5]
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +88,12 @@ def clean_slow(tmp_path_factory):
 def test_a_sweep_interrupted_at_a_point_and_resumed_gives_the_clean_solution(tmp_path, clean_slow,
                                                                             after):
     """SIGINT once ``after`` points are saved: exit 130 with the resume hint, the saved
-    points kept; ``--resume`` then writes the solution.json a clean run writes."""
+    points kept; ``--resume`` then writes the solution.json a clean run writes: every
+    number to the golden rules (gaits and eigenvalues to 1e-9).  The resumed points start
+    from a saved record's state, not from the neighbour's Ipopt solution and multipliers,
+    so they converge to the same gait within the solver tolerance but not to the same
+    bits; the finite-difference diagnostic, integrator noise, then moves by up to about 1 %
+    (seen: 1.29e-6 against 1.27e-6), hence 5 % for it alone."""
     out = tmp_path / "out"
     points = out / "points"
     proc = start_hexopt("solve", "problems/protocol1.yaml", *SLOW, "--out", out, "-q")
@@ -92,7 +106,7 @@ def test_a_sweep_interrupted_at_a_point_and_resumed_gives_the_clean_solution(tmp
     assert after <= saved < 21 and not (out / "solution.json").exists()
     resumed = hexopt("solve", "problems/protocol1.yaml", *SLOW, "--out", out, "--resume", "-q")
     assert resumed.returncode == 0, resumed.stderr
-    same(clean_slow, out)
+    same(clean_slow, out, fd_rtol=0.05)
 
 
 # --- a dask worker killed mid-run ------------------------------------------------------------

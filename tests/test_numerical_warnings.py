@@ -50,11 +50,14 @@ def test_an_eigenvalue_at_a_pitchfork_cannot_be_told_from_one():
         assert gait_module.solve_gait(Params(), Design(V_des=V, f_hz=10.0)).warnings == ()
 
 
-def test_the_warning_is_in_the_solution_and_on_the_console(tmp_path, capsys):
+def test_the_warning_is_in_the_solution_and_on_the_console(tmp_path, caplog):
+    """On the console through the logger ``hexopt`` at WARNING level (shown with -q)."""
+    import logging
+    caplog.set_level(logging.WARNING, logger="hexopt")
     out = tmp_path / "out"
     assert main(["solve", "problems/preferred.yaml", "--set", "protocol.frequency=1e4",
                  "--set", "output.figures=false", "--out", str(out), "-q"]) == 0
-    err = capsys.readouterr().err
+    err = "\n".join(r.getMessage() for r in caplog.records if r.levelno == logging.WARNING)
     (g,) = json.loads((out / "solution.json").read_text())["gaits"]
     (w,) = g["warnings"]
     assert w["kind"] == "short_stride" and "short_stride" in err and "10000 Hz" in err

@@ -206,15 +206,16 @@ def _run_dask(fn, items, keys, todo, scheduler, record, warm):
                                  key=f"hexopt-point-{run}-{n}"): i for n, i in enumerate(todo)}
         for fut in as_completed(list(futures)):
             i = futures[fut]
-            if fut.status == "finished":
-                record(i, fut.result())
+            try:
+                # result() also waits for a task whose worker died and that the scheduler
+                # runs again elsewhere (seen with status "lost"/"pending", exception None)
+                out = fut.result()
+            except Exception as exc:  # the point raised, was cancelled, or killed workers
+                tb = fut.traceback() if fut.status == "error" else None
+                text = "".join(traceback.format_tb(tb)) if tb is not None else None
+                record(i, _exception_point(exc, text), save=False)
             else:
-                try:
-                    exc, tb = fut.exception(), fut.traceback()
-                    text = "".join(traceback.format_tb(tb)) if tb is not None else None
-                    record(i, _exception_point(exc, text), save=False)
-                except Exception as err:  # cancelled / lost worker
-                    record(i, failed_point(f"dask task {fut.status}: {err}"), save=False)
+                record(i, out)
             fut.release()
     finally:
         if own:
