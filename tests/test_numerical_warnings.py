@@ -5,7 +5,6 @@ import json
 import math
 
 import numpy as np
-import pytest
 
 from hexopt import Design, Params
 from hexopt.analysis import gait as gait_module

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.analysis.gait import solve_gait
 from hexopt.errors import ParameterError
 from hexopt.params import LAYOUT, Design, Params
 from hexopt.sim.simulator import Simulator, design_touchdown_state, state_to_section
