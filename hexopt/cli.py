@@ -41,8 +41,14 @@ def _prepare(out, args, markers=None):
     """Lock the output directory for this process, move or remove earlier outputs, and
     when the command ends record what it wrote (its manifest) and release the lock."""
     from hexopt.results.io import (SOLVE_MARKERS, OutDirBusy, lock_out_dir, prepare_out_dir,
-                                   snapshot, unlock_out_dir, write_manifest)
+                                   snapshot, unlock_out_dir, unwritable, write_manifest)
     given, out = out, Path(out).absolute()  # the command may change directory before it ends
+    # Before any solve: every directory the command writes into must take a file.
+    for d in [out] + [out / m for m in (markers or SOLVE_MARKERS)]:
+        why = unwritable(d)
+        if why is not None:
+            raise ProblemError(f"--out {given}: {d} is not writable ({why}); nothing was "
+                               f"solved; choose another --out or make it writable")
     try:
         out.mkdir(parents=True, exist_ok=True)
         lock_out_dir(out)
@@ -149,12 +155,20 @@ def cmd_simulate(args) -> int:
     overrides = list(args.set) + ([f"simulate.strides={args.strides}"] if args.strides else [])
     from hexopt.app.problem import load_problem
     problem = load_problem(args.file, overrides)
+    from hexopt.app.simulate import simulated_design
+    design = simulated_design(problem, args.speed)  # before anything is written
     out = _out_dir(args, problem, "simulate")
     _prepare(out, args, markers=("simulation.json",))
     from hexopt.app.runner import run_simulate
-    run_simulate(problem, out, strides=problem.simulate.strides, progress=not args.quiet)
+    doc = run_simulate(problem, out, strides=problem.simulate.strides, progress=not args.quiet,
+                       speed=design.V_des)
+    if not doc["gait_found"]:
+        print(f"hexopt: warning: no periodic gait at V_des = {design.V_des:g} m/s; simulated "
+              f"from the {doc['start']}", file=sys.stderr)
     if not args.quiet:
-        print(f"simulation of {problem.simulate.strides} strides in {out}/")
+        print(f"simulated {problem.simulate.strides} strides at V_des = {design.V_des:g} m/s, "
+              f"f = {design.f_hz:g} Hz, from the {doc['start']}; wrote "
+              f"{', '.join(doc['files'])} in {out}/")
     return EXIT_OK
 
 
@@ -165,7 +179,7 @@ def cmd_export(args) -> int:
     from hexopt.app.runner import run_export
     doc = run_export(problem, out)
     if not args.quiet:
-        print(f"schedules in {out}/ (schedules.csv, schedules.json, schedules.mat)")
+        print(f"wrote in {out}/: {', '.join(doc['files'])}")
     return _failures(doc)
 
 
@@ -233,18 +247,41 @@ def _fmt(value, spec):
     return "-" if value is None else str(value)
 
 
+def gait_label(g: dict) -> str:
+    """What a gait entry is, for the table: ``straight``, ``circling left`` (heading
+    change per stride > 0, counter-clockwise) or ``circling right``; a straight gait
+    traced by arclength adds its ``branch`` (``straight (design)``, ``straight (past fold
+    0.09997 m/s)``)."""
+    if g.get("symmetric", True):
+        branch = g.get("branch")
+        return "straight" if branch is None else f"straight ({branch})"
+    turn = g.get("delta_theta_per_stride")
+    side = "" if not isinstance(turn, (int, float)) or turn != turn else \
+        " left" if turn > 0 else " right"
+    return "circling" + side
+
+
 def print_gait_table(doc, stream=None):
-    """Print one row per gait: V_des, f, <v>, spectral radius, stable, solver status."""
+    """Print one row per gait: what it is (:func:`gait_label`), V_des, f, <v>, spectral
+    radius, stable, solver status."""
     stream = stream or sys.stdout
-    columns = (("V_des [m/s]", "V_des", ".4f"), ("f [Hz]", "f_hz", ".3f"),
+    columns = (("gait", "label", ""), ("V_des [m/s]", "V_des", ".4f"), ("f [Hz]", "f_hz", ".3f"),
                ("<v> [m/s]", "mean_speed", ".4f"), ("spectral radius", "spectral_radius", ".4f"),
                ("stable", "stable", ""), ("status", "status", ""))
-    rows = [[_fmt(g.get("solver", {}).get("status") if key == "status" else g.get(key), spec)
-             for _, key, spec in columns] for g in doc.get("gaits", [])]
+    def cell(g, key):
+        if key == "label":
+            return gait_label(g)
+        return g.get("solver", {}).get("status") if key == "status" else g.get(key)
+
+    rows = [[_fmt(cell(g, key), spec) for _, key, spec in columns] for g in doc.get("gaits", [])]
     widths = [max([len(title)] + [len(r[j]) for r in rows]) for j, (title, _, _) in enumerate(columns)]
-    print("  ".join(t.rjust(w) for (t, _, _), w in zip(columns, widths)), file=stream)
+    def line(cells):  # the label left-aligned, the numbers right-aligned
+        return "  ".join(c.ljust(w) if j == 0 else c.rjust(w)
+                         for j, (c, w) in enumerate(zip(cells, widths)))
+
+    print(line([t for t, _, _ in columns]), file=stream)
     for row in rows:
-        print("  ".join(c.rjust(w) for c, w in zip(row, widths)), file=stream)
+        print(line(row), file=stream)
     summary = doc.get("summary", {})
     if summary:
         print(f"{summary.get('n_points', len(rows))} points, {summary.get('n_failed', 0)} failed",
@@ -340,10 +377,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "simulate", cmd_simulate, "simulate strides from the gait found, with "
                  "the perturbation of the problem file if any",
-                 "hexopt simulate problems/preferred.yaml --strides 20",
+                 "hexopt simulate problems/preferred.yaml --strides 20\n"
+                 "  hexopt simulate problems/protocol1.yaml --speed 0.3",
                  parents=[problem, out, common])
     p.add_argument("--strides", type=_positive_int, default=None, metavar="N",
                    help="number of strides (same as --set simulate.strides=N)")
+    p.add_argument("--speed", type=float, default=None, metavar="V",
+                   help="V_des [m/s] to simulate, one of FILE's speeds (required when FILE "
+                        "has several)")
 
     _command(sub, "validate", cmd_validate, "check a problem file and summarise it, without "
              "solving", "hexopt validate problems/protocol1.yaml --set solver.intervals=60",

@@ -382,7 +382,8 @@ class SolverSection(_Section):
     intervals: Int = Field(40, ge=4, description="Multiple-shooting intervals per stance, integer >= 4; default 40.")
     formulation: Literal["symmetric", "full"] = Field("symmetric", description="'symmetric': half stride with the mirror symmetry (straight gaits); 'full': whole stride (also circling gaits); default 'symmetric'.")
     tol: Num = Field(1e-10, gt=0, description="Ipopt tolerance on the shooting equations [-], > 0; default 1e-10.")
-    max_iter: Int = Field(200, ge=1, description="Ipopt iteration limit per point, integer >= 1; default 200.")
+    max_iter: Int = Field(200, ge=1, description="Ipopt iteration budget per NLP solve of a point, integer >= 1; a point that exhausts it fails with status iteration_limit; default 200.")
+    max_wall_time: Optional[Num] = Field(60.0, gt=0, description="Wall-time budget of one point's gait solve [s], > 0, or null for none: each Ipopt call stops at it and no further lifting leg is tried once it is spent; the point then fails with status time_limit; default 60.")
     method: Literal["auto", "ipopt"] = Field("auto", description="'auto': Newton on the square shooting equations first, kept only if every force and bound of the NLP holds, else Ipopt; 'ipopt': always Ipopt on the full NLP; default 'auto'.")
 
 
@@ -512,7 +513,7 @@ class Problem(_Section):
     came from (None when built in Python).
     """
 
-    name: str = Field("problem", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="Name of the study; results go to results/<name>/. Letters, digits, '_', '.', '-'; default: the file's stem.")
+    name: str = Field("problem", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="Name of the study; results go to results/<name>/. Letters, digits, '_', '.', '-'; default: the file's stem, each run of other characters made one '_' (\"my problem.yaml\" -> my_problem).")
     description: str = Field("", description="Free text; default empty.")
     model: ModelSection = Field(default_factory=ModelSection, description="Animal and force pattern; defaults = Table 1.")
     protocol: ProtocolSection = Field(default_factory=ProtocolSection, description="Speeds, frequency law, touchdown law, hip shifts.")
@@ -676,6 +677,29 @@ def apply_overrides(raw: dict, overrides, where="") -> dict:
     return out
 
 
+#: What a problem name may hold (the ``name`` key's pattern).
+_NAME_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def name_from_file(path) -> str:
+    """The study name of a problem file without ``name:``: its stem, with every run of
+    characters a name may not hold (spaces, ``/``, accents ...) made one ``_``.
+
+    >>> name_from_file("my problem (v2).yaml")
+    'my_problem_v2'
+
+    Raises
+    ------
+    ProblemError
+        When the stem has no letter or digit to build a name from.
+    """
+    name = _NAME_CHARS.sub("_", Path(path).stem).strip("_.-")
+    if not name:
+        raise ProblemError(f"{path}: the file name gives no study name (it needs a letter or "
+                           f"digit); add a line 'name: <letters, digits, _ . ->' to the file")
+    return name
+
+
 def load_problem(path, overrides=()) -> Problem:
     """Read, override and validate a problem file.
 
@@ -693,7 +717,7 @@ def load_problem(path, overrides=()) -> Problem:
     """
     path = Path(path)
     raw = read_yaml_mapping(path, overrides)
-    raw.setdefault("name", path.stem)
+    raw.setdefault("name", name_from_file(path))
     try:
         problem = Problem.model_validate(raw)
     except ValidationError as err:

@@ -24,7 +24,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-__all__ = ["GaitStatus", "DerivativeStatus", "SensitivityDetails", "BasinRecord", "SampleReason",
+__all__ = ["GaitStatus", "DerivativeStatus", "SensitivityDetails", "BasinRecord", "SampleReason", "GaitWarning",
            "CurveEnd", "SearchStatus", "BifurcationKind", "Stop", "stop_end",
            "GaitRecord", "Crossing", "FoldSheet", "Fold", "CirclingFamily", "SearchRecord",
            "PeriodicOrbitRecord", "OptimumRecord", "bifurcation_from_dict", "describe"]
@@ -46,6 +46,23 @@ class GaitStatus(enum.Enum):
     WORKER_FAILED = "worker_failed"
     #: Not solved: the point cannot have a meaningful gait (hexopt.analysis.plausibility).
     IMPLAUSIBLE = "implausible"
+    #: The NLP used its iteration budget (``solver.max_iter``) without converging.
+    ITERATION_LIMIT = "iteration_limit"
+    #: The point used its wall-time budget (``solver.max_wall_time``) without a gait.
+    TIME_LIMIT = "time_limit"
+    #: Natural continuation: the gait found is not on the branch continued (it lies on
+    #: another one); the step was halved and no on-branch gait was reached.
+    OFF_BRANCH = "off_branch"
+
+
+class GaitWarning(enum.Enum):
+    """Why a found gait's numbers may be numerically meaningless
+    (:mod:`hexopt.analysis.numerical_warnings`)."""
+
+    #: The stride is tiny beside the legs: the body hardly moves while the feet are down.
+    SHORT_STRIDE = "short_stride"
+    #: A nontrivial eigenvalue is within its own error estimate of 1.
+    EIGENVALUE_AT_ONE = "eigenvalue_at_one"
 
 
 class DerivativeStatus(enum.Enum):
@@ -296,6 +313,10 @@ GAIT_UNITS = {"V_des": "m/s", "f_hz": "Hz", "v": "m/s", "delta": "rad", "theta":
 SECTION = ("v", "delta", "theta", "omega")
 
 
+def _warning_list(x) -> tuple:
+    return tuple(dict(w) for w in x)
+
+
 def _fixed_point(d):
     return tuple(num(d[k]) for k in SECTION)
 
@@ -358,6 +379,15 @@ class GaitRecord(_Record):
         "", "basin of attraction (analysis.basin): largest kicks of v, delta, omega at "
         "touchdown from which the gait returns, and 2-D slices", decode=lambda d: BasinRecord.from_dict(d),
         default=None, omit_none=True, json_type="object")
+    warnings: tuple = fld("", "why the numbers may be numerically meaningless, each "
+                          "{`kind`: " + ", ".join(w.value for w in GaitWarning) +
+                          ", `message`}; empty when none", default=(),
+                          decode=_warning_list, json_type="list of objects")
+    branch: str | None = fld("", "arclength continuation only: the sheet of the straight "
+                             "branch the gait lies on, `design` (the sheet continued from the "
+                             "design state near V_pref) or `past fold <V_des> m/s` (beyond "
+                             "that fold, seen from the design sheet); a speed between two "
+                             "folds has one gait per sheet", default=None, omit_none=True)
 
     CONSTANTS: ClassVar[dict] = {"units": GAIT_UNITS}
 
