@@ -30,7 +30,7 @@ from hexopt.sim.verify import compiled_simulator
 from hexopt.model.dynamics import mirror_state, model
 from hexopt.params import Design, Params
 from hexopt.results.records import SearchRecord, SearchStatus
-from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
+from hexopt.sim.simulator import Simulator, Stance, section_to_state, state_to_section
 
 #: Yaw-rate kick [rad/s] that starts the long runs off the straight gait.
 KICK = 0.05
@@ -117,7 +117,8 @@ def kicked_run(params: Params, design: Design, fixed_point, strides: int) -> dic
     return long_run(params, design, x0, strides)
 
 
-def long_run(params: Params, design: Design, x0, strides: int, max_period: int = 12) -> dict:
+def long_run(params: Params, design: Design, x0, strides: int, max_period: int = 12,
+             stop_early: bool = True) -> dict:
     """Simulate ``strides`` strides from section state ``x0``; per-stride record.
 
     Returns the liftoff legs and durations (over pi/Omega) of every stance and the section
@@ -125,12 +126,52 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
     which the last two states repeat to 1e-8, if any, the last strides' stances (seeds of
     :func:`~hexopt.analysis.multistride.solve_orbit`), and the mean heading change per
     stride over (about) the last 1000 strides, a whole number of periods [rad].
+
+    With ``stop_early`` (and the compiled simulator) the run is simulated in chunks of
+    :data:`CHUNK` strides and stops once it has settled on an attracting period-q orbit
+    (:func:`settled_period`); the rest of the ``strides`` is that orbit repeated
+    (:func:`_repeat_orbit`), so every returned array and number is that of the whole run
+    to rounding: the orbit repeats to :data:`SETTLE_TOL` and perturbations shrink.  A run
+    that does not settle is simulated stride for stride to the end, with the same
+    floating-point operations as without ``stop_early``.  ``simulated_strides`` says
+    how many strides were integrated.
     """
     sim = Simulator(params, design)
-    sim = compiled_simulator(sim) or sim
-    st = sim.run(section_to_state(x0), strides=strides)
+    fast = compiled_simulator(sim)
+    s = section_to_state(x0)
+    if fast is None or not stop_early:
+        st = (fast or sim).run(s, strides=strides)
+        S0 = np.array([a.s0 for a in st])
+        dur = np.array([a.duration for a in st])
+        legs = np.array([a.liftoff_leg for a in st])
+        end, done = st[-1].s1, strides
+    else:
+        parts, sections, done, period = [], [], 0, None
+        while done < strides and period is None:
+            arr = fast.run_arrays(s, min(CHUNK, strides - done))
+            parts.append(arr)
+            sections += [state_to_section(a) for a in arr.touchdown_states[0::2]]
+            done += len(arr.durations) // 2
+            s = arr.final_state
+            if done < strides:
+                period = settled_period(fast, np.array(sections[-max_period - 2:]), arr,
+                                        max_period)
+        S0 = np.concatenate([p.touchdown_states for p in parts])
+        dur = np.concatenate([p.durations for p in parts])
+        legs = np.concatenate([p.liftoff_legs for p in parts])
+        end = s
+        if period is not None:
+            S0, dur, legs, theta_step = _repeat_orbit(S0, dur, legs, 2 * period, 2 * strides)
     half = math.pi / design.omega
-    X = np.array([state_to_section(a.s0) for a in st[0::2]])
+    X = np.array([state_to_section(a) for a in S0[0::2]])
+    if done < strides:  # the heading goes on turning by the settled orbit's step
+        q = period
+        k = np.arange(done, strides)
+        X[done:, 2] = X[done - q + (k - done) % q, 2] + ((k - done) // q + 1) * theta_step
+    stances = [Stance(1 if n % 2 == 0 else -1, 0.0, float(dur[n]), int(legs[n]), S0[n],
+                      S0[n + 1] if n + 1 < len(dur) else np.asarray(end, float))
+               for n in range(len(dur))]
+    st = stances
     legs = [[a.liftoff_leg, b.liftoff_leg] for a, b in zip(st[0::2], st[1::2])]
     T = np.array([[a.duration, b.duration] for a, b in zip(st[0::2], st[1::2])]) / half
     Y = X[:, [0, 1, 3]]
@@ -144,7 +185,83 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
             "mean_turn_rad_per_stride": float((theta[-1] - theta[-1 - window]) / window),
             "n_past_kink": int(np.sum(T > 1.0 + 1e-9)),
             "max_abs_turn_rate_rad_per_stride": float(np.max(np.abs(np.diff(theta)))),
-            "liftoff_patterns": sorted({tuple(l) for l in legs})}
+            "liftoff_patterns": sorted({tuple(l) for l in legs}), "simulated_strides": done}
+
+
+#: Strides simulated between two checks whether a long run has settled.
+CHUNK = 50
+#: A run has settled when (v, delta, omega) at the last two left touchdowns repeat one
+#: period earlier to this (absolute; far below the 1e-8 of the period test, above the
+#: rounding floor of a long run, ~1e-11 after 1000 strides as the position grows) ...
+SETTLE_TOL = 1e-10
+#: ... and the period map's nontrivial multipliers are below this in modulus
+#: (finite differences), so the rest of the run stays on the orbit.
+SETTLE_RHO = 0.99
+#: Relative step of the finite-difference multipliers of :func:`settled_period`.
+SETTLE_FD_STEP = 1e-6
+
+
+def settled_period(sim, X, last, max_period: int = 12) -> int | None:
+    """The period q of an attracting orbit a run has settled on, or None.
+
+    Parameters
+    ----------
+    sim : CompiledSimulator
+    X : ndarray, shape (n, 4)
+        Section states (v, delta, theta, omega) at the run's left touchdowns.
+    last : StrideArrays
+        The run's last chunk (its ``final_state`` is the next left touchdown).
+    max_period : int
+        Longest period tried [strides].
+
+    Returns
+    -------
+    int or None
+        The smallest q <= ``max_period`` with which the last two states repeat to
+        :data:`SETTLE_TOL` and whose q-stride map, by central differences in v, delta and
+        omega from the next left touchdown (heading and position do not enter it), has every
+        multiplier below :data:`SETTLE_RHO` with the orbit's own liftoff legs; else None.
+    """
+    Y = X[:, [0, 1, 3]]
+    q = next((q for q in range(1, max_period + 1) if len(Y) > q + 1
+              and np.max(np.abs(Y[-2:] - Y[-2 - q:len(Y) - q])) < SETTLE_TOL), None)
+    if q is None or len(last.durations) < 2 * q:
+        return None
+    x = state_to_section(last.final_state)  # the next q strides repeat the last q
+    legs = list(last.liftoff_legs[-2 * q:])
+    J = np.empty((3, 3))
+    try:
+        for col, j in enumerate((0, 1, 3)):
+            h = SETTLE_FD_STEP * max(1.0, abs(x[j]))
+            ends = []
+            for sign in (1.0, -1.0):
+                xe = x.copy()
+                xe[j] += sign * h
+                arr = sim.run_arrays(section_to_state(xe), q)
+                if list(arr.liftoff_legs) != legs:
+                    return None  # a liftoff leg switches nearby: not a smooth orbit map
+                ends.append(state_to_section(arr.final_state)[[0, 1, 3]])
+            d = ends[0] - ends[1]
+            d[1] = (d[1] + np.pi) % (2 * np.pi) - np.pi
+            J[:, col] = d / (2 * h)
+    except RuntimeError:  # a perturbed stride breaks down
+        return None
+    return q if np.max(np.abs(np.linalg.eigvals(J))) < SETTLE_RHO else None
+
+
+def _repeat_orbit(S0, dur, legs, period: int, n: int):
+    """Stance arrays extended to ``n`` stances by repeating their last ``period`` stances.
+
+    Touchdown states are those of the simulated period (their position and heading are a
+    gauge the orbit solves drop); the heading step of one period [rad] is returned for
+    the section states.
+    """
+    m = len(dur)
+    k = np.arange(m, n)
+    base = m - period + (k - m) % period
+    theta_step = S0[m - period, 2] - S0[m - 2 * period, 2]
+    return (np.concatenate([S0, S0[base]]), np.concatenate([dur, dur[base]]),
+            np.concatenate([legs, legs[base]]), theta_step)
 
 
 def settled_orbit(params: Params, design: Design, run: dict, options: SolverOptions) -> dict:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -211,6 +212,16 @@ class CompiledSimulator:
         """``strides`` full strides from left touchdown, as :meth:`Simulator.run`."""
         if samples:
             raise ValueError("the compiled simulator records no samples; use Simulator")
+        if perturb is None:
+            arr = self.run_arrays(s0, strides)
+            out, t = [], 0.0
+            for n in range(len(arr.durations)):
+                s1 = arr.touchdown_states[n + 1] if n + 1 < len(arr.durations) else arr.final_state
+                out.append(Stance(1 if n % 2 == 0 else -1, t, float(arr.durations[n]),
+                                  int(arr.liftoff_legs[n]), arr.touchdown_states[n].copy(),
+                                  np.array(s1, float)))
+                t = t + out[-1].duration
+            return out
         out, s, t = [], np.asarray(s0, float), 0.0
         for k in range(strides):
             if perturb is not None:
@@ -220,6 +231,74 @@ class CompiledSimulator:
                 out.append(st)
                 s, t = st.s1, t + st.duration
         return out
+
+
+    def run_arrays(self, s0, strides: int) -> "StrideArrays":
+        """``strides`` strides from left touchdown state ``s0`` in one C call, as arrays.
+
+        Every stance is computed exactly as by :meth:`stance` (the same C function, the
+        same doubles handed on), without a Python round trip per stance.
+
+        Parameters
+        ----------
+        s0 : array_like, shape (6,)
+            Left touchdown state.
+        strides : int
+            Full strides (left then right stance) to simulate.
+
+        Returns
+        -------
+        StrideArrays
+            Touchdown states, shape (2 strides, 6), durations [s] and lifting legs (1-6)
+            of the ``2 strides`` stances, left first, and the state after the last one.
+
+        Raises
+        ------
+        RuntimeError
+            A stance with no liftoff within ``tmax`` (the messages of :meth:`stance`).
+        """
+        n = 2 * int(strides)
+        S0, dur = np.zeros((max(n, 1), 6)), np.zeros(max(n, 1))
+        legs = np.zeros(max(n, 1), dtype=np.intc)
+        end = np.zeros(6)
+        s = np.ascontiguousarray(s0, float)
+        done = ctypes.c_long(0)
+        dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+        status = self._lib.hx_run(
+            s.ctypes.data_as(dp), ctypes.c_long(int(strides)), self.p.ctypes.data_as(dp),
+            ctypes.c_double(self.half), ctypes.c_double(self.tmax), ctypes.c_double(self.rtol),
+            ctypes.c_double(self.atol), ctypes.c_double(1e-9), ctypes.c_double(self.touch_tol),
+            S0.ctypes.data_as(dp), dur.ctypes.data_as(dp), legs.ctypes.data_as(ip),
+            end.ctypes.data_as(dp), ctypes.byref(done), ctypes.byref(self._nfev))
+        self.nfev += self._nfev.value
+        if status == 1:
+            raise RuntimeError(f"no liftoff within {self.tmax:.4g} s of touchdown")
+        if status != 0:
+            raise RuntimeError("compiled simulator: step size underflow")
+        right = np.arange(n) % 2 == 1
+        return StrideArrays(S0[:n], dur[:n], legs[:n].astype(int) + 1 + 3 * right, end)
+
+
+@dataclass(frozen=True)
+class StrideArrays:
+    """Stances of a run of whole strides (:meth:`CompiledSimulator.run_arrays`).
+
+    Attributes
+    ----------
+    touchdown_states : ndarray, shape (2 k, 6)
+        State at each touchdown, left stances at even rows.
+    durations : ndarray, shape (2 k,)
+        Stance durations [s].
+    liftoff_legs : ndarray of int, shape (2 k,)
+        Lifting leg of each stance, 1-6 as in the paper.
+    final_state : ndarray, shape (6,)
+        State at the last liftoff (the next left touchdown).
+    """
+
+    touchdown_states: np.ndarray
+    durations: np.ndarray
+    liftoff_legs: np.ndarray
+    final_state: np.ndarray
 
 
 @functools.lru_cache(maxsize=None)
@@ -239,6 +318,7 @@ def _library(mdl):
     except OSError:
         return None
     lib.hx_stance.restype = ctypes.c_int
+    lib.hx_run.restype = ctypes.c_int
     return lib
 
 
@@ -362,9 +442,9 @@ static double hx_event(hx_ctx *c, double t, const double *y, const double *f, do
     if (b - a <= 4 * DBL_EPSILON * (t + b)) break;
     double u = (fa - fb) != 0 ? b - fb * (b - a) / (fb - fa) : 0.5 * (a + b);
     if (!(u > a && u < b)) u = 0.5 * (a + b);
-    hx_step(c, t, y, f, u, K, yn, fn);
-    hx_g(c, t + u, yn, F);
-    double fu = F[leg];
+    double fu;
+    if (t + u < c->min_tau) fu = 1.0;  /* what hx_g returns there: no step needed */
+    else { hx_step(c, t, y, f, u, K, yn, fn); hx_g(c, t + u, yn, F); fu = F[leg]; }
     if (fu == 0) return u;
     if (fu > 0) { a = u; fa = fu; if (side == -1) fb *= 0.5; side = -1; }
     else        { b = u; fb = fu; if (side == +1) fa *= 0.5; side = +1; }
@@ -443,5 +523,32 @@ CASADI_SYMBOL_EXPORT int hx_stance(const double *s0, double sigma, const double 
   *nfev = c.nfev;
   if (st == 1) { for (int i = 0; i < NX; i++) s1[i] = y[i]; out[0] = te; return 0; }
   return st == 0 ? 1 : 2;
+}
+
+/* `strides` strides (left then right stance) from left touchdown state s0: the touchdown
+   state (S0, 6 per stance), duration (dur) and lifting leg 0-2 (legs) of every stance and
+   the state after the last one (s_end), each stance exactly as hx_stance.  Returns 0, or
+   hx_stance's status at the failing stance (*done: the stances completed before it). */
+CASADI_SYMBOL_EXPORT int hx_run(const double *s0, long strides, const double *p,
+                                double half, double tmax, double rtol, double atol,
+                                double min_tau, double touch_tol, double *S0, double *dur,
+                                int *legs, double *s_end, long *done, long *nfev) {
+  double s[NX], out[1]; long n = 0, fe = 0; int st = 0;
+  for (int i = 0; i < NX; i++) s[i] = s0[i];
+  *nfev = 0;
+  for (long k = 0; k < strides && st == 0; k++) {
+    for (int j = 0; j < 2 && st == 0; j++, n++) {
+      double *a = S0 + NX * n;
+      for (int i = 0; i < NX; i++) a[i] = s[i];
+      st = hx_stance(a, j == 0 ? 1.0 : -1.0, p, half, tmax, rtol, atol, min_tau, touch_tol,
+                     s, out, legs + n, &fe);
+      *nfev += fe;
+      dur[n] = out[0];
+    }
+  }
+  if (st != 0) n--;  /* the failing stance is not done */
+  for (int i = 0; i < NX; i++) s_end[i] = s[i];
+  *done = n;
+  return st;
 }
 """
