@@ -34,6 +34,9 @@ from hexopt.sim.simulator import Simulator, Stance, section_to_state, state_to_s
 
 #: Yaw-rate kick [rad/s] that starts the long runs off the straight gait.
 KICK = 0.05
+#: Stances shorter than this [pi/Omega] have shrunk to nothing (a leg force is negative
+#: already at touchdown): the motion breaks down.
+SHRUNK = 0.05
 
 
 def force_past_kink(params: Params, design: Design, s0, sigma: int, leg: int,
@@ -357,6 +360,16 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
                liftoff_patterns=tuple(tuple(p) for p in run["liftoff_patterns"]),
                n_stances_past_kink=run["n_past_kink"])
     gaits, orbit = [], None
+    half = math.pi / design.omega
+    if run["period"] == 1 and max(st.duration for st in run["last_stances"]) < SHRUNK * half:
+        # the motion is frozen in stances of (numerically) zero length: a breakdown that
+        # repeats, no stride of a gait to seed a solve from (those solves only fail, at
+        # Ipopt's iteration limit, seconds each)
+        return {"record": SearchRecord(**rec, status=SearchStatus.NO_VERIFIED_GAIT,
+                                       message="settled to a period-1 orbit, but its stances "
+                                               "shrink to nothing: no gait stride to solve "
+                                               "from"),
+                "gaits": [], "orbit": None}
     if run["period"] == 1:
         left, right = run["last_stances"]
         seeds = [(left.s0, [left.duration, right.duration], [left.liftoff_leg, right.liftoff_leg]),
@@ -381,7 +394,7 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
         orbit = settled_orbit(params, design, run, options)
         status = SearchStatus.PERIODIC_ORBIT
         msg = f"settled to a period-{run['period']} orbit ({orbit['message']})"
-    elif run["durations_over_half"][-10:].max() < 0.05:
+    elif run["durations_over_half"][-10:].max() < SHRUNK:
         status = SearchStatus.BREAKS_DOWN
         msg = ("the simulated motion breaks down: stances shrink to nothing (a leg "
                "force is already negative at touchdown)")

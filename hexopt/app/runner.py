@@ -36,13 +36,14 @@ from hexopt.design.optimize import optimize_design, spec_from_problem
 from hexopt.errors import ProblemError
 from hexopt.results.io import PointStore, PointStoreMismatch, point_key, write_json_atomic
 from hexopt.results.records import (BifurcationKind, CirclingFamily, GaitRecord, GaitStatus,
-                                    PeriodicOrbitRecord)
+                                    PeriodicOrbitRecord, SearchRecord, SearchStatus)
 from hexopt.results.schema import SCHEMA_VERSION, Solution, Summary, upgrade_gait
 from hexopt.params import V_PREF, Design
 from hexopt.app.progress import PointProgress
 from hexopt.app.progress import progress as show_progress
 from hexopt.sim.simulator import section_to_state
-from hexopt.analysis.circling_search import circling_from_simulation, unstable_without_circling
+from hexopt.analysis.circling_search import (KICK, circling_from_simulation,
+                                             unstable_without_circling)
 from hexopt.model.laws import touchdown_feet
 
 log = logging.getLogger(__name__)
@@ -334,7 +335,9 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     if problem.analysis.circling:
         circling, circ = _circling(params, design_at, located, problem.speeds(), opts)
         all_gaits += circ
-        search, orbits, more = _circling_search(params, design_at, all_gaits, opts, progress)
+        search, orbits, more = _circling_search(params, design_at, all_gaits, opts, progress,
+                                                problem=problem, workers=workers,
+                                                scheduler=scheduler)
         all_gaits += more
     optimum = _optimum(problem, out) if problem.design.objective != "none" else None
     ok = [g for g in all_gaits if g.success]
@@ -399,26 +402,63 @@ def _circling(params, design_at, located, speeds, opts):
     return section, gaits
 
 
-def _circling_search(params, design_at, gaits, opts, progress=True):
+def _circling_search(params, design_at, gaits, opts, progress=True, *, problem=None,
+                     workers=1, scheduler=None):
     """Circling gaits where the families from the pitchforks did not reach.
 
     At every straight gait with a real eigenvalue above 1 and no circling gait yet, the
     kicked gait is simulated and, where it settles, the orbit it settles to is solved
     (:func:`hexopt.analysis.circling_search.circling_from_simulation`): circling gaits with
-    other liftoff legs, or period-k orbits.  Returns the ``circling_search`` records, the
-    ``periodic_orbits`` and the new verified circling gaits (records).
+    other liftoff legs, or period-k orbits.  With ``problem`` and ``workers > 1`` (or a
+    dask ``scheduler``) the searches run in parallel, one point each
+    (:func:`hexopt.app.parallel.map_points`); the results are the same, in the same order.
+    Returns the ``circling_search`` records, the ``periodic_orbits`` and the new verified
+    circling gaits (records).
     """
     todo = unstable_without_circling([g.to_dict() for g in gaits])[1]
+    tasks = [(g["V_des"], [g["fixed_point"][k] for k in ("v", "delta", "theta", "omega")])
+             for g in todo]
+    if problem is not None and (workers > 1 or scheduler is not None) and len(tasks) > 1:
+        from hexopt.app.parallel import map_points
+        doc = problem.to_dict()
+        results = map_points(_search_point, [(doc, V, fp) for V, fp in tasks],
+                             keys=[point_key(V=V) for V, _ in tasks], workers=workers,
+                             scheduler=scheduler, progress=progress, desc="circling search")
+    else:
+        results = [_search_at(params, design_at, V, fp, opts)
+                   for V, fp in show_progress(tasks, desc="circling search",
+                                              enabled=progress and bool(tasks))]
     records, orbits, found = [], [], []
-    for g in show_progress(todo, desc="circling search", enabled=progress and bool(todo)):
-        fp = g["fixed_point"]
-        res = circling_from_simulation(params, design_at(g["V_des"]),
-                                       [fp["v"], fp["delta"], fp["theta"], fp["omega"]], opts)
-        records.append(res["record"])
-        found += [h.record() for h in res["gaits"]]
+    for (V, _), res in zip(tasks, results):
+        if res.get("status") != "ok":  # a worker that died: say so, go on
+            records.append(SearchRecord(V_des=V, f_hz=design_at(V).f_hz, strides=0,
+                                        kick_rad_s=KICK, period=None,
+                                        mean_turn_rad_per_stride=None, liftoff_patterns=(),
+                                        n_stances_past_kink=None,
+                                        status=SearchStatus.FAILED,
+                                        message=f"search failed: {res.get('message')}"))
+            continue
+        records.append(SearchRecord.from_dict(res["record"]))
+        found += [GaitRecord.from_dict(upgrade_gait(h)) for h in res["gaits"]]
         if res["orbit"] is not None:
             orbits.append(PeriodicOrbitRecord.from_dict(res["orbit"]))
     return tuple(records), tuple(orbits), found
+
+
+def _search_at(params, design_at, V, fixed_point, opts) -> dict:
+    """The circling search at one straight gait, as plain data (a worker's answer)."""
+    res = circling_from_simulation(params, design_at(V), fixed_point, opts)
+    return {"status": "ok", "record": res["record"].to_dict(),
+            "gaits": [h.record().to_dict() for h in res["gaits"]], "orbit": res["orbit"]}
+
+
+def _search_point(task) -> dict:
+    """Worker: the circling search at one unstable straight gait (picklable)."""
+    from hexopt.app.problem import Problem
+    problem_dict, V, fixed_point = task
+    problem = Problem.model_validate(problem_dict)
+    return _search_at(problem.params(), _design_at(problem), V, fixed_point,
+                      solver_options(problem))
 
 
 def _optimum(problem, out):

@@ -96,6 +96,8 @@ class SearchStatus(enum.Enum):
     NO_PERIOD = "no_period"
     #: The simulated motion breaks down (no liftoff, or stances shrink to nothing).
     BREAKS_DOWN = "breaks_down"
+    #: The search itself did not finish (its worker process died or raised).
+    FAILED = "failed"
 
 
 class BifurcationKind(enum.Enum):

@@ -452,6 +452,8 @@ class GaitNLP:
         self._opts = _ipopt_options(GAIT_IPOPT, ipopt, hessian)
         self._solver = self._uncompiled_solver = None
         self.compiled, self._compile_tried, self._nlp_key = False, False, None
+        #: Ipopt iterations spent on this NLP so far (the lazy-compile counter)
+        self.ipopt_iterations = 0
         self._layout()
         clash = set(self.constraint_index) & set(self.index)
         if clash:
@@ -710,6 +712,7 @@ class GaitNLP:
             sol = solver(**args)
         elapsed = time.perf_counter() - t
         st = solver.stats()
+        self.ipopt_iterations += max(1, int(st.get("iter_count", 1)))
         return self._finish(NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
                                       np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
                                       st["return_status"], int(st.get("iter_count", -1)), elapsed,
@@ -746,12 +749,22 @@ class GaitNLP:
         return self.compiled
 
     def _maybe_compile(self):
+        """The lazy-compile policy of :mod:`hexopt.compiled`, for Ipopt's functions.
+
+        The NLP's library is loaded if cached; else compiled before the first Ipopt solve
+        (``eager``) or once Ipopt has spent :func:`~hexopt.compiled.compile_after`
+        iterations on this NLP (``auto``: each iteration evaluates the functions at least
+        once, so this is a function's call count), e.g. a few failing solves of a search.
+        """
         if self.compiled or self._compile_tried or not compiled.enabled():
             return
         if self._nlp_key is None:
             self._nlp_key = compiled.function_key(self._functions())
             if compiled.is_cached("gait_nlp", self._nlp_key):
                 self.compile()
+                return
+        if compiled.mode() == "eager" or self.ipopt_iterations >= compiled.compile_after():
+            self.compile()
 
     # -- Newton on the condensed equations --------------------------------------------------
     def _z_index(self):
