@@ -116,6 +116,8 @@ from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap,
                                         build_term, entry_names, p_read, p_slot,
                                         shoot_controlled)
 
+#: Ipopt time [s] one NLP may take in a process before policy ``auto`` compiles it.
+IPOPT_COMPILE_AFTER_S = 10.0
 
 
 @dataclass
@@ -452,8 +454,8 @@ class GaitNLP:
         self._opts = _ipopt_options(GAIT_IPOPT, ipopt, hessian)
         self._solver = self._uncompiled_solver = None
         self.compiled, self._compile_tried, self._nlp_key = False, False, None
-        #: Ipopt iterations spent on this NLP so far (the lazy-compile counter)
-        self.ipopt_iterations = 0
+        #: Ipopt's wall time on this NLP so far [s] (the lazy-compile counter)
+        self.ipopt_seconds = 0.0
         self._layout()
         clash = set(self.constraint_index) & set(self.index)
         if clash:
@@ -712,7 +714,7 @@ class GaitNLP:
             sol = solver(**args)
         elapsed = time.perf_counter() - t
         st = solver.stats()
-        self.ipopt_iterations += max(1, int(st.get("iter_count", 1)))
+        self.ipopt_seconds += elapsed
         return self._finish(NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
                                       np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
                                       st["return_status"], int(st.get("iter_count", -1)), elapsed,
@@ -752,9 +754,9 @@ class GaitNLP:
         """The lazy-compile policy of :mod:`hexopt.compiled`, for Ipopt's functions.
 
         The NLP's library is loaded if cached; else compiled before the first Ipopt solve
-        (``eager``) or once Ipopt has spent :func:`~hexopt.compiled.compile_after`
-        iterations on this NLP (``auto``: each iteration evaluates the functions at least
-        once, so this is a function's call count), e.g. a few failing solves of a search.
+        (``eager``) or, under ``auto``, once Ipopt has spent :data:`IPOPT_COMPILE_AFTER_S`
+        on this NLP in this process (gcc takes 30-60 s for a full-stride NLP, so only an
+        NLP that is already costing that much is compiled; later processes load it).
         """
         if self.compiled or self._compile_tried or not compiled.enabled():
             return
@@ -763,7 +765,7 @@ class GaitNLP:
             if compiled.is_cached("gait_nlp", self._nlp_key):
                 self.compile()
                 return
-        if compiled.mode() == "eager" or self.ipopt_iterations >= compiled.compile_after():
+        if compiled.mode() == "eager" or self.ipopt_seconds >= IPOPT_COMPILE_AFTER_S:
             self.compile()
 
     # -- Newton on the condensed equations --------------------------------------------------

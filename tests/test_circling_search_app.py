@@ -1,0 +1,94 @@
+"""The solve pipeline's circling search: in parallel, on frozen motions, and the lazy
+compile of Ipopt's NLPs.
+
+Checks: the search with two worker processes returns the records, gaits and orbits of the
+serial search, in the same order (protocol III at 0.34 and 0.35 m/s: straight gaits with
+a real eigenvalue above 1 that settle onto circling gaits); protocol IV at 0.46 m/s settles
+to a period-1 "orbit" of stances that last nothing (the motion breaks down and repeats),
+reported without gait solves; and a gait NLP under policy ``auto`` switches Ipopt to
+compiled code once it has cost IPOPT_COMPILE_AFTER_S, with the same solution.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from hexopt import compiled
+from hexopt.analysis import circling_search as cs
+from hexopt.analysis.gait import _guess, solve_gait
+from hexopt.app.problem import load_problem
+from hexopt.app.runner import _circling_search, _design_at, solver_options
+from hexopt.model.dynamics import model
+from hexopt.params import LAYOUT, Design, Params
+from hexopt.results.records import SearchStatus
+from hexopt.sim.simulator import design_touchdown_state
+from hexopt.transcription import periodic
+from hexopt.transcription.periodic import GaitNLP
+from hexopt.transcription.shooting import StanceGrid
+
+needs_cc = pytest.mark.skipif(compiled.compiler() is None, reason="no C compiler")
+
+
+def test_parallel_search_is_the_serial_search():
+    prob = load_problem("problems/protocol3.yaml", ["protocol.speeds=[0.34, 0.35]"])
+    params, design_at, opts = prob.params(), _design_at(prob), solver_options(prob)
+    gaits = [solve_gait(params, design_at(V), opts).record() for V in (0.34, 0.35)]
+    assert all(g.success for g in gaits)
+    serial = _circling_search(params, design_at, gaits, opts, False)
+    parallel = _circling_search(params, design_at, gaits, opts, False, problem=prob, workers=2)
+    assert len(serial[0]) == 2
+    assert [r.status for r in serial[0]] == [SearchStatus.CIRCLING] * 2
+    for a, b in zip(serial, parallel):
+        assert [_answer(x.to_dict()) for x in a] == [_answer(x.to_dict()) for x in b]
+
+
+def _answer(doc):
+    """A record without what measures the run (wall times), not the answer."""
+    if isinstance(doc, dict):
+        return {k: _answer(v) for k, v in doc.items() if not k.endswith("time_s")}
+    if isinstance(doc, list):
+        return [_answer(v) for v in doc]
+    return doc
+
+
+def test_a_frozen_period_one_motion_seeds_no_solves(monkeypatch):
+    prob = load_problem("problems/protocol4.yaml", ["protocol.speeds=[0.46]"])
+    params, design_at, opts = prob.params(), _design_at(prob), solver_options(prob)
+    d = design_at(0.46)
+    g = solve_gait(params, d, opts)
+    assert g.success and cs.real_eigenvalue_above_1(g.to_dict())
+    calls = []
+    monkeypatch.setattr(cs, "solve_gait", lambda *a, **k: calls.append(a))
+    res = cs.circling_from_simulation(params, d, g.fixed_point, opts)
+    run = cs.kicked_run(params, d, g.fixed_point, 3000)
+    half = math.pi / d.omega
+    assert run["period"] == 1
+    assert max(s.duration for s in run["last_stances"]) < 1e-6 * half  # nothing left
+    assert res["record"].status is SearchStatus.NO_VERIFIED_GAIT and res["record"].period == 1
+    assert res["gaits"] == [] and calls == []
+
+
+@pytest.mark.slow  # gcc on even a 4-interval gait NLP takes ~30-50 s on two busy cores
+@needs_cc
+def test_ipopt_switches_to_compiled_code_once_it_has_cost_enough(tmp_path, monkeypatch):
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    monkeypatch.setattr(periodic, "IPOPT_COMPILE_AFTER_S", 1e-9)  # any solve is enough
+    compiled.configure("auto")
+    try:
+        P, d = Params(), Design(0.25, 10.0)
+        mdl, p = model(P), LAYOUT.pack(P, d)
+        nlp = GaitNLP(mdl, "symmetric", (StanceGrid(4, False),), newton=False)
+        w0 = _guess(nlp, mdl, design_touchdown_state(P, d), [0.95 * math.pi / d.omega], p)
+        a = nlp.solve(p, [2], w0)
+        assert not nlp.compiled and a.method == "ipopt" and nlp.ipopt_seconds > 0
+        b = nlp.solve(p, [2], w0)
+        assert nlp.compiled
+        assert a.success and b.success
+        np.testing.assert_allclose(b.w, a.w, rtol=0, atol=1e-10)
+        # a new NLP of the same structure (a new process) loads the library at once
+        again = GaitNLP(mdl, "symmetric", (StanceGrid(4, False),), newton=False)
+        again.solve(p, [2], w0)
+        assert again.compiled
+    finally:
+        compiled.configure()
