@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.compiled import LazyFunction
@@ -119,6 +118,7 @@ def locate_crossings(params, design_at, gaits, options: SolverOptions,
             return g.spectral_radius - 1.0
 
         try:
+            from scipy.optimize import brentq  # lazily: 0.5 s of imports
             V = brentq(rho_minus_1, a.V_des, b.V_des, xtol=xtol, rtol=1e-12)
             g = solve_gait(params, design_at(V), options, guess=state["guess"],
                            formulation="symmetric" if a.symmetric else "full")

@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from hexopt.analysis.bifurcation import circling_family_law
 from hexopt.analysis.gait import SolverOptions, solve_gait
@@ -72,6 +71,7 @@ def force_past_kink(params: Params, design: Design, s0, sigma: int, leg: int,
         return np.asarray(mdl.rhs(s, t, td, sigma, p)).ravel()
 
     t_kink = half
+    from scipy.integrate import solve_ivp  # lazily: scipy.integrate imports scipy.optimize
     sol1 = solve_ivp(rhs, (0.0, t_kink), s0, method="DOP853", rtol=1e-12, atol=1e-14,
                      dense_output=True)
     sol2 = solve_ivp(rhs, (t_kink, span[1] * half), sol1.y[:, -1], method="DOP853", rtol=1e-12,

@@ -19,7 +19,6 @@ from typing import Callable
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from hexopt.analysis.arclength import CurvePoint, correct, gait_equations, tangent, trace
 from hexopt.analysis.plausibility import check_point
@@ -490,6 +489,7 @@ def locate_fold(fun, a: CurvePoint, b: CurvePoint, scale, xtol=1e-12) -> np.ndar
         cache[s] = out[0]
         return tangent(np.asarray(J, float), scale, a.tangent)[-1]
 
+    from scipy.optimize import brentq  # lazily: 0.5 s of imports
     s_f = brentq(dc_ds, 0.0, b.ds, xtol=xtol, rtol=4 * np.finfo(float).eps)
     if s_f not in cache:
         dc_ds(s_f)
@@ -627,6 +627,7 @@ def _crossings(piece, a, b, report, first):
         for (s0, c0), (s1, c1), incl in (((0.0, a.y[-1]), (s_f, y_f[-1]), first),
                                          ((s_f, y_f[-1]), (b.ds, b.y[-1]), False)):
             for c in _passed(report, c0, c1, incl):
+                from scipy.optimize import brentq  # lazily: 0.5 s of imports
                 s = brentq(lambda s: on_arc(s)[-1] - c, s0, s1, xtol=1e-13)
                 ys.append(on_arc(s))
         return ys

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import simpson
 
 from hexopt.model.dynamics import model
 from hexopt.sim.simulator import Simulator
@@ -55,6 +54,13 @@ class MomentSeries:
     def total_joint(self) -> np.ndarray:
         """Summed coxa-femur moment of the tripod [N m], shape (n,)."""
         return self.M_joint.sum(axis=1)
+
+
+def simpson(y, x):
+    """Simpson's rule of samples ``y`` at ``x`` (``scipy.integrate.simpson``, imported
+    only when a moment is integrated: scipy.integrate costs half a second of imports)."""
+    from scipy.integrate import simpson as _simpson
+    return _simpson(y, x=x)
 
 
 def stance_moments(gait, samples: int = 201) -> list[MomentSeries]:

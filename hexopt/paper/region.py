@@ -38,7 +38,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import brentq
 
 from hexopt.analysis.bifurcation import classify, critical_eigenvalue, half_multipliers
 from hexopt.analysis.bifurcation_curves import seed_kind, trace_curve, verify_curve, verify_point
@@ -131,6 +130,7 @@ class _Column:
     def _root(self, a, b, fa, fb, grid_opts, final_opts):
         """Brent on rho - 1 in [a, b], then the verified solve at the root."""
         memo = {a: fa, b: fb}
+        from scipy.optimize import brentq  # lazily: 0.5 s of imports
         f = brentq(lambda x: memo[x] if x in memo else self.rho_minus_1(x, grid_opts), a, b,
                    xtol=self.task.xtol, rtol=4 * np.finfo(float).eps, maxiter=100)
         return f, self.solve(f, final_opts)

@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from hexopt.model.dynamics import model as standard_model
 from hexopt.params import Design, Params
@@ -109,6 +108,7 @@ class Simulator:
         events = [make_event(i) for i in range(3)]
         # Integrate up to the kink at pi/Omega, then beyond it if no leg has lifted off.
         tau0, s, dense = 0.0, s0, []
+        from scipy.integrate import solve_ivp  # lazily: scipy.integrate imports scipy.optimize
         for tau1 in (self.half, self.tmax):
             sol = solve_ivp(rhs, (tau0, tau1), s, method="DOP853", rtol=self.rtol,
                             atol=self.atol, events=events, dense_output=samples > 0)

@@ -306,11 +306,21 @@ def _library(mdl):
     """The compiled DOP853 stance integrator of ``mdl`` (ctypes), or None."""
     if not compiled.enabled():
         return None
-    try:
-        source = _integrator_source(mdl)
-    except ImportError:  # scipy moved its DOP853 coefficients: use the scipy simulator
+    # keyed without generating the source: the coefficients' module imports all of
+    # scipy.integrate (and scipy.optimize with it), half a second a process
+    import scipy
+    key = compiled._key(compiled.function_key([mdl.rhs, mdl.forces]), _DRIVER,
+                        scipy.__version__, "hx_dop853")
+
+    def source():
+        try:
+            return _integrator_source(mdl)
+        except ImportError:  # scipy moved its DOP853 coefficients: use the scipy simulator
+            return None
+
+    if not compiled.is_cached("hx_dop853", key) and source() is None:
         return None
-    path = compiled.compile_source(source, "hx_dop853")
+    path = compiled.compile_source(None, "hx_dop853", key=key, make_source=source)
     if path is None:
         return None
     try:
