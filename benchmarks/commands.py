@@ -89,56 +89,66 @@ def profile_summary(path: Path, n: int = 12) -> list[str]:
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--only", nargs="+", choices=list(COMMANDS), help="only these commands")
-    ap.add_argument("--repeat", type=int, default=3, help="timed runs per command (median)")
-    ap.add_argument("--reproduce", action="store_true", help="also time `hexopt reproduce`")
-    ap.add_argument("--profile", action="store_true",
-                    help="profile every command that misses its target")
-    ap.add_argument("--out", type=Path, default=HERE / "commands")
-    args = ap.parse_args(argv)
-    cmds = {k: COMMANDS[k] for k in (args.only or COMMANDS)}
-    if args.reproduce:
+def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = False) -> dict:
+    """Time the commands ``names`` (keys of :data:`COMMANDS`) as fresh processes.
+
+    Each is run once to warm the compile cache, then ``repeat`` times (median); with
+    ``profile`` a command over its target is run once more under cProfile.  Returns the
+    document written to ``commands.json`` (ratios against the baseline of the same run).
+    """
+    cmds = {k: COMMANDS[k] for k in names}
+    if reproduce:
         cmds["reproduce"] = REPRODUCE
     load = os.getloadavg()[0]
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, (desc, argv_, target, _) in cmds.items():
             out = Path(tmp) / name
-            repeat = 1 if name == "reproduce" else args.repeat
+            n = 1 if name == "reproduce" else repeat
             warm = run(argv_, out)                      # fills the compile cache
             times, status, err = [], warm[1], warm[2]
-            for _ in range(repeat):
+            for _ in range(n):
                 t, status, err = run(argv_, out)
                 times.append(t)
             med = statistics.median(times)
             res = {"description": desc, "median_s": med, "times_s": times, "status": status,
-                   "warm_up_s": warm[0], "target_s": target,
+                   "warm_up_s": warm[0], "target_s": target, "compared_with": cmds[name][3],
                    "met": None if target is None else med <= target}
             if status != 0:
                 res["stderr"] = err
-            if args.profile and target is not None and med > target:
+            if profile and target is not None and med > target:
                 prof = Path(tmp) / f"{name}.prof"
                 run(argv_, out, profile=prof)
                 res["profile"] = profile_summary(prof)
             results[name] = res
             print(f"{name:12s} {med:8.2f} s  (status {status}; target {target})", flush=True)
     for name, res in results.items():
-        ref = cmds[name][3]
+        ref = res["compared_with"]
         if ref in results:
             res["ratio"] = results[ref]["median_s"] / res["median_s"]
             res["ratio_target"] = RATIO_TARGET
             res["met"] = res["ratio"] >= RATIO_TARGET
-    doc = {"run": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.machine()} "
-           f"{os.cpu_count()} cores, Python {platform.python_version()}",
-           "load_average_at_start": load, "repeat": args.repeat, "commands": results}
-    args.out.with_suffix(".json").write_text(json.dumps(doc, indent=2) + "\n")
-    lines = [f"Run: {doc['run']}, {doc['machine']}, load average at start {load:.2f}; "
-             f"median of {args.repeat} fresh processes after a warm-up run (warm cache).", "",
+            if profile and not res["met"] and "profile" not in res:
+                with tempfile.TemporaryDirectory() as tmp:
+                    prof = Path(tmp) / f"{name}.prof"
+                    run(COMMANDS[name][1], Path(tmp) / name, profile=prof)
+                    res["profile"] = profile_summary(prof)
+    return {"run": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.machine()} "
+            f"{os.cpu_count()} cores, Python {platform.python_version()}",
+            "load_average_at_start": load, "load_average_at_end": os.getloadavg()[0],
+            "repeat": repeat, "commands": results}
+
+
+def markdown(doc: dict) -> str:
+    """The table of :func:`measure`'s document, and the profiles of missed targets."""
+    results = doc["commands"]
+    lines = [f"Run: {doc['run']}, {doc['machine']}, load average {doc['load_average_at_start']:.2f} "
+             f"at start, {doc['load_average_at_end']:.2f} at end (a shared machine: compare "
+             f"ratios within one run); median of {doc['repeat']} fresh processes after a "
+             "warm-up run (warm cache).", "",
              "| command | time | target | baseline | ratio | met |", "|---|---|---|---|---|---|"]
     for name, res in results.items():
-        ref = cmds[name][3]
+        ref = res.get("compared_with")
         base = f"{results[ref]['median_s']:.2f} s" if ref in results else ""
         ratio = f"{res['ratio']:.1f}x (>= {RATIO_TARGET:g}x)" if "ratio" in res else ""
         target = f"<= {res['target_s']:g} s" if res["target_s"] else ""
@@ -150,8 +160,23 @@ def main(argv=None) -> int:
             lines += ["", f"Profile of `{name}` (cumulative time, one run):", "",
                       "| function | where | calls | cumulative |", "|---|---|---|---|",
                       *res["profile"]]
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", nargs="+", choices=list(COMMANDS), help="only these commands")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs per command (median)")
+    ap.add_argument("--reproduce", action="store_true", help="also time `hexopt reproduce`")
+    ap.add_argument("--profile", action="store_true",
+                    help="profile every command that misses its target")
+    ap.add_argument("--out", type=Path, default=HERE / "commands")
+    args = ap.parse_args(argv)
+    doc = measure(args.only or list(COMMANDS), args.repeat, args.profile, args.reproduce)
+    args.out.with_suffix(".json").write_text(json.dumps(doc, indent=2) + "\n")
+    md = markdown(doc)
+    args.out.with_suffix(".md").write_text(md + "\n")
+    print(md)
     return 0
 
 

@@ -11,7 +11,10 @@ A. the preferred gait (V_des = 0.25 m/s, f = 10 Hz) with its four eigenvalues, f
 B. protocol I, 26 speeds 0.10-0.60 m/s at 10 Hz, each point warm-started from the previous;
 C. (hexopt only) the four protocols, 51 speeds each, with bifurcations located;
 D. Fig. 14: 41 x 41 (V_des, f) grid, V 0.10-0.60 m/s, f 6-18 Hz (hexopt: the whole region
-   with located boundaries; baseline: a sub-grid, extrapolated per point).
+   with located boundaries; baseline: a sub-grid, extrapolated per point);
+E. the commands users run, as whole processes (``commands.py``: the table of issue 13,
+   with the paper's method on the same 26 gaits as a process too, the ratio from the same
+   run, and a cProfile summary of every command that misses its target).
 
 Writes ``benchmarks/last_run.json`` and ``benchmarks/last_run.md`` (the table also printed).
 Timings are wall clock on this machine; the load average at the start is recorded because
@@ -422,7 +425,10 @@ def main(argv=None):
     ap.add_argument("--baseline-map", choices=("half", "full"), default="half",
                     help="root finding on the symmetric half-stride map (the straight gaits "
                          "hexopt computes) or on the paper's full-stride map")
-    ap.add_argument("--only", default="ABCD", help="subset of the workloads, e.g. AB")
+    ap.add_argument("--only", default="ABCDE", help="subset of the workloads, e.g. AB")
+    ap.add_argument("--repeat", type=int, default=None,
+                    help="E: timed runs per command (default 3; 1 with --quick)")
+    ap.add_argument("--reproduce", action="store_true", help="E: also time `hexopt reproduce`")
     ap.add_argument("--out", default=str(HERE / "last_run"))
     args = ap.parse_args(argv)
     cold_dir = None
@@ -459,9 +465,18 @@ def main(argv=None):
         r["region"] = bench_region(P, 11 if q else 41, args.workers, 5, args.baseline_model,
                                    args.baseline_map)
     r["memory"] = peak_memory_mb()
-    md = "\n\n".join([f"Run: {time.strftime('%Y-%m-%d %H:%M')}, {r['machine']}, load average at "
-                      f"start {r['load_average'][0]:.2f}, {'quick' if q else 'full'}, baseline "
-                      f"model {args.baseline_model}, baseline map {args.baseline_map}", table(r), accuracy_lines(r), profile_lines(r)])
+    parts = [f"Run: {time.strftime('%Y-%m-%d %H:%M')}, {r['machine']}, load average at "
+             f"start {r['load_average'][0]:.2f}, {'quick' if q else 'full'}, baseline "
+             f"model {args.baseline_model}, baseline map {args.baseline_map}", table(r),
+             accuracy_lines(r), profile_lines(r)]
+    if "E" in args.only:
+        print("E: commands as processes ...", flush=True)
+        import commands
+        names = list(commands.COMMANDS)
+        r["commands"] = commands.measure(names, args.repeat or (1 if q else 3), profile=True,
+                                         reproduce=args.reproduce)
+        parts += ["Commands (issue 13), whole processes:", commands.markdown(r["commands"])]
+    md = "\n\n".join(p for p in parts if p)
     print("\n" + md)
     out = Path(args.out)
     out.with_suffix(".json").write_text(json.dumps(r, indent=1, default=str))
