@@ -2,10 +2,11 @@
 
 Checks: ``CompiledSimulator.run_arrays`` (all strides in one C call) reproduces the
 stance-by-stance C simulation bit for bit; a run stopped early on a settled attracting
-orbit (protocol I at 0.16 m/s: period 3; protocol III at 0.35 m/s: a period-1 circling
-gait) gives every number of the whole 3000-stride simulation (``stop_early=False``) to
-stated tolerances, with far fewer strides integrated; a run that never settles is the
-whole simulation bit for bit; and a repelling orbit (the unstable straight gait itself,
+orbit (protocol III at 0.35 m/s: a period-1 circling gait; protocol I at 0.16 m/s: period
+3, with STOP_EARLY_PERIODS widened) gives every number of the whole 3000-stride
+simulation (``stop_early=False``) to stated tolerances, with far fewer strides
+integrated; a run that never settles, or settles with a period not in
+STOP_EARLY_PERIODS, is the whole simulation bit for bit; and a repelling orbit (the unstable straight gait itself,
 which repeats to far below the settle tolerance at first) is never taken for settled.
 """
 
@@ -56,9 +57,10 @@ def test_run_arrays_is_the_stance_by_stance_simulation(kicked):
 
 
 @pytest.mark.parametrize("name, period", [("period3", 3), ("circling", 1)])
-def test_early_stop_gives_the_whole_run(kicked, name, period):
+def test_early_stop_gives_the_whole_run(kicked, name, period, monkeypatch):
     d, x, _ = kicked[name]
     _fast(d)
+    monkeypatch.setattr(cs, "STOP_EARLY_PERIODS", (1, 2, 3))
     whole = cs.long_run(P, d, x, STRIDES, stop_early=False)
     early = cs.long_run(P, d, x, STRIDES)
     assert whole["period"] == early["period"] == period
@@ -134,3 +136,16 @@ def _simulator_fixed_point(fast, x0):
             J[:, c] = (stride(x + e) - stride(x - e)) / 2e-7
         x[idx] -= np.linalg.solve(J - np.eye(3), r)
     return x
+
+
+def test_a_period_3_orbit_is_simulated_to_the_end(kicked):
+    """Only period-1 orbits stop early (STOP_EARLY_PERIODS): the period-3 run is the whole
+    simulation bit for bit, so its orbit solve gets the seed it always had."""
+    d, x, _ = kicked["period3"]
+    _fast(d)
+    whole = cs.long_run(P, d, x, STRIDES, stop_early=False)
+    run = cs.long_run(P, d, x, STRIDES)
+    assert run["period"] == 3 and run["simulated_strides"] == STRIDES
+    assert np.array_equal(run["section_states"], whole["section_states"])
+    assert [s.s0.tolist() for s in run["last_stances"]] == \
+        [s.s0.tolist() for s in whole["last_stances"]]

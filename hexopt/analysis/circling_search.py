@@ -132,7 +132,7 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
 
     With ``stop_early`` (and the compiled simulator) the run is simulated in chunks of
     :data:`CHUNK` strides and stops once it has settled on an attracting period-q orbit
-    (:func:`settled_period`); the rest of the ``strides`` is that orbit repeated
+    (:func:`settled_period`, q in :data:`STOP_EARLY_PERIODS`); the rest of the ``strides`` is that orbit repeated
     (:func:`_repeat_orbit`), so every returned array and number is that of the whole run
     to rounding: the orbit repeats to :data:`SETTLE_TOL` and perturbations shrink.  A run
     that does not settle is simulated stride for stride to the end, with the same
@@ -149,16 +149,18 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
         legs = np.array([a.liftoff_leg for a in st])
         end, done = st[-1].s1, strides
     else:
-        parts, sections, done, period = [], [], 0, None
+        parts, sections, done, period, settling = [], [], 0, None, True
         while done < strides and period is None:
             arr = fast.run_arrays(s, min(CHUNK, strides - done))
             parts.append(arr)
             sections += [state_to_section(a) for a in arr.touchdown_states[0::2]]
             done += len(arr.durations) // 2
             s = arr.final_state
-            if done < strides:
+            if done < strides and settling:
                 period = settled_period(fast, np.array(sections[-max_period - 2:]), arr,
                                         max_period)
+                if period is not None and period not in STOP_EARLY_PERIODS:
+                    period, settling = None, False  # simulate this one to the end
         S0 = np.concatenate([p.touchdown_states for p in parts])
         dur = np.concatenate([p.durations for p in parts])
         legs = np.concatenate([p.liftoff_legs for p in parts])
@@ -193,6 +195,12 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
 
 #: Strides simulated between two checks whether a long run has settled.
 CHUNK = 50
+#: Periods [strides] of the settled orbits a run stops early on.  A period-k orbit
+#: (k > 1) is simulated to the end: its multiple-shooting solve stops at a residual of
+#: 1e-11, so its last digits (and the finite-difference check of its verification, noisy
+#: at 1e-8) follow the seed, and the whole run's seed keeps them as they were.  Period-1
+#: orbits seed gait solves that converge to the same digits from either seed.
+STOP_EARLY_PERIODS = (1,)
 #: A run has settled when (v, delta, omega) at the last two left touchdowns repeat one
 #: period earlier to this (absolute; far below the 1e-8 of the period test, above the
 #: rounding floor of a long run, ~1e-11 after 1000 strides as the position grows) ...
