@@ -132,12 +132,15 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
 
     With ``stop_early`` (and the compiled simulator) the run is simulated in chunks of
     :data:`CHUNK` strides and stops once it has settled on an attracting period-q orbit
-    (:func:`settled_period`, q in :data:`STOP_EARLY_PERIODS`); the rest of the ``strides`` is that orbit repeated
-    (:func:`_repeat_orbit`), so every returned array and number is that of the whole run
-    to rounding: the orbit repeats to :data:`SETTLE_TOL` and perturbations shrink.  A run
-    that does not settle is simulated stride for stride to the end, with the same
-    floating-point operations as without ``stop_early``.  ``simulated_strides`` says
-    how many strides were integrated.
+    (:func:`settled_period`, q in :data:`STOP_EARLY_PERIODS`); the rest of the
+    ``strides`` is that orbit repeated (:func:`_repeat_orbit`), so every returned array
+    and number is that of the whole run to rounding: the orbit repeats to
+    :data:`SETTLE_TOL` and perturbations shrink.  (The repeated strides' touchdown
+    states keep the simulated period's position and heading, a gauge the orbit and gait
+    solves drop; the section states' heading goes on turning.)  A run that does not
+    settle is simulated stride for stride to the end, with the same floating-point
+    operations as without ``stop_early``.  ``simulated_strides`` says how many strides
+    were integrated.
     """
     sim = Simulator(params, design)
     fast = compiled_simulator(sim)
@@ -173,10 +176,10 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
         q = period
         k = np.arange(done, strides)
         X[done:, 2] = X[done - q + (k - done) % q, 2] + ((k - done) // q + 1) * theta_step
-    stances = [Stance(1 if n % 2 == 0 else -1, 0.0, float(dur[n]), int(legs[n]), S0[n],
-                      S0[n + 1] if n + 1 < len(dur) else np.asarray(end, float))
-               for n in range(len(dur))]
-    st = stances
+    t0 = np.concatenate([[0.0], np.cumsum(dur)[:-1]])  # touchdown times [s]
+    st = [Stance(1 if n % 2 == 0 else -1, float(t0[n]), float(dur[n]), int(legs[n]), S0[n],
+                 S0[n + 1] if n + 1 < len(dur) else np.asarray(end, float))
+          for n in range(len(dur))]
     legs = [[a.liftoff_leg, b.liftoff_leg] for a, b in zip(st[0::2], st[1::2])]
     T = np.array([[a.duration, b.duration] for a, b in zip(st[0::2], st[1::2])]) / half
     Y = X[:, [0, 1, 3]]
