@@ -20,6 +20,7 @@ import json
 import os
 import platform
 import pstats
+import resource
 import statistics
 import subprocess
 import sys
@@ -39,6 +40,9 @@ GAITS_ONLY = ["--set", "analysis.bifurcations=false", "--set", "analysis.circlin
 COMMANDS = {
     "main": ("main job: hexopt solve problems/protocol4.yaml (every analysis on)",
              ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml"], 5.0, None),
+    "main_w2": ("main job with --workers 2 (sweep and circling search in parallel)",
+                ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml", "--workers", "2"], 5.0,
+                None),
     "p1_51": ("protocol I, 51 speeds, every analysis on",
               ["-m", "hexopt.cli", "solve", "problems/protocol1.yaml"], 5.0, None),
     "p1_26_gaits": ("protocol I, 26 speeds, gaits and eigenvalues only",
@@ -61,8 +65,12 @@ REPRODUCE = ("hexopt reproduce (every part)", ["-m", "hexopt.cli", "reproduce"],
 RATIO_TARGET = 50.0
 
 
-def run(argv, out_dir: Path, profile: Path | None = None) -> tuple[float, int, str]:
-    """Wall time [s], exit status and stderr tail of one fresh process."""
+def run(argv, out_dir: Path, profile: Path | None = None) -> tuple[float, int, str, float]:
+    """Wall time [s], exit status, stderr tail and CPU time [s] (user + system, summed over
+    the process and its worker processes) of one fresh process.
+
+    On a shared machine the wall time grows with the load; the CPU time much less, so the
+    table gives both."""
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
     cmd = [sys.executable]
     if profile is not None:
@@ -70,9 +78,13 @@ def run(argv, out_dir: Path, profile: Path | None = None) -> tuple[float, int, s
     cmd += argv
     if "hexopt.cli" in argv and argv[argv.index("hexopt.cli") + 1] in ("solve", "reproduce"):
         cmd += ["--out", str(out_dir), "-q"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
-    return time.perf_counter() - t, proc.returncode, proc.stderr[-500:]
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, proc.returncode, proc.stderr[-500:], cpu
 
 
 def profile_summary(path: Path, n: int = 12) -> list[str]:
@@ -106,12 +118,14 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
             out = Path(tmp) / name
             n = 1 if name == "reproduce" else repeat
             warm = run(argv_, out)                      # fills the compile cache
-            times, status, err = [], warm[1], warm[2]
+            times, cpus, status, err = [], [], warm[1], warm[2]
             for _ in range(n):
-                t, status, err = run(argv_, out)
+                t, status, err, cpu = run(argv_, out)
                 times.append(t)
+                cpus.append(cpu)
             med = statistics.median(times)
             res = {"description": desc, "median_s": med, "times_s": times, "status": status,
+                   "median_cpu_s": statistics.median(cpus), "cpu_s": cpus,
                    "warm_up_s": warm[0], "target_s": target, "compared_with": cmds[name][3],
                    "met": None if target is None else med <= target}
             if status != 0:
@@ -121,11 +135,13 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
                 run(argv_, out, profile=prof)
                 res["profile"] = profile_summary(prof)
             results[name] = res
-            print(f"{name:12s} {med:8.2f} s  (status {status}; target {target})", flush=True)
+            print(f"{name:12s} {med:8.2f} s wall, {res['median_cpu_s']:8.2f} s CPU  "
+                  f"(status {status}; target {target})", flush=True)
     for name, res in results.items():
         ref = res["compared_with"]
         if ref in results:
             res["ratio"] = results[ref]["median_s"] / res["median_s"]
+            res["cpu_ratio"] = results[ref]["median_cpu_s"] / res["median_cpu_s"]
             res["ratio_target"] = RATIO_TARGET
             res["met"] = res["ratio"] >= RATIO_TARGET
             if profile and not res["met"] and "profile" not in res:
@@ -146,15 +162,18 @@ def markdown(doc: dict) -> str:
              f"at start, {doc['load_average_at_end']:.2f} at end (a shared machine: compare "
              f"ratios within one run); median of {doc['repeat']} fresh processes after a "
              "warm-up run (warm cache).", "",
-             "| command | time | target | baseline | ratio | met |", "|---|---|---|---|---|---|"]
+             "| command | wall time | CPU time | target | baseline (wall; CPU) | ratio (wall; CPU) "
+             "| met |", "|---|---|---|---|---|---|---|"]
     for name, res in results.items():
         ref = res.get("compared_with")
-        base = f"{results[ref]['median_s']:.2f} s" if ref in results else ""
-        ratio = f"{res['ratio']:.1f}x (>= {RATIO_TARGET:g}x)" if "ratio" in res else ""
+        base = (f"{results[ref]['median_s']:.2f} s; {results[ref]['median_cpu_s']:.2f} s"
+                if ref in results else "")
+        ratio = (f"{res['ratio']:.1f}x; {res['cpu_ratio']:.1f}x (>= {RATIO_TARGET:g}x)"
+                 if "ratio" in res else "")
         target = f"<= {res['target_s']:g} s" if res["target_s"] else ""
         met = {None: "", True: "yes", False: "no"}[res["met"]]
-        lines.append(f"| {res['description']} | {res['median_s']:.2f} s | {target} | {base} | "
-                     f"{ratio} | {met} |")
+        lines.append(f"| {res['description']} | {res['median_s']:.2f} s | "
+                     f"{res['median_cpu_s']:.2f} s | {target} | {base} | {ratio} | {met} |")
     for name, res in results.items():
         if "profile" in res:
             lines += ["", f"Profile of `{name}` (cumulative time, one run):", "",
