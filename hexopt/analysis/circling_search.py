@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from hexopt.analysis.bifurcation import circling_family_law
 from hexopt.analysis.gait import SolverOptions, solve_gait
@@ -30,10 +29,13 @@ from hexopt.sim.verify import compiled_simulator
 from hexopt.model.dynamics import mirror_state, model
 from hexopt.params import Design, Params
 from hexopt.results.records import SearchRecord, SearchStatus
-from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
+from hexopt.sim.simulator import Simulator, Stance, section_to_state, state_to_section
 
 #: Yaw-rate kick [rad/s] that starts the long runs off the straight gait.
 KICK = 0.05
+#: Stances shorter than this [pi/Omega] have shrunk to nothing (a leg force is negative
+#: already at touchdown): the motion breaks down.
+SHRUNK = 0.05
 
 
 def force_past_kink(params: Params, design: Design, s0, sigma: int, leg: int,
@@ -69,6 +71,7 @@ def force_past_kink(params: Params, design: Design, s0, sigma: int, leg: int,
         return np.asarray(mdl.rhs(s, t, td, sigma, p)).ravel()
 
     t_kink = half
+    from scipy.integrate import solve_ivp  # lazily: scipy.integrate imports scipy.optimize
     sol1 = solve_ivp(rhs, (0.0, t_kink), s0, method="DOP853", rtol=1e-12, atol=1e-14,
                      dense_output=True)
     sol2 = solve_ivp(rhs, (t_kink, span[1] * half), sol1.y[:, -1], method="DOP853", rtol=1e-12,
@@ -117,7 +120,8 @@ def kicked_run(params: Params, design: Design, fixed_point, strides: int) -> dic
     return long_run(params, design, x0, strides)
 
 
-def long_run(params: Params, design: Design, x0, strides: int, max_period: int = 12) -> dict:
+def long_run(params: Params, design: Design, x0, strides: int, max_period: int = 12,
+             stop_early: bool = True) -> dict:
     """Simulate ``strides`` strides from section state ``x0``; per-stride record.
 
     Returns the liftoff legs and durations (over pi/Omega) of every stance and the section
@@ -125,12 +129,57 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
     which the last two states repeat to 1e-8, if any, the last strides' stances (seeds of
     :func:`~hexopt.analysis.multistride.solve_orbit`), and the mean heading change per
     stride over (about) the last 1000 strides, a whole number of periods [rad].
+
+    With ``stop_early`` (and the compiled simulator) the run is simulated in chunks of
+    :data:`CHUNK` strides and stops once it has settled on an attracting period-q orbit
+    (:func:`settled_period`, q in :data:`STOP_EARLY_PERIODS`); the rest of the
+    ``strides`` is that orbit repeated (:func:`_repeat_orbit`), so every returned array
+    and number is that of the whole run to rounding: the orbit repeats to
+    :data:`SETTLE_TOL` and perturbations shrink.  (The repeated strides' touchdown
+    states keep the simulated period's position and heading, a gauge the orbit and gait
+    solves drop; the section states' heading goes on turning.)  A run that does not
+    settle is simulated stride for stride to the end, with the same floating-point
+    operations as without ``stop_early``.  ``simulated_strides`` says how many strides
+    were integrated.
     """
     sim = Simulator(params, design)
-    sim = compiled_simulator(sim) or sim
-    st = sim.run(section_to_state(x0), strides=strides)
+    fast = compiled_simulator(sim)
+    s = section_to_state(x0)
+    if fast is None or not stop_early:
+        st = (fast or sim).run(s, strides=strides)
+        S0 = np.array([a.s0 for a in st])
+        dur = np.array([a.duration for a in st])
+        legs = np.array([a.liftoff_leg for a in st])
+        end, done = st[-1].s1, strides
+    else:
+        parts, sections, done, period, settling = [], [], 0, None, True
+        while done < strides and period is None:
+            arr = fast.run_arrays(s, min(CHUNK, strides - done))
+            parts.append(arr)
+            sections += [state_to_section(a) for a in arr.touchdown_states[0::2]]
+            done += len(arr.durations) // 2
+            s = arr.final_state
+            if done < strides and settling:
+                period = settled_period(fast, np.array(sections[-max_period - 2:]), arr,
+                                        max_period)
+                if period is not None and period not in STOP_EARLY_PERIODS:
+                    period, settling = None, False  # simulate this one to the end
+        S0 = np.concatenate([p.touchdown_states for p in parts])
+        dur = np.concatenate([p.durations for p in parts])
+        legs = np.concatenate([p.liftoff_legs for p in parts])
+        end = s
+        if period is not None:
+            S0, dur, legs, theta_step = _repeat_orbit(S0, dur, legs, 2 * period, 2 * strides)
     half = math.pi / design.omega
-    X = np.array([state_to_section(a.s0) for a in st[0::2]])
+    X = np.array([state_to_section(a) for a in S0[0::2]])
+    if done < strides:  # the heading goes on turning by the settled orbit's step
+        q = period
+        k = np.arange(done, strides)
+        X[done:, 2] = X[done - q + (k - done) % q, 2] + ((k - done) // q + 1) * theta_step
+    t0 = np.concatenate([[0.0], np.cumsum(dur)[:-1]])  # touchdown times [s]
+    st = [Stance(1 if n % 2 == 0 else -1, float(t0[n]), float(dur[n]), int(legs[n]), S0[n],
+                 S0[n + 1] if n + 1 < len(dur) else np.asarray(end, float))
+          for n in range(len(dur))]
     legs = [[a.liftoff_leg, b.liftoff_leg] for a, b in zip(st[0::2], st[1::2])]
     T = np.array([[a.duration, b.duration] for a, b in zip(st[0::2], st[1::2])]) / half
     Y = X[:, [0, 1, 3]]
@@ -144,7 +193,89 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
             "mean_turn_rad_per_stride": float((theta[-1] - theta[-1 - window]) / window),
             "n_past_kink": int(np.sum(T > 1.0 + 1e-9)),
             "max_abs_turn_rate_rad_per_stride": float(np.max(np.abs(np.diff(theta)))),
-            "liftoff_patterns": sorted({tuple(l) for l in legs})}
+            "liftoff_patterns": sorted({tuple(l) for l in legs}), "simulated_strides": done}
+
+
+#: Strides simulated between two checks whether a long run has settled.
+CHUNK = 50
+#: Periods [strides] of the settled orbits a run stops early on.  A period-k orbit
+#: (k > 1) is simulated to the end: its multiple-shooting solve stops at a residual of
+#: 1e-11, so its last digits (and the finite-difference check of its verification, noisy
+#: at 1e-8) follow the seed, and the whole run's seed keeps them as they were.  Period-1
+#: orbits seed gait solves that converge to the same digits from either seed.
+STOP_EARLY_PERIODS = (1,)
+#: A run has settled when (v, delta, omega) at the last two left touchdowns repeat one
+#: period earlier to this (absolute; far below the 1e-8 of the period test, above the
+#: rounding floor of a long run, ~1e-11 after 1000 strides as the position grows) ...
+SETTLE_TOL = 1e-10
+#: ... and the period map's nontrivial multipliers are below this in modulus
+#: (finite differences), so the rest of the run stays on the orbit.
+SETTLE_RHO = 0.99
+#: Relative step of the finite-difference multipliers of :func:`settled_period`.
+SETTLE_FD_STEP = 1e-6
+
+
+def settled_period(sim, X, last, max_period: int = 12) -> int | None:
+    """The period q of an attracting orbit a run has settled on, or None.
+
+    Parameters
+    ----------
+    sim : CompiledSimulator
+    X : ndarray, shape (n, 4)
+        Section states (v, delta, theta, omega) at the run's left touchdowns.
+    last : StrideArrays
+        The run's last chunk (its ``final_state`` is the next left touchdown).
+    max_period : int
+        Longest period tried [strides].
+
+    Returns
+    -------
+    int or None
+        The smallest q <= ``max_period`` with which the last two states repeat to
+        :data:`SETTLE_TOL` and whose q-stride map, by central differences in v, delta and
+        omega from the next left touchdown (heading and position do not enter it), has every
+        multiplier below :data:`SETTLE_RHO` with the orbit's own liftoff legs; else None.
+    """
+    Y = X[:, [0, 1, 3]]
+    q = next((q for q in range(1, max_period + 1) if len(Y) > q + 1
+              and np.max(np.abs(Y[-2:] - Y[-2 - q:len(Y) - q])) < SETTLE_TOL), None)
+    if q is None or len(last.durations) < 2 * q:
+        return None
+    x = state_to_section(last.final_state)  # the next q strides repeat the last q
+    legs = list(last.liftoff_legs[-2 * q:])
+    J = np.empty((3, 3))
+    try:
+        for col, j in enumerate((0, 1, 3)):
+            h = SETTLE_FD_STEP * max(1.0, abs(x[j]))
+            ends = []
+            for sign in (1.0, -1.0):
+                xe = x.copy()
+                xe[j] += sign * h
+                arr = sim.run_arrays(section_to_state(xe), q)
+                if list(arr.liftoff_legs) != legs:
+                    return None  # a liftoff leg switches nearby: not a smooth orbit map
+                ends.append(state_to_section(arr.final_state)[[0, 1, 3]])
+            d = ends[0] - ends[1]
+            d[1] = (d[1] + np.pi) % (2 * np.pi) - np.pi
+            J[:, col] = d / (2 * h)
+    except RuntimeError:  # a perturbed stride breaks down
+        return None
+    return q if np.max(np.abs(np.linalg.eigvals(J))) < SETTLE_RHO else None
+
+
+def _repeat_orbit(S0, dur, legs, period: int, n: int):
+    """Stance arrays extended to ``n`` stances by repeating their last ``period`` stances.
+
+    Touchdown states are those of the simulated period (their position and heading are a
+    gauge the orbit solves drop); the heading step of one period [rad] is returned for
+    the section states.
+    """
+    m = len(dur)
+    k = np.arange(m, n)
+    base = m - period + (k - m) % period
+    theta_step = S0[m - period, 2] - S0[m - 2 * period, 2]
+    return (np.concatenate([S0, S0[base]]), np.concatenate([dur, dur[base]]),
+            np.concatenate([legs, legs[base]]), theta_step)
 
 
 def settled_orbit(params: Params, design: Design, run: dict, options: SolverOptions) -> dict:
@@ -240,6 +371,16 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
                liftoff_patterns=tuple(tuple(p) for p in run["liftoff_patterns"]),
                n_stances_past_kink=run["n_past_kink"])
     gaits, orbit = [], None
+    half = math.pi / design.omega
+    if run["period"] == 1 and max(st.duration for st in run["last_stances"]) < SHRUNK * half:
+        # the motion is frozen in stances of (numerically) zero length: a breakdown that
+        # repeats, no stride of a gait to seed a solve from (those solves only fail, at
+        # Ipopt's iteration limit, seconds each)
+        return {"record": SearchRecord(**rec, status=SearchStatus.NO_VERIFIED_GAIT,
+                                       message="settled to a period-1 orbit, but its stances "
+                                               "shrink to nothing: no gait stride to solve "
+                                               "from"),
+                "gaits": [], "orbit": None}
     if run["period"] == 1:
         left, right = run["last_stances"]
         seeds = [(left.s0, [left.duration, right.duration], [left.liftoff_leg, right.liftoff_leg]),
@@ -264,7 +405,7 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
         orbit = settled_orbit(params, design, run, options)
         status = SearchStatus.PERIODIC_ORBIT
         msg = f"settled to a period-{run['period']} orbit ({orbit['message']})"
-    elif run["durations_over_half"][-10:].max() < 0.05:
+    elif run["durations_over_half"][-10:].max() < SHRUNK:
         status = SearchStatus.BREAKS_DOWN
         msg = ("the simulated motion breaks down: stances shrink to nothing (a leg "
                "force is already negative at touchdown)")
