@@ -14,12 +14,21 @@ bound next to the measured extents.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 from hexopt.results.io import read_json, write_text_atomic
 
 ROOT = Path(__file__).resolve().parents[2]
 PROBLEMS = ("basins_protocol1", "basin_preferred")
 COORDS = (("v", "m/s"), ("delta", "rad"), ("omega", "rad/s"))
+
+
+class _Speed(NamedTuple):
+    """One speed of the study: spectral radius, smallest scaled basin extent, V_des [m/s]."""
+
+    rho: float
+    extent: float
+    V_des: float
 
 
 def run_basins(out_dir="results", progress=True) -> dict:
@@ -129,23 +138,23 @@ def basin_lines(docs) -> list[str]:
 
 def _verdict(rows) -> list[str]:
     """Whether the basins shrink towards the bifurcations, from the numbers."""
-    pairs = sorted(((g["spectral_radius"], _scaled_min(g), g["V_des"]) for g in rows))
+    pairs = sorted(_Speed(g["spectral_radius"], _scaled_min(g), g["V_des"]) for g in rows)
     n = len(pairs)
     # rank correlation of the spectral radius with the smallest extent (Spearman)
     ranks = lambda xs: {x: i for i, x in enumerate(sorted(xs))}
-    r_rho = ranks([p[0] for p in pairs])
-    r_ext = ranks([p[1] for p in pairs])
-    d2 = sum((r_rho[p[0]] - r_ext[p[1]]) ** 2 for p in pairs)
+    r_rho = ranks([s.rho for s in pairs])
+    r_ext = ranks([s.extent for s in pairs])
+    d2 = sum((r_rho[s.rho] - r_ext[s.extent]) ** 2 for s in pairs)
     spearman = 1 - 6 * d2 / (n * (n * n - 1)) if n > 1 else float("nan")
     worst, best = pairs[-1], pairs[0]
-    top = max(p[1] for p in pairs)
-    widest = ", ".join(f"{p[2]:.2f}" for p in sorted(pairs, key=lambda p: p[2])
-                       if p[1] >= top * (1 - 1e-6))
+    top = max(s.extent for s in pairs)
+    widest = ", ".join(f"{s.V_des:.2f}" for s in sorted(pairs, key=lambda s: s.V_des)
+                       if s.extent >= top * (1 - 1e-6))
     return [f"Over these {n} speeds the rank correlation of the spectral radius with the smallest "
             f"scaled extent is {spearman:+.2f} (Spearman; -1: the basin shrinks whenever the "
-            f"spectral radius grows). The largest spectral radius, {worst[0]:.4f} at V_des = "
-            f"{worst[2]:.2f} m/s, has the smallest scaled extent {worst[1]:.3g}; the smallest, "
-            f"{best[0]:.4f} at {best[2]:.2f} m/s, {best[1]:.3g}; the widest basins ({top:.3g}) are at "
+            f"spectral radius grows). The largest spectral radius, {worst.rho:.4f} at V_des = "
+            f"{worst.V_des:.2f} m/s, has the smallest scaled extent {worst.extent:.3g}; the smallest, "
+            f"{best.rho:.4f} at {best.V_des:.2f} m/s, {best.extent:.3g}; the widest basins ({top:.3g}) are at "
             f"V_des = {widest} m/s, so away from the bifurcations the order is not the "
             "eigenvalues'. Close to a bifurcation the "
             "finite-time extent is capped by tol / rho^N (last column): the decay is too slow to "
