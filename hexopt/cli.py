@@ -13,7 +13,7 @@ import logging
 import sys
 from pathlib import Path
 
-from hexopt import __version__
+from hexopt import __version__, interrupt
 from hexopt.errors import ParameterError, ProblemError, SolveError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -474,6 +474,7 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
     _configure_logging(args)
+    interrupt.install()
     try:
         return args.func(args)
     except (ProblemError, ParameterError) as err:

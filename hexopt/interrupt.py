@@ -9,6 +9,12 @@ evaluates a function, outside Ipopt's iterations, into the ``KeyboardInterrupt``
 
 >>> with interruptible():                      # doctest: +SKIP
 ...     sol = solver(x0=w0, ...)               # Ctrl-C here raises after the call returns
+
+Elsewhere a SIGINT can land inside a CasADi call that the caller treats as an ordinary
+failure (a simulation with "no liftoff", a failed lifting leg), and the run would go on.
+So the command line :func:`install`\ s a handler that remembers every SIGINT, and the
+places that catch such failures, and every gait solve, call :func:`check`, which raises
+``KeyboardInterrupt`` once one has arrived.
 """
 
 from __future__ import annotations
@@ -18,12 +24,35 @@ import signal
 import threading
 
 
+_PENDING = {"sigint": False}
+
+
+def _remember(signum, frame):
+    _PENDING["sigint"] = True
+    raise KeyboardInterrupt
+
+
+def install():
+    """Remember every SIGINT of this process (the command line calls this once), so that
+    :func:`check` raises even where the ``KeyboardInterrupt`` itself was swallowed."""
+    _PENDING["sigint"] = False
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _remember)
+
+
+def check():
+    """Raise ``KeyboardInterrupt`` if a SIGINT arrived since :func:`install`."""
+    if _PENDING["sigint"]:
+        raise KeyboardInterrupt
+
+
 class _Interrupted:
     def __init__(self):
         self.seen = False
 
     def __call__(self, signum, frame):
         self.seen = True
+        _PENDING["sigint"] = True
         raise KeyboardInterrupt  # CasADi's interrupt check sees this and stops Ipopt
 
 

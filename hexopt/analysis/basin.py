@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hexopt.interrupt import check as check_interrupt
 from hexopt.results.records import BasinRecord
 from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
 from hexopt.sim.verify import compiled_simulator
@@ -166,7 +167,8 @@ def strides_to_return(sim, x_star, kick: dict, strides: int, tolerance: float):
         try:
             for sigma in (1, -1):
                 s = sim.stance(s, sigma).s1
-        except RuntimeError:  # no liftoff
+        except RuntimeError:  # no liftoff (or Ctrl-C inside CasADi)
+            check_interrupt()
             return None
         xk = state_to_section(s)
         if not (np.all(np.isfinite(xk)) and 0 < xk[0] < 10 * x_star[0]):

@@ -26,6 +26,7 @@ from hexopt.analysis.bifurcation import circling_family_law
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.analysis.multistride import solve_orbit
 from hexopt.sim.verify import compiled_simulator
+from hexopt.interrupt import check as check_interrupt
 from hexopt.model.dynamics import mirror_state, model
 from hexopt.params import Design, Params
 from hexopt.results.records import SearchRecord, SearchStatus
@@ -258,7 +259,8 @@ def settled_period(sim, X, last, max_period: int = 12) -> int | None:
             d = ends[0] - ends[1]
             d[1] = (d[1] + np.pi) % (2 * np.pi) - np.pi
             J[:, col] = d / (2 * h)
-    except RuntimeError:  # a perturbed stride breaks down
+    except RuntimeError:  # a perturbed stride breaks down (or Ctrl-C inside CasADi)
+        check_interrupt()
         return None
     return q if np.max(np.abs(np.linalg.eigvals(J))) < SETTLE_RHO else None
 
@@ -362,6 +364,7 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
     try:
         run = kicked_run(params, design, straight_fixed_point, strides)
     except RuntimeError as exc:  # the simulator found a stance with no liftoff
+        check_interrupt()
         return {"record": SearchRecord(**base, period=None, mean_turn_rad_per_stride=None,
                                        liftoff_patterns=(), n_stances_past_kink=None,
                                        status=SearchStatus.BREAKS_DOWN,

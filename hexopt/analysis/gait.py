@@ -17,6 +17,7 @@ import numpy as np
 
 from hexopt.analysis.numerical_warnings import gait_warnings
 from hexopt.analysis.plausibility import check_point
+from hexopt.interrupt import check as check_interrupt
 from hexopt.maps.stability import Spectrum, spectrum, stride_map_numeric
 from hexopt.sim.verify import compiled_simulator, verify_gait
 from hexopt.model.dynamics import Model
@@ -310,6 +311,7 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
     """
     opts = options or SolverOptions()
     form = formulation or opts.formulation
+    check_interrupt()  # a Ctrl-C swallowed by the last solve stops the run here
     t_start = time.perf_counter()
     check = check_point(params, design)
     if not check.ok:  # fail in microseconds, not after minutes of Ipopt
@@ -365,6 +367,7 @@ def solve_gait(params: Params, design: Design, options: SolverOptions | None = N
         try:
             sim_stances = sim.run(section_to_state(x), strides=1)
         except RuntimeError as exc:  # no liftoff: keep the NLP answer, report below
+            check_interrupt()  # unless it was Ctrl-C inside CasADi
             sim_stances = None
             attempts[-1]["simulation"] = str(exc)
         if sim_stances is None:
