@@ -149,3 +149,31 @@ def test_a_period_3_orbit_is_simulated_to_the_end(kicked):
     assert np.array_equal(run["section_states"], whole["section_states"])
     assert [s.s0.tolist() for s in run["last_stances"]] == \
         [s.s0.tolist() for s in whole["last_stances"]]
+
+
+def test_a_broken_down_run_stops_where_it_freezes():
+    """Protocol IV at 0.50 m/s: the kicked motion freezes in stances of (numerically) zero
+    length.  The run stops at the first chunk whose every stance is below SHRUNK pi/Omega,
+    with no period and no mean turn; the whole 3000-stride simulation, run independently,
+    is frozen the same way over its last strides and from the stopping point on, so the
+    verdict (breaks down) is the one the whole run gives."""
+    from pathlib import Path
+    from hexopt.app.problem import load_problem
+    problem = load_problem(Path(__file__).resolve().parents[1] / "problems" / "protocol4.yaml",
+                           ["protocol.speeds=[0.5]"])
+    d = problem.designs()[0]
+    g = solve_gait(problem.params(), d)
+    assert g.success, g.message
+    _fast(d)
+    x = g.fixed_point.copy()
+    x[3] += cs.KICK
+    early = cs.long_run(problem.params(), d, x, STRIDES)
+    whole = cs.long_run(problem.params(), d, x, STRIDES, stop_early=False)
+    n = early["simulated_strides"]
+    assert early["broken_down"] and not whole["broken_down"]
+    assert n < STRIDES / 10 and n % cs.CHUNK == 0
+    assert early["period"] is None and early["mean_turn_rad_per_stride"] is None
+    frozen = whole["durations_over_half"]
+    assert frozen[n - cs.CHUNK:].max() < cs.SHRUNK  # frozen from the stop to the end
+    assert frozen[:n - cs.CHUNK].max() >= cs.SHRUNK  # and not a chunk earlier
+    np.testing.assert_array_equal(early["durations_over_half"], frozen[:n])

@@ -140,12 +140,16 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
     states keep the simulated period's position and heading, a gauge the orbit and gait
     solves drop; the section states' heading goes on turning.)  A run that does not
     settle is simulated stride for stride to the end, with the same floating-point
-    operations as without ``stop_early``.  ``simulated_strides`` says how many strides
-    were integrated.
+    operations as without ``stop_early``.  A run whose every stance of a chunk has shrunk
+    below :data:`SHRUNK` of pi/Omega has broken down and stops there (``broken_down``;
+    its motion is frozen in stances of zero length, so it has no period and no mean
+    turn: both None).  ``simulated_strides`` says how many strides were integrated.
     """
     sim = Simulator(params, design)
     fast = compiled_simulator(sim)
     s = section_to_state(x0)
+    half = math.pi / design.omega
+    broken = False
     if fast is None or not stop_early:
         st = (fast or sim).run(s, strides=strides)
         S0 = np.array([a.s0 for a in st])
@@ -154,12 +158,15 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
         end, done = st[-1].s1, strides
     else:
         parts, sections, done, period, settling = [], [], 0, None, True
-        while done < strides and period is None:
+        while done < strides and period is None and not broken:
             arr = fast.run_arrays(s, min(CHUNK, strides - done))
             parts.append(arr)
             sections += [state_to_section(a) for a in arr.touchdown_states[0::2]]
             done += len(arr.durations) // 2
             s = arr.final_state
+            # Every stance of the chunk has shrunk to nothing: the motion has broken down
+            # (it stays frozen; its heading and period say nothing about a gait).
+            broken = bool(arr.durations.max() < SHRUNK * half)
             if done < strides and settling:
                 period = settled_period(fast, np.array(sections[-max_period - 2:]), arr,
                                         max_period)
@@ -171,9 +178,8 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
         end = s
         if period is not None:
             S0, dur, legs, theta_step = _repeat_orbit(S0, dur, legs, 2 * period, 2 * strides)
-    half = math.pi / design.omega
     X = np.array([state_to_section(a) for a in S0[0::2]])
-    if done < strides:  # the heading goes on turning by the settled orbit's step
+    if done < strides and not broken:  # the heading goes on turning by the orbit's step
         q = period
         k = np.arange(done, strides)
         X[done:, 2] = X[done - q + (k - done) % q, 2] + ((k - done) // q + 1) * theta_step
@@ -184,17 +190,20 @@ def long_run(params: Params, design: Design, x0, strides: int, max_period: int =
     legs = [[a.liftoff_leg, b.liftoff_leg] for a, b in zip(st[0::2], st[1::2])]
     T = np.array([[a.duration, b.duration] for a, b in zip(st[0::2], st[1::2])]) / half
     Y = X[:, [0, 1, 3]]
-    period = next((q for q in range(1, max_period + 1) if len(Y) > q + 1
-                   and np.max(np.abs(Y[-2:] - Y[-2 - q:len(Y) - q])) < 1e-8), None)
+    period = None if broken else next(
+        (q for q in range(1, max_period + 1) if len(Y) > q + 1
+         and np.max(np.abs(Y[-2:] - Y[-2 - q:len(Y) - q])) < 1e-8), None)
     theta = X[:, 2]
     q = period or 1  # whole periods: theta oscillates within a period-k orbit
     window = q * (min(1000, len(theta) - 1) // q)
     return {"strides": strides, "section_states": X, "liftoff_legs": legs, "durations_over_half": T,
             "period": period, "theta_rad": theta, "last_stances": st[-2 * (period or 1):],
-            "mean_turn_rad_per_stride": float((theta[-1] - theta[-1 - window]) / window),
+            "mean_turn_rad_per_stride": None if broken else
+            float((theta[-1] - theta[-1 - window]) / window),
             "n_past_kink": int(np.sum(T > 1.0 + 1e-9)),
             "max_abs_turn_rate_rad_per_stride": float(np.max(np.abs(np.diff(theta)))),
-            "liftoff_patterns": sorted({tuple(l) for l in legs}), "simulated_strides": done}
+            "liftoff_patterns": sorted({tuple(l) for l in legs}), "simulated_strides": done,
+            "broken_down": broken}
 
 
 #: Strides simulated between two checks whether a long run has settled.
@@ -375,6 +384,13 @@ def circling_from_simulation(params: Params, design: Design, straight_fixed_poin
                n_stances_past_kink=run["n_past_kink"])
     gaits, orbit = [], None
     half = math.pi / design.omega
+    if run["broken_down"]:
+        return {"record": SearchRecord(**rec, status=SearchStatus.BREAKS_DOWN,
+                                       message=f"the simulated motion breaks down within "
+                                               f"{run['simulated_strides']} strides: every "
+                                               "stance shrinks to nothing (a leg force is "
+                                               "already negative at touchdown)"),
+                "gaits": [], "orbit": None}
     if run["period"] == 1 and max(st.duration for st in run["last_stances"]) < SHRUNK * half:
         # the motion is frozen in stances of (numerically) zero length: a breakdown that
         # repeats, no stride of a gait to seed a solve from (those solves only fail, at

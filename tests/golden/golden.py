@@ -6,6 +6,16 @@ redesign of issue 11) by running every problem file and the region and Sect. 4.3
     python tests/golden/golden.py freeze            # every problem file + region + sect43
     python tests/golden/golden.py freeze --quick    # only the cases the test suite runs
 
+One file was frozen again since, on purpose: ``protocol4.json``, when kicked long runs
+that break down (every stance of a 50-stride chunk below 0.05 pi/Omega) began to stop
+there instead of simulating 3000 frozen strides (``python tests/golden/golden.py freeze
+--only protocol4``).  Against the 3f8ab71 file the only differences were the circling-search
+records of 0.45-0.60 m/s: their mean turn (2.6e-8 rad per stride of a frozen motion, an
+artefact of the event search's step floor) is now None, the shorter runs list fewer liftoff
+patterns and stances past the kink, and 0.46 m/s is ``breaks_down`` where it was
+``no_verified_gait`` (a "period-1 orbit" of zero-length stances).  Every other number of the
+file agreed to 3.75e-11 relative.
+
 ``check`` runs the same commands with today's code and compares (the test suite runs the
 quick cases, tests/test_golden.py; the full check takes about 8 minutes on two cores):
 
