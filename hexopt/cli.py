@@ -93,7 +93,15 @@ def cmd_solve(args) -> int:
         stream = sys.stderr if args.json else sys.stdout
         print_gait_table(doc, stream)
         opt = doc.get("optimum")
-        if opt:
+        if opt and str(opt.get("objective", "")).startswith("actuation_"):
+            r = (opt.get("recheck") or [{}])[0]
+            print(f"optimum ({opt.get('objective')}): {opt.get('status')}, value "
+                  f"{opt.get('value'):.6g}; margin {opt.get('margin', float('nan')):.4f} from the "
+                  f"exported schedules (NLP {(opt.get('nlp') or [{}])[0].get('margin', float('nan')):.4f}), "
+                  f"moment cost {opt.get('moment_cost_N2m2s'):.4g} N^2 m^2 s, work "
+                  f"{opt.get('work_J'):.4g} J, force deviation {opt.get('force_deviation'):.4f}; "
+                  f"{opt.get('message')}", file=stream)
+        elif opt:
             checks = opt.get("recheck") or []
             check = "; ".join(f"V_des {r.get('V_des')}: " + ("verified" if r.get("verified") else
                               str(r.get("message"))) + f", margin {r.get('margin', float('nan')):.4f}"

@@ -443,6 +443,87 @@ class DesignSection(_Section):
         return self
 
 
+Band = Annotated[tuple[Num, ...], Field(min_length=2, max_length=2)]
+
+
+class ActuationSection(_Section):
+    """Optimal control of the leg actuation (issue 12; docs/design.md, Optimal control of
+    the actuation): l_i(t), d_i(t) of legs 1-3 are the paper's inputs plus cubic B-spline
+    corrections whose coefficients are decision variables, with the gait, its liftoff and
+    its stability as constraints."""
+
+    objective: Literal["none", "max_margin", "min_moment", "min_work", "min_force_deviation", "weighted"] = Field("none", description="'none' (default), 'max_margin' (stability margin 1 - spectral radius), 'min_moment' (stride integral of the squared coxa-femur moments [N^2 m^2 s]), 'min_work' (positive work of the six actuators over a stride [J]), 'min_force_deviation' (RMS deviation from the measured force pattern [-]) or 'weighted' (the sum of `weights`, each term scaled by its value at the paper's inputs; margin enters as the eigenvalue-modulus bound).")
+    weights: Optional[dict[Literal["margin", "moment", "work", "force_deviation"], Num]] = Field(None, description="With objective 'weighted': {margin, moment, work, force_deviation} -> weight >= 0 [-]; default null.")
+    knots: Int = Field(6, ge=4, le=20, description="Number of cubic B-spline basis functions over the half period pi/Omega (uniform knots), 4..20; the first is fixed at zero (forces start from zero at touchdown); default 6.")
+    independent_tripods: Bool = Field(False, description="Give the right tripod its own schedules (full-stride formulation) instead of mirroring the left one (eq. 3); the margin is not available with it yet; default false.")
+    feet_lower_m: Optional[Pairs3] = Field(None, description="Lower bounds on the feet of legs 1-3 (e1, e2) [m] when they are free too; null (default) = feet fixed.")
+    feet_upper_m: Optional[Pairs3] = Field(None, description="Upper bounds on the feet of legs 1-3 (e1, e2) [m]; given together with feet_lower_m.")
+    frequency_bounds_hz: Optional[Band] = Field(None, description="[lo, hi] bounds on a free stride frequency [Hz]; default null (f from the protocol).")
+    force_band: Optional[Num] = Field(None, gt=0, description="Each body-frame foot-force component within +-force_band times its Table 1 peak of the measured pattern at the same stance time, at every node [-] (0.25 = 25 %); default null (no band).")
+    max_force_deviation: Optional[Num] = Field(None, gt=0, description="L2 tracking bound: RMS force deviation over the stride and the six components <= this [-]; default null.")
+    min_margin: Optional[Num] = Field(None, lt=1, description="Minimum stability margin 1 - spectral radius [-]; default null.")
+    max_moment_cost: Optional[Num] = Field(None, gt=0, description="Epsilon constraint: moment cost <= this [N^2 m^2 s]; default null.")
+    max_work: Optional[Num] = Field(None, gt=0, description="Epsilon constraint: positive actuator work <= this [J]; default null.")
+    target_speed_mps: Optional[Union[Num, Literal["initial"]]] = Field(None, description="Constraint on the true mean speed <v> [m/s] (> 0), or 'initial' for the <v> of the paper's gait at the same design; default null (V_des is the target of the design path only).")
+    coefficient_bound_m: Num = Field(0.01, gt=0, description="Bound on every |B-spline coefficient| [m]; default 0.01.")
+    hip_bounds_m: Band = Field((-0.0225, 0.0225), description="Bounds on every hip position d_i [m], the hip inside the body (about 45 mm long); default [-0.0225, 0.0225].")
+    rest_length_bounds_m: Band = Field((0.001, 0.06), description="Bounds on every rest length l_i [m]; default [0.001, 0.06].")
+    hip_rate_max_mps: Num = Field(2.0, gt=0, description="Bound on |dd_i/dt| at every node [m/s]; default 2 (the paper's inputs reach 1.07).")
+    rest_length_rate_max_mps: Num = Field(2.0, gt=0, description="Bound on |dl_i/dt| at every node [m/s]; default 2 (the paper's inputs reach 0.70).")
+    work_smoothing_W: Num = Field(1e-6, gt=0, description="eps of the smooth max(0, P) = (P + sqrt(P^2 + eps^2))/2 in the work [W]; default 1e-6.")
+    intervals: Int = Field(20, ge=8, le=80, description="Shooting intervals per stance of the actuation NLP, 8..80; default 20.")
+    max_iter: Int = Field(500, ge=1, description="Ipopt iterations, >= 1; default 500.")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if (self.feet_lower_m is None) != (self.feet_upper_m is None):
+            key = "feet_upper_m" if self.feet_upper_m is None else "feet_lower_m"
+            _reject(key, None, "feet_lower_m and feet_upper_m given together (or both null)")
+        if self.feet_lower_m is not None:
+            for i in range(3):
+                for j in range(2):
+                    if self.feet_lower_m[i][j] > self.feet_upper_m[i][j]:
+                        _reject(f"feet_lower_m[{i}][{j}]", self.feet_lower_m[i][j],
+                                f"a lower bound <= feet_upper_m[{i}][{j}] = {self.feet_upper_m[i][j]}")
+        if (self.objective == "weighted") != (self.weights is not None):
+            _reject("weights", self.weights, "weights exactly when objective is 'weighted'")
+        if self.weights is not None and (any(v < 0 for v in self.weights.values())
+                                         or not any(v > 0 for v in self.weights.values())):
+            _reject("weights", self.weights, "weights >= 0, at least one > 0")
+        uses_margin = self.objective == "max_margin" or self.min_margin is not None or \
+            (self.weights or {}).get("margin", 0) > 0
+        if self.independent_tripods and uses_margin:
+            _reject("independent_tripods", True, "false when the margin enters (not available yet)")
+        t = self.target_speed_mps
+        if isinstance(t, float) and not t > 0:
+            _reject("target_speed_mps", t, "a speed > 0 m/s or 'initial'")
+        for key in ("hip_bounds_m", "rest_length_bounds_m", "frequency_bounds_hz"):
+            b = getattr(self, key)
+            if b is not None and not b[0] < b[1]:
+                _reject(key, b, "[lo, hi] with lo < hi")
+        return self
+
+    def spec(self):
+        """The :class:`~hexopt.design.actuation.nlp.ActuationSpec` of this section."""
+        from hexopt.design.actuation.nlp import ActuationSpec
+        single = {"max_margin": "margin", "min_moment": "moment", "min_work": "work",
+                  "min_force_deviation": "force_deviation"}
+        weights = tuple(self.weights.items()) if self.objective == "weighted" else \
+            ((single[self.objective], 1.0),)
+        return ActuationSpec(
+            weights=weights, n_basis=self.knots, independent=self.independent_tripods,
+            feet_lower_m=self.feet_lower_m, feet_upper_m=self.feet_upper_m,
+            frequency_bounds_hz=self.frequency_bounds_hz,
+            coefficient_bound_m=self.coefficient_bound_m, hip_bounds_m=self.hip_bounds_m,
+            rest_length_bounds_m=self.rest_length_bounds_m,
+            hip_rate_max_mps=self.hip_rate_max_mps,
+            rest_length_rate_max_mps=self.rest_length_rate_max_mps,
+            force_band=self.force_band, max_force_deviation=self.max_force_deviation,
+            min_margin=self.min_margin, max_moment_cost=self.max_moment_cost,
+            max_work=self.max_work, target_speed_mps=self.target_speed_mps,
+            work_eps_W=self.work_smoothing_W, max_iter=self.max_iter)
+
+
 class Perturbation(_Section):
     """One multiplicative kick to a state variable at the start of a stride."""
 
@@ -476,7 +557,7 @@ class Problem(_Section):
     """A validated problem file.  Build it with :func:`load_problem`.
 
     Attributes are the file's sections: ``name``, ``description``, ``model``, ``protocol``,
-    ``solver``, ``analysis``, ``design``, ``simulate``, ``output``.  ``source`` is the file it
+    ``solver``, ``analysis``, ``design``, ``actuation``, ``simulate``, ``output``.  ``source`` is the file it
     came from (None when built in Python).
     """
 
@@ -487,6 +568,7 @@ class Problem(_Section):
     solver: SolverSection = Field(default_factory=SolverSection, description="Transcription and solver settings.")
     analysis: AnalysisSection = Field(default_factory=AnalysisSection, description="What to compute about the gaits.")
     design: DesignSection = Field(default_factory=DesignSection, description="Optimal design settings.")
+    actuation: ActuationSection = Field(default_factory=ActuationSection, description="Optimal control of the leg actuation (free l_i(t), d_i(t) schedules).")
     simulate: SimulateSection = Field(default_factory=SimulateSection, description="Forward simulation settings.")
     output: OutputSection = Field(default_factory=OutputSection, description="Output settings.")
 
@@ -504,6 +586,13 @@ class Problem(_Section):
             if not fi > 0:
                 _reject("protocol.frequency", _plain(self.protocol.frequency),
                         f"a law with f > 0 Hz at every speed (f = {fi:.4g} Hz at V_des = {v:g} m/s)")
+        if self.actuation.objective != "none":
+            if self.design.objective != "none":
+                _reject("actuation.objective", self.actuation.objective,
+                        "'none' when design.objective is set (one optimisation per problem)")
+            if len(speeds) != 1:
+                _reject("protocol.speeds", _plain(self.protocol.speeds),
+                        "one speed with an actuation objective")
         law, breakpoint = self.protocol.touchdown_law()
         for v in speeds:
             bad = _foot_problem(touchdown_feet(v, self.model.feet_body_m, law, breakpoint))
@@ -574,6 +663,7 @@ class Problem(_Section):
             ("analysis", ", ".join(k for k in ("verify", "bifurcations", "circling")
                                    if getattr(self.analysis, k)) or "none"),
             ("design", self.design.objective),
+            ("actuation", self.actuation.objective),
         ]
         return "\n".join(f"  {k:<10} {val}" for k, val in rows)
 

@@ -336,7 +336,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
         all_gaits += circ
         search, orbits, more = _circling_search(params, design_at, all_gaits, opts, progress)
         all_gaits += more
-    optimum = _optimum(problem, out) if problem.design.objective != "none" else None
+    optimum = _optimum(problem, out) if problem.design.objective != "none" else \
+        _actuation_optimum(problem, out) if problem.actuation.objective != "none" else None
     ok = [g for g in all_gaits if g.success]
     failed = [g for g in records if not g.success]
     summary = Summary(n_points=len(gaits), n_failed=len(failed),
@@ -429,6 +430,18 @@ def _optimum(problem, out):
     if res.gaits:
         export_gait(res.gaits[0], out / "optimum")
     return res.record()
+
+
+def _actuation_optimum(problem, out):
+    """The ``optimum`` of an ``actuation:`` problem; its schedules go to ``out/optimum/``."""
+    from dataclasses import replace as _replace
+    from hexopt.design.actuation.solve import solve_actuation
+    from hexopt.results.records import OptimumRecord
+    sec = problem.actuation
+    opts = _replace(solver_options(problem), intervals=sec.intervals)
+    res = solve_actuation(problem.params(), problem.designs()[0], sec.spec(), out / "optimum",
+                          opts)
+    return OptimumRecord.from_dict(res.to_dict())
 
 
 def _export_reference(problem, gaits, out):

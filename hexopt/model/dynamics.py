@@ -98,12 +98,18 @@ def spring_force(pv: ParamView, leg: Leg):
     return pv.k_N_per_m * (leg.l - leg.L)
 
 
-def _legs(s, tau, td, sigma, p, harmonics, convention, layout=LAYOUT, leg_force=spring_force):
+def paper_inputs(tau, pv: ParamView, harmonics, sigma):
+    """The paper's inputs d_i, l_i of eqs. (10)-(11): the same for both tripods (eq. 3)."""
+    return inputs(tau, pv, harmonics)
+
+
+def _legs(s, tau, td, sigma, p, harmonics, convention, layout=LAYOUT, leg_force=spring_force,
+          input_law=paper_inputs):
     """Per-leg geometry and forces; returns dicts of CasADi expressions (lists of 3)."""
     pv = layout.view(p)
     tri = pv.tripod(sigma)
     x, y, th = s[0], s[1], s[2]
-    d, l = inputs(tau, pv, harmonics)
+    d, l = input_law(tau, pv, harmonics, sigma)
     e2 = (-ca.sin(th), ca.cos(th))
     # Feet fixed in space at touchdown (Table 2); "printed" rotates them with the body.
     th_feet = td[2] if convention == "physical" else th
@@ -139,6 +145,12 @@ class Model:
         ``leg_force(pv, leg) -> F``: the axial force [N] (> 0 in compression) of one leg
         from the stance tripod's view ``pv`` of ``p`` and its :class:`Leg`; None is the
         linear spring of eq. (2), :func:`spring_force`.
+    input_law : callable or None
+        ``input_law(tau, pv, harmonics, sigma) -> (d, l)``: the hip positions d_i(tau) [m]
+        and rest lengths l_i(tau) [m] of the stance tripod's three legs (lists of 3 SX)
+        from the view ``pv`` of ``p`` (not the tripod's), for tripod ``sigma`` (SX);
+        None is the paper's eqs. (10)-(11), :func:`paper_inputs`.  Free actuation
+        schedules (:mod:`hexopt.design.actuation`) enter here.
 
     Attributes
     ----------
@@ -156,15 +168,23 @@ class Model:
         sigma = -1).
     design : casadi.Function
         ``(tau, p) -> (x, y, xdot, ydot, Fx[3], Fy[3], d[3], l[3])`` on the design path.
+    actuation : casadi.Function
+        ``(tau, sigma, p) -> (d[3], l[3], d_dot[3], l_dot[3])``: the inputs the dynamics
+        use (``input_law``) [m] and their stance-time rates [m/s] (at the corners of
+        |sin| in eq. (11) CasADi's sign(0) = 0 is taken for the slope).
     """
 
-    def __init__(self, harmonics, convention, layout: ParamLayout = LAYOUT, leg_force=None):
+    def __init__(self, harmonics, convention, layout: ParamLayout = LAYOUT, leg_force=None,
+                 input_law=None):
         self.harmonics, self.convention, self.layout = harmonics, convention, layout
-        self.standard = layout == LAYOUT and leg_force in (None, spring_force)
+        self.standard = layout == LAYOUT and leg_force in (None, spring_force) \
+            and input_law in (None, paper_inputs)
         self.leg_force = leg_force or spring_force
+        self.input_law = input_law or paper_inputs
         s, td, p = ca.SX.sym("s", 6), ca.SX.sym("td", 3), layout.sym("p")
         tau, sigma = ca.SX.sym("tau"), ca.SX.sym("sigma")
-        legs = _legs(s, tau, td, sigma, p, harmonics, convention, layout, self.leg_force)
+        legs = _legs(s, tau, td, sigma, p, harmonics, convention, layout, self.leg_force,
+                     self.input_law)
         pv = layout.view(p)
         Fx, Fy, M = sum(legs["Fx"]), sum(legs["Fy"]), sum(legs["M"])
         sdot = ca.vertcat(s[3], s[4], s[5], Fx / pv.m_kg, Fy / pv.m_kg, M / pv.I_kg_m2)
@@ -187,6 +207,12 @@ class Model:
         xd, yd, vxd, vyd = design_path(tau, pv, harmonics)
         fd = design_forces(tau, pv, harmonics)
         d, l = inputs(tau, pv, harmonics)
+        da, la = self.input_law(tau, pv, harmonics, sigma)
+        self.actuation = ca.Function(
+            "actuation", [tau, sigma, p],
+            [ca.vertcat(*da), ca.vertcat(*la), ca.jacobian(ca.vertcat(*da), tau),
+             ca.jacobian(ca.vertcat(*la), tau)],
+            ["tau", "sigma", "p"], ["d", "l", "d_dot", "l_dot"])
         self.design = ca.Function(
             "design", [tau, p],
             [xd, yd, vxd, vyd, ca.vertcat(*[f[0] for f in fd]), ca.vertcat(*[f[1] for f in fd]),

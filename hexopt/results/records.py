@@ -487,7 +487,9 @@ class OptimumRecord(_Record):
     success: bool = fld("", "Ipopt converged and every re-checked gait was verified")
     status: str = fld("", "Ipopt's return status (a solver string, not a hexopt enum)")
     message: str = fld("", "what happened, for people")
-    objective: str = fld("", "max_margin, min_moment or min_peak_moment")
+    objective: str = fld("", "max_margin, min_moment or min_peak_moment; actuation_margin, "
+                         "actuation_moment, actuation_work, actuation_force_deviation or "
+                         "actuation_weighted for an actuation problem")
     value: float = fld("see value_unit", "the objective in physical units", decode=num)
     value_unit: str = fld("", "unit of `value`")
     variables: list = fld("", "`name`, `unit`, `value`, `lower`, `upper`, `initial` per design "
@@ -508,3 +510,11 @@ class OptimumRecord(_Record):
                        json_type="object")
     spec: dict | None = fld("", "the design specification (objective, bounds, speeds)",
                             json_type="object or null")
+    work_J: float | None = fld("J", "positive work of the six actuators over a stride, from "
+                               "the NLP (actuation problems only)", decode=opt_num,
+                               default=None, omit_none=True, json_type="number or absent")
+    force_deviation: float | None = fld("-", "RMS deviation of the foot forces from the "
+                                        "measured pattern over the peaks, from the NLP "
+                                        "(actuation problems only)", decode=opt_num,
+                                        default=None, omit_none=True,
+                                        json_type="number or absent")

@@ -338,7 +338,7 @@ class GaitNLP:
         n_st = 2 if formulation == "full" else 1
         if len(self.grids) != n_st:
             raise ValueError(f"{formulation!r} needs {n_st} stance grid(s), got {len(self.grids)}")
-        self.free = entry_names(free)
+        self.free = entry_names(free, mdl.layout)
         self.design = design
         self.controls = tuple(controls)
         self.hook = hook

@@ -147,7 +147,8 @@ class GaitStack:
 
     def bounds(self, bounds=None):
         """``(lbx, ubx, lbg, ubg)``, fresh arrays; ``bounds`` = ``{name: (lo, hi)}`` replaces
-        the stack's named variables and constraints (``(k, name)`` for block k's)."""
+        the stack's named variables and constraints (``(k, name)`` for block k's: its
+        extra variables and constraints, or any name of its GaitNLP's ``index``)."""
         nx, ng = self.x.shape[0], self.g.shape[0]
         lbx, ubx = np.full(nx, -INF), np.full(nx, INF)
         lbg, ubg = np.zeros(ng), np.zeros(ng)
@@ -173,6 +174,11 @@ class GaitStack:
             elif isinstance(key, tuple) and key[1] in self.block_index[key[0]]:
                 sl = self.block_index[key[0]][key[1]]
                 lbx[sl], ubx[sl] = lo, hi
+            elif isinstance(key, tuple) and key[1] in self.blocks[key[0]].nlp.index:
+                # a block's own variable by its GaitNLP name (e.g. a free entry of p)
+                own = self.block_index[key[0]]["w"]
+                pos = np.arange(own.start, own.stop)[self.blocks[key[0]].nlp.index[key[1]]]
+                lbx[pos], ubx[pos] = lo, hi
             else:
                 raise KeyError(f"no constraint or variable named {key!r}")
         return lbx, ubx, lbg, ubg

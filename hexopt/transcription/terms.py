@@ -40,14 +40,16 @@ def p_read(p, name: str, layout: ParamLayout = LAYOUT):
     return p[p_slot(name, 0.0, layout)[0]]
 
 
-def entry_names(names) -> tuple:
-    """Layout entry names of ``names`` (whole parameters expand to all their entries)."""
+def entry_names(names, layout: ParamLayout = LAYOUT) -> tuple:
+    """Entry names of ``layout`` for ``names`` (whole parameters expand to all their
+    entries); a model with an extended layout (e.g. spline coefficients of the actuation)
+    passes its own."""
     names = (names,) if isinstance(names, str) else tuple(names)
     out = []
     for name in names:
         if not isinstance(name, str):
             raise TypeError(f"free: parameter names, not {name!r} (see hexopt.params.LAYOUT)")
-        out += [LAYOUT.names[i] for i in LAYOUT.indices([name])]
+        out += [layout.names[i] for i in layout.indices([name])]
     return tuple(out)
 
 

@@ -1,0 +1,178 @@
+"""Free actuation (issue 12): spline basis, model, work definition, NLP, export and replay.
+
+Small cases (few intervals and knots) keep this module fast; the claims are checked
+against invariants (partition of unity, C2, energy balance), the paper's model and gait
+(solved independently by hexopt's gait solver) and the independent replay of the
+exported files (scipy CubicSpline + solve_ivp, :mod:`hexopt.design.actuation.recheck`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from hexopt.analysis.gait import SolverOptions, solve_gait
+from hexopt.app.problem import load_problem
+from hexopt.design.actuation.model import actuation_model, coefficient_names
+from hexopt.design.actuation.nlp import ActuationSpec, build
+from hexopt.design.actuation.recheck import recheck_schedules
+from hexopt.design.actuation.schedules import export_optimum
+from hexopt.design.actuation.splines import CubicBSpline
+from hexopt.model.dynamics import model
+from hexopt.params import Design, Params
+
+ROOT = Path(__file__).resolve().parents[1]
+P, D = Params(), Design(V_des=0.25, f_hz=10.0)
+
+
+def _basis_fn(b, nu=0):
+    u = ca.SX.sym("u")
+    e = ca.vertcat(*b.expr(u))
+    for _ in range(nu):
+        e = ca.jacobian(e, u)
+    return ca.Function("B", [u], [e])
+
+
+@pytest.mark.parametrize("n", [4, 6, 9])
+def test_basis_is_a_nonnegative_partition_of_unity(n):
+    b = CubicBSpline(n)
+    f = _basis_fn(b)
+    u = np.linspace(0.0, 1.0, 301)
+    B = np.hstack([np.asarray(f(x)) for x in u])
+    assert np.all(B >= -1e-15)
+    np.testing.assert_allclose(B.sum(axis=0), 1.0, atol=1e-14)
+    # only B_0 is nonzero at touchdown (u = 0): a correction without it starts from zero
+    assert B[0, 0] == pytest.approx(1.0) and np.all(np.abs(B[1:, 0]) < 1e-15)
+
+
+def test_basis_is_C2_but_not_C3_at_the_interior_knots():
+    b = CubicBSpline(7)
+    fns = [_basis_fn(b, nu) for nu in range(4)]
+    h = 1e-9
+    for k in b.interior_knots:
+        jumps = [np.abs(np.asarray(f(k + h)) - np.asarray(f(k - h))).max() for f in fns]
+        scale = [np.abs(np.asarray(f(k))).max() for f in fns]
+        for nu in range(3):  # value, slope, curvature continuous (to O(h) of the next one)
+            assert jumps[nu] < 1e-6 * max(scale[nu], 1.0), (k, nu, jumps)
+        assert jumps[3] > 1.0  # the third derivative jumps: a real cubic spline
+
+
+def test_symbolic_basis_matches_scipy_bspline_everywhere():
+    b = CubicBSpline(8)
+    f = _basis_fn(b, 1)
+    u = np.linspace(0.0, 1.0, 97)
+    dB = np.hstack([np.asarray(f(x)) for x in u]).T
+    np.testing.assert_allclose(dB, b.basis(u, 1), atol=1e-9)
+
+
+def test_zero_coefficients_are_the_papers_model():
+    mdl = actuation_model(*P.structure_key(), 6)
+    p1, p0 = mdl.layout.pack(P, D), model(P).layout.pack(P, D)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        s = np.r_[rng.normal(0, 1e-3, 2), rng.normal(0, 0.1), rng.normal(0, 0.2, 3)]
+        tau = rng.uniform(0, 0.05)
+        for sigma in (1.0, -1.0):
+            np.testing.assert_array_equal(np.asarray(mdl.rhs(s, tau, s[:3] * 0.5, sigma, p1)),
+                                          np.asarray(model(P).rhs(s, tau, s[:3] * 0.5, sigma, p0)))
+
+
+def test_actuator_power_is_the_rate_of_mechanical_energy():
+    """sum_i F_i dl_i/dt - (F_i . e2) dd_i/dt = d/dt (kinetic + elastic energy), the
+    definition of the actuator powers (docs/design.md), with random spline corrections."""
+    mdl = actuation_model(*P.structure_key(), 6)
+    rng = np.random.default_rng(2)
+    p = mdl.layout.pack(P, D, act_d=rng.normal(0, 2e-3, (3, 5)), act_l=rng.normal(0, 2e-3, (3, 5)))
+    m, I, k = P.m, P.I, P.k
+    td = np.array([0.0, 0.0, 0.05])
+
+    def energy(s, tau, sigma):
+        F = np.asarray(mdl.forces(s, tau, td, sigma, p)).ravel()
+        return 0.5 * m * (s[3] ** 2 + s[4] ** 2) + 0.5 * I * s[5] ** 2 + np.sum(F ** 2) / (2 * k)
+
+    for sigma in (1.0, -1.0):
+        s = np.array([1e-4, 4e-3, 0.06, -0.01, 0.28, 1.5])
+        tau = 0.017
+        F, Fx, Fy = (np.asarray(v).ravel() for v in mdl.outputs(s, tau, td, sigma, p)[:3])
+        d, l, dd, dl = (np.asarray(v).ravel() for v in mdl.actuation(tau, sigma, p))
+        e2 = np.array([-np.sin(s[2]), np.cos(s[2])])
+        power = np.sum(F * dl) - np.sum((Fx * e2[0] + Fy * e2[1]) * dd)
+        sdot = np.asarray(mdl.rhs(s, tau, td, sigma, p)).ravel()
+        h = 1e-7
+        rate = (energy(s + h * sdot, tau + h, sigma) - energy(s - h * sdot, tau - h, sigma)) / (2 * h)
+        assert power == pytest.approx(rate, rel=1e-6, abs=1e-12)
+        assert abs(power) > 1e-6  # not a trivial 0 = 0
+
+
+@pytest.fixture(scope="module")
+def fixed_inputs():
+    """An actuation NLP with the margin, solved with every coefficient fixed: at zero (the
+    paper's inputs) and at a small nonzero schedule; both exported."""
+    opts = SolverOptions(intervals=12)
+    spec = ActuationSpec(weights=(("moment", 1.0),), n_basis=5, min_margin=-5.0)
+    anlp = build(P, D, spec, opts)
+    names = coefficient_names(5)
+    zero = anlp.solve(bounds={(0, n): (0.0, 0.0) for n in names})
+    bent = {(0, n): ((v := 3e-4 * np.sin(i)), v) for i, n in enumerate(names)}
+    moved = anlp.solve(zero.w, bounds=bent)
+    gait = solve_gait(P, D, replace(opts, verify=False), formulation="symmetric")
+    return anlp, zero, moved, gait
+
+
+def test_paper_inputs_give_todays_gait(fixed_inputs):
+    anlp, zero, _, gait = fixed_inputs
+    assert zero.success, zero.status
+    w_own = anlp.w_own(zero.w)
+    n = len(gait.nlp_result.w)
+    np.testing.assert_allclose(w_own[:n], gait.nlp_result.w, rtol=0, atol=1e-9)
+    m = anlp.measures(zero.w)
+    assert m["spectral_radius"] == pytest.approx(gait.spectral_radius, abs=1e-8)
+
+
+@pytest.mark.parametrize("which", ["zero", "moved"])
+def test_exported_schedules_replay_to_the_nlp_gait(fixed_inputs, tmp_path, which):
+    anlp, zero, moved, _ = fixed_inputs
+    res = {"zero": zero, "moved": moved}[which]
+    assert res.success, res.status
+    m = anlp.measures(res.w)
+    export_optimum(anlp, res.w, tmp_path)
+    check = recheck_schedules(tmp_path)
+    assert check["converged"]
+    # 12 RK4 intervals per stance against an adaptive 1e-13 integration: the NLP's fixed
+    # point (v ~0.28 m/s, omega ~1.75 rad/s) is ~1e-5 off the exact one (O(h^4))
+    assert check["fixed_point_error"] < 3e-5
+    np.testing.assert_allclose(check["stance_durations_s"], m["stance_durations_s"] * 2, rtol=1e-5)
+    assert check["spectral_radius"] == pytest.approx(m["spectral_radius"], abs=1e-3)
+    assert check["mean_speed_mps"] == pytest.approx(m["mean_speed"], rel=1e-5)
+    # the NLP's Simpson sums on 13 nodes against the replay's 2001-point integrals
+    assert check["work_J"] == pytest.approx(m["work_nodes_J"], rel=2e-2)
+    assert check["moment_cost_N2m2s"] == pytest.approx(m["moment_cost_N2m2s"], rel=2e-2)
+    assert check["force_deviation"] == pytest.approx(m["force_deviation"], rel=2e-2)
+
+
+def test_moved_schedule_is_another_gait(fixed_inputs):
+    anlp, zero, moved, _ = fixed_inputs
+    a, b = anlp.measures(zero.w), anlp.measures(moved.w)
+    assert abs(a["spectral_radius"] - b["spectral_radius"]) > 1e-3
+    assert abs(a["work_nodes_J"] - b["work_nodes_J"]) > 1e-3 * a["work_nodes_J"]
+
+
+@pytest.mark.parametrize("name,band,margin,objective", [
+    ("oc_min_moment", 0.25, 0.5, "moment"), ("oc_max_margin", 0.10, None, "margin"),
+    ("oc_min_work", 0.25, 0.2, "work")])
+def test_problem_files_validate(name, band, margin, objective):
+    prob = load_problem(ROOT / "problems" / f"{name}.yaml")
+    spec = prob.actuation.spec()
+    assert spec.force_band == band and spec.min_margin == margin
+    assert dict(spec.weights) == {objective: 1.0}
+    assert prob.designs()[0].f_hz == 10.0 and prob.designs()[0].V_des == 0.25
+    if name == "oc_min_work":
+        assert spec.target_speed_mps == "initial" and spec.feet_lower_m is None
+    else:
+        lo, hi = np.asarray(spec.feet_lower_m), np.asarray(spec.feet_upper_m)
+        np.testing.assert_allclose(hi - lo, 0.006, atol=1e-12)  # +-3 mm
+        np.testing.assert_allclose((hi + lo) / 2, np.asarray(P.feet), atol=1e-12)
