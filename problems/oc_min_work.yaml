@@ -24,5 +24,6 @@ actuation:
   target_speed_mps: initial # the preferred gait's <v>
   force_band: 0.25
   min_margin: 0.2
+  work_smoothing_W: 1.0e-5  # smooth max(0, P) within 5e-6 W: 1e-6 W made Ipopt crawl (500 iterations)
 output:
   figures: false

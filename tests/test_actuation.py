@@ -176,3 +176,22 @@ def test_problem_files_validate(name, band, margin, objective):
         lo, hi = np.asarray(spec.feet_lower_m), np.asarray(spec.feet_upper_m)
         np.testing.assert_allclose(hi - lo, 0.006, atol=1e-12)  # +-3 mm
         np.testing.assert_allclose((hi + lo) / 2, np.asarray(P.feet), atol=1e-12)
+
+
+@pytest.mark.parametrize("overrides,key", [
+    (["actuation.objective=weighted"], "actuation.weights"),
+    (["actuation.independent_tripods=true"], "actuation.independent_tripods"),
+    (["design.objective=max_margin"], "actuation.objective"),
+    (["actuation.feet_upper_m=null"], "actuation.feet"),
+])
+def test_bad_actuation_sections_are_refused_by_name(overrides, key):
+    from hexopt.errors import ProblemError
+    with pytest.raises(ProblemError, match=key.replace(".", r"\.")):
+        load_problem(ROOT / "problems" / "oc_min_moment.yaml", overrides)
+
+
+def test_weighted_objective_reads_its_weights():
+    prob = load_problem(ROOT / "problems" / "oc_min_moment.yaml",
+                        ["actuation.objective=weighted",
+                         "actuation.weights={moment: 1.0, margin: 0.5}"])
+    assert dict(prob.actuation.spec().weights) == {"moment": 1.0, "margin": 0.5}

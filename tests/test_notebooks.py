@@ -29,7 +29,7 @@ def test_readme_python_examples_run(monkeypatch, tmp_path):
 def test_notebooks_are_present():
     names = [p.name for p in NOTEBOOKS]
     assert names == ["01_quick_start.ipynb", "02_stability_and_bifurcations.ipynb",
-                     "03_design_optimisation.ipynb"]
+                     "03_design_optimisation.ipynb", "04_optimal_control.ipynb"]
 
 
 @pytest.mark.slow

@@ -446,6 +446,20 @@ class DesignSection(_Section):
 Band = Annotated[tuple[Num, ...], Field(min_length=2, max_length=2)]
 
 
+class ActuationWeights(_Section):
+    """Weights of the terms of a weighted actuation objective (each term scaled by its
+    value at the paper's inputs)."""
+
+    margin: Num = Field(0.0, ge=0, description="Weight of the eigenvalue-modulus bound (maximises the margin) [-]; default 0.")
+    moment: Num = Field(0.0, ge=0, description="Weight of the coxa-femur moment cost [-]; default 0.")
+    work: Num = Field(0.0, ge=0, description="Weight of the positive actuator work [-]; default 0.")
+    force_deviation: Num = Field(0.0, ge=0, description="Weight of the mean square force deviation [-]; default 0.")
+
+    def items(self):
+        return [(k, getattr(self, k)) for k in ("margin", "moment", "work", "force_deviation")
+                if getattr(self, k) > 0]
+
+
 class ActuationSection(_Section):
     """Optimal control of the leg actuation (issue 12; docs/design.md, Optimal control of
     the actuation): l_i(t), d_i(t) of legs 1-3 are the paper's inputs plus cubic B-spline
@@ -453,7 +467,7 @@ class ActuationSection(_Section):
     its stability as constraints."""
 
     objective: Literal["none", "max_margin", "min_moment", "min_work", "min_force_deviation", "weighted"] = Field("none", description="'none' (default), 'max_margin' (stability margin 1 - spectral radius), 'min_moment' (stride integral of the squared coxa-femur moments [N^2 m^2 s]), 'min_work' (positive work of the six actuators over a stride [J]), 'min_force_deviation' (RMS deviation from the measured force pattern [-]) or 'weighted' (the sum of `weights`, each term scaled by its value at the paper's inputs; margin enters as the eigenvalue-modulus bound).")
-    weights: Optional[dict[Literal["margin", "moment", "work", "force_deviation"], Num]] = Field(None, description="With objective 'weighted': {margin, moment, work, force_deviation} -> weight >= 0 [-]; default null.")
+    weights: Optional[ActuationWeights] = Field(None, description="With objective 'weighted': {margin, moment, work, force_deviation} weights >= 0 [-], one > 0; default null.")
     knots: Int = Field(6, ge=4, le=20, description="Number of cubic B-spline basis functions over the half period pi/Omega (uniform knots), 4..20; the first is fixed at zero (forces start from zero at touchdown); default 6.")
     independent_tripods: Bool = Field(False, description="Give the right tripod its own schedules (full-stride formulation) instead of mirroring the left one (eq. 3); the margin is not available with it yet; default false.")
     feet_lower_m: Optional[Pairs3] = Field(None, description="Lower bounds on the feet of legs 1-3 (e1, e2) [m] when they are free too; null (default) = feet fixed.")
@@ -487,11 +501,10 @@ class ActuationSection(_Section):
                                 f"a lower bound <= feet_upper_m[{i}][{j}] = {self.feet_upper_m[i][j]}")
         if (self.objective == "weighted") != (self.weights is not None):
             _reject("weights", self.weights, "weights exactly when objective is 'weighted'")
-        if self.weights is not None and (any(v < 0 for v in self.weights.values())
-                                         or not any(v > 0 for v in self.weights.values())):
-            _reject("weights", self.weights, "weights >= 0, at least one > 0")
+        if self.weights is not None and not self.weights.items():
+            _reject("weights", _plain(self.weights.model_dump()), "weights >= 0, at least one > 0")
         uses_margin = self.objective == "max_margin" or self.min_margin is not None or \
-            (self.weights or {}).get("margin", 0) > 0
+            (self.weights is not None and self.weights.margin > 0)
         if self.independent_tripods and uses_margin:
             _reject("independent_tripods", True, "false when the margin enters (not available yet)")
         t = self.target_speed_mps

@@ -24,6 +24,10 @@ PARTS = {
                "Fig. 14 stability region in the (V_des, f) plane, region.json"),
     "sect43": ("hexopt.paper.sect43", "run_sect43",
                "Fig. 15 moments and the Sect. 4.3 design study, sect43_report.md"),
+    "optimal_control": ("hexopt.paper.optimal_control", "run_optimal_control",
+                        "free l_i, d_i actuation: moment-margin Pareto fronts at 10 % and 25 % "
+                        "force bands, feet-only against free, work, gain at 5 %, "
+                        "optimal_control.md"),
     "animations": ("hexopt.paper.animations", "paper_animations",
                    "anim_*.gif stride animations (preferred gait, its recovery from a perturbation, "
                    "a circling pair, the period-3 orbit, the max_margin optimum beside the paper's "
@@ -66,7 +70,8 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
             else:
                 fn = getattr(importlib.import_module(module), func)
                 kwargs = {"region": {"workers": workers, "progress": progress},
-                          "sect43": {"progress": progress}}.get(name, {})
+                          "sect43": {"progress": progress},
+                          "optimal_control": {"progress": progress}}.get(name, {})
                 info = fn(out, **kwargs)
             report[name] = {"status": "ok", "time_s": time.perf_counter() - t,
                             "message": str(info)[:500] if info else ""}
@@ -110,6 +115,9 @@ FILES = {
     "region": ("region", "Fig. 14 data: spectral radii, Brent-located boundaries per column, and the "
                          "boundary curves continued in (V_des, f) (continued_curves)"),
     "fig15": ("sect43", "Fig. 15: leg moments about the COM and the coxa-femur joints"),
+    "fig_oc": ("optimal_control", "optimal control of the actuation: Pareto fronts, work, "
+                                  "optimal schedules (see optimal_control.md)"),
+    "optimal_control": ("optimal_control", "free-actuation study (issue 12): report and data"),
     "fig_sect43": ("sect43", "Sect. 4.3 study figure (see sect43_report.md)"),
     "sect43": ("sect43", "Sect. 4.3 study: d-shifts, min-moment and max-margin designs, Pareto front"),
     "anim_preferred": ("animations", "animation of the preferred gait (3 strides, real time slowed 20x)"),

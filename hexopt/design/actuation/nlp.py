@@ -96,6 +96,11 @@ class ActuationSpec:
         Smoothing of max(0, P) in the work [W].
     liftoff_margin_N : float
         The two legs that do not lift keep at least this force at liftoff [N].
+    interior_force_min_N : float
+        Every axial force at every RK4 step before liftoff is at least this [N] (2 % of
+        the largest Table 1 amplitude).  F_i >= 0 alone lets a moment-minimising optimum
+        park a force at zero inside the stance; there the true stride map has a corner (a
+        small perturbation makes that leg lift early) and its Jacobian is not the NLP's.
     max_iter : int
     tol : float
     """
@@ -119,6 +124,7 @@ class ActuationSpec:
     target_speed_mps: object = None
     work_eps_W: float = 1e-6
     liftoff_margin_N: float = 1e-4
+    interior_force_min_N: float = 1e-4
     max_iter: int = 500
     tol: float = 1e-9
 
@@ -250,6 +256,10 @@ class ActuationNLP:
                                else math.inf))
         cons.append(Constraint("max_work", work, -math.inf,
                                spec.max_work if spec.max_work is not None else math.inf))
+        if spec.interior_force_min_N > 0:
+            cons.append(Constraint("interior_force", ca.vertcat(*[
+                ca.vec(nlp.stance(k).F[:, :-1]) for k in range(len(grids))]),
+                spec.interior_force_min_N, math.inf))
         if spec.liftoff_margin_N > 0:
             others = [3 * k + j for k in range(len(grids)) for j in range(3) if j != self.lift]
             cons.append(Constraint("liftoff_margin", outputs["F_end"][others],

@@ -1,0 +1,231 @@
+"""The optimal-control study (issue 12, item 6): ``results/optimal_control.md`` and figures.
+
+At V_des = 0.25 m/s, f = 10 Hz, feet free within +-3 mm of Table 1 (as the problem files):
+
+- Pareto fronts of the moment cost against the margin (epsilon constraint on the margin,
+  one NLP per band, each point warm-started from the previous one), for free actuation and
+  for the feet alone (every spline coefficient fixed at zero: the paper's inputs), at 10 %
+  and 25 % force bands; the positive work of every front point (work against margin);
+- the maximum margin at each band, and the optimal l_i, d_i and foot forces of the
+  maximum-margin optimum against the paper's;
+- the gain at a 5 % band: the minimum moment cost and the maximum margin there against the
+  paper's gait;
+- whether free actuation changes the Sect. 4.3 conclusion (low joint moments and a large
+  margin pull against each other: the front's slope).
+
+The study uses ``INTERVALS`` shooting intervals per stance (the problem files use 20) to
+keep it within minutes; every optimum's margin is re-checked from its exported schedules
+(:func:`hexopt.design.actuation.recheck.recheck_schedules`) for the maximum-margin points.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hexopt.analysis.gait import SolverOptions
+from hexopt.design.actuation.model import coefficient_names
+from hexopt.design.actuation.nlp import ActuationSpec, build, initial_gait
+from hexopt.design.actuation.recheck import recheck_schedules
+from hexopt.design.actuation.schedules import export_optimum
+from hexopt.params import TABLE1_FEET, Design, Params
+from hexopt.plots import actuation as figs
+from hexopt.results.io import write_json_atomic, write_text_atomic
+
+INTERVALS = 14
+BANDS = (0.10, 0.25)
+MARGINS = (0.2, 0.5, 0.8)
+HALF = 0.003
+
+
+def _feet_box():
+    lo = [[e1 - HALF, e2 - HALF] for e1, e2 in TABLE1_FEET]
+    hi = [[e1 + HALF, e2 + HALF] for e1, e2 in TABLE1_FEET]
+    return lo, hi
+
+
+def _spec(objective, band):
+    lo, hi = _feet_box()
+    return ActuationSpec(weights=((objective, 1.0),), feet_lower_m=lo, feet_upper_m=hi,
+                         force_band=band, min_margin=0.0 if objective != "margin" else None,
+                         max_iter=300)
+
+
+def _row(anlp, res, extra=None):
+    m = anlp.measures(res.w)
+    row = {"success": bool(res.success), "status": res.status, "iterations": res.iterations,
+           "time_s": res.time_s, "margin": m.get("margin"),
+           "moment_cost_N2m2s": m["moment_cost_N2m2s"], "work_J": m["work_nodes_J"],
+           "force_deviation": m["force_deviation"], "mean_speed": m["mean_speed"]}
+    row.update(extra or {})
+    return row
+
+
+def _front(params, design, band, gait, log):
+    anlp = build(params, design, _spec("moment", band), SolverOptions(intervals=INTERVALS), gait)
+    fixed = {(0, n): (0.0, 0.0) for n in coefficient_names(anlp.spec.n_basis)}
+    out = {}
+    for mode, extra in (("free actuation", {}), ("feet only", fixed)):
+        x, rows = anlp.x0, []
+        for m in MARGINS:
+            res = anlp.solve(x, bounds={"rho": (0.0, math.sqrt(1.0 - m)), **extra})
+            rows.append(_row(anlp, res, {"min_margin": m}))
+            log(f"band {band:.0%} {mode} margin >= {m}: {res.status}, "
+                f"cost {rows[-1]['moment_cost_N2m2s']:.3g}")
+            if res.success:
+                x = res.w
+        out[mode] = rows
+    return out, anlp
+
+
+def _max_margin(params, design, band, gait, out_dir, log):
+    anlp = build(params, design, _spec("margin", band), SolverOptions(intervals=INTERVALS), gait)
+    res = anlp.solve()
+    d = out_dir / f"optimal_control_max_margin_{int(round(band * 100))}"
+    export_optimum(anlp, res.w, d)
+    check = recheck_schedules(d)
+    row = _row(anlp, res, {"replay_margin": check["margin"],
+                           "replay_radius_difference": check.get("cluster_difference",
+                                                                 check["radius_difference"])})
+    log(f"band {band:.0%} max margin: {res.status}, margin {row['margin']:.4f} "
+        f"(replay {check['margin']:.4f})")
+    return row, anlp, res
+
+
+def _stance_curves(anlp, w):
+    """l, d, F of legs 1-3 over the left stance from an NLP solution (for the figure)."""
+    p = anlp.p_at(w)
+    m = anlp.measures(w)
+    T = m["stance_durations_s"][0]
+    tau = np.linspace(0.0, T, 120)
+    d, l, _, _ = (np.asarray(v) for v in anlp.mdl.actuation.map(tau.size)(tau[None, :], 1.0, p))
+    # forces on the shooting nodes (the NLP's own states)
+    s0, stances, _ = anlp.nlp.unpack(anlp.w_own(w))
+    nodes, T = stances[0]
+    grid = anlp.nlp.grids[0]
+    taus = np.r_[0.0, np.cumsum([T / grid.n] * grid.n)]
+    states = np.column_stack([s0, nodes])
+    F = np.asarray(anlp.mdl.forces.map(taus.size)(states, taus[None, :], s0[:3], 1.0, p))
+    Fi = np.vstack([np.interp(tau, taus, F[i]) for i in range(3)])
+    return {"tau_s": tau, "l": l, "d": d, "F": Fi}
+
+
+def run_optimal_control(out_dir="results", progress=True) -> dict:
+    """Run the study; write ``optimal_control.md``, ``optimal_control.json`` and figures."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = (lambda s: print(f"[optimal_control {time.perf_counter() - t0:6.0f} s] {s}",
+                           flush=True)) if progress else (lambda s: None)
+    params, design = Params(), Design(V_des=0.25, f_hz=10.0)
+    gait = initial_gait(params, design, SolverOptions(intervals=INTERVALS))
+    doc = {"intervals": INTERVALS, "bands": list(BANDS), "margins": list(MARGINS)}
+    fronts, maxm, anlps = {}, {}, {}
+    for band in BANDS:
+        front, anlp = _front(params, design, band, gait, log)
+        fronts[band] = front
+        row, a_m, r_m = _max_margin(params, design, band, gait, out, log)
+        maxm[band] = row
+        anlps[band] = (a_m, r_m)
+    paper = _row(anlps[BANDS[0]][0], _Fake(anlps[BANDS[0]][0].x0))
+    doc["paper"] = paper
+    doc["fronts"] = {f"{b:.2f}": f for b, f in fronts.items()}
+    doc["max_margin"] = {f"{b:.2f}": r for b, r in maxm.items()}
+    # the gain at a 5 % band
+    gain = {}
+    for obj in ("moment", "margin"):
+        a = build(params, design, _spec(obj, 0.05), SolverOptions(intervals=INTERVALS), gait)
+        gain[obj] = _row(a, a.solve())
+        log(f"band 5% {obj}: {gain[obj]['status']}")
+    doc["gain_5pct"] = gain
+    doc["time_s"] = time.perf_counter() - t0
+    write_json_atomic(out / "optimal_control.json", doc)
+    series = {f"{mode}, band {b:.0%}": rows for b, f in fronts.items() for mode, rows in f.items()}
+    figs.save(figs.fronts(series, paper, "moment_cost_N2m2s", "moment cost [N^2 m^2 s]",
+                          "Moment cost against margin (min moment, margin >= m)"),
+              out / "fig_oc_pareto.png")
+    figs.save(figs.fronts(series, paper, "work_J", "positive actuator work [J]",
+                          "Work of the min-moment optima against their margin"),
+              out / "fig_oc_work.png")
+    a_m, r_m = anlps[BANDS[0]]
+    figs.save(figs.schedules(_stance_curves(a_m, a_m.x0), _stance_curves(a_m, r_m.w),
+                             f"max margin, band {BANDS[0]:.0%}"), out / "fig_oc_schedules.png")
+    write_text_atomic(out / "optimal_control.md", report(doc))
+    return doc
+
+
+class _Fake:
+    """An NLP result at a given decision vector (the paper's gait, for its measures)."""
+
+    def __init__(self, w):
+        self.w, self.success, self.status, self.iterations, self.time_s = w, True, "paper", 0, 0.0
+
+
+def _fmt(v, f=".4g"):
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, f)
+
+
+def report(doc) -> str:
+    """The Markdown report of the study document."""
+    p = doc["paper"]
+    lines = ["# Optimal control of the leg actuation (issue 12)", "",
+             "Regenerate with `python -m hexopt.cli reproduce --only optimal_control`.  "
+             f"V_des = 0.25 m/s, f = 10 Hz, feet free within ±3 mm of Table 1, "
+             f"{doc['intervals']} shooting intervals per stance; the moment cost uses the "
+             "documented default joints (`sect43_report.md`).  Free actuation: l_i, d_i are "
+             "the paper's inputs plus cubic B-spline corrections (docs/design.md, Optimal "
+             "control of the actuation); feet only: the corrections fixed at zero.", "",
+             f"Paper's inputs and feet: margin {_fmt(p['margin'])}, moment cost "
+             f"{_fmt(p['moment_cost_N2m2s'])} N² m² s, work {_fmt(p['work_J'])} J, force "
+             f"deviation (RMS over the peaks) {_fmt(p['force_deviation'])}.", "",
+             "## Pareto fronts: minimum moment cost subject to margin ≥ m", "",
+             "![fronts](fig_oc_pareto.png)", "",
+             "| band | mode | m | status | margin | moment cost [N² m² s] | work [J] | force dev. | <v> [m/s] |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for band, front in doc["fronts"].items():
+        for mode, rows in front.items():
+            for r in rows:
+                lines.append(f"| {float(band):.0%} | {mode} | {r['min_margin']} | {r['status']} | "
+                             f"{_fmt(r['margin'])} | {_fmt(r['moment_cost_N2m2s'])} | "
+                             f"{_fmt(r['work_J'])} | {_fmt(r['force_deviation'], '.3f')} | "
+                             f"{_fmt(r['mean_speed'])} |")
+    lines += ["", "## Work against margin", "", "![work](fig_oc_work.png)", "",
+              "## Maximum margin", "",
+              "| band | status | margin (NLP) | margin (replay of the export) | moment cost | work [J] | force dev. |",
+              "|---|---|---|---|---|---|---|"]
+    for band, r in doc["max_margin"].items():
+        lines.append(f"| {float(band):.0%} | {r['status']} | {_fmt(r['margin'])} | "
+                     f"{_fmt(r['replay_margin'])} | {_fmt(r['moment_cost_N2m2s'])} | "
+                     f"{_fmt(r['work_J'])} | {_fmt(r['force_deviation'], '.3f')} |")
+    lines += ["", "Optimal l_i, d_i and axial forces of the maximum-margin optimum at the "
+              "narrowest band against the paper's:", "", "![schedules](fig_oc_schedules.png)",
+              "", "## Gain at a 5 % band", "",
+              "| objective | status | margin | moment cost | work [J] | force dev. |",
+              "|---|---|---|---|---|---|"]
+    for obj, r in doc["gain_5pct"].items():
+        lines.append(f"| {obj} | {r['status']} | {_fmt(r['margin'])} | "
+                     f"{_fmt(r['moment_cost_N2m2s'])} | {_fmt(r['work_J'])} | "
+                     f"{_fmt(r['force_deviation'], '.3f')} |")
+    lines += ["", "## Sect. 4.3 conclusion", "", _conclusion(doc), "",
+              f"Study time {doc['time_s']:.0f} s on a shared machine."]
+    return "\n".join(lines) + "\n"
+
+
+def _conclusion(doc) -> str:
+    parts = []
+    for band, front in doc["fronts"].items():
+        rows = [r for r in front["free actuation"] if r["success"]]
+        if len(rows) >= 2:
+            c = [r["moment_cost_N2m2s"] for r in rows]
+            parts.append(f"at a {float(band):.0%} band the minimum moment cost with free "
+                         f"actuation goes from {c[0]:.3g} (margin ≥ {rows[0]['min_margin']}) to "
+                         f"{c[-1]:.3g} N² m² s (margin ≥ {rows[-1]['min_margin']})")
+    trend = "; ".join(parts) if parts else "the fronts did not converge at enough points"
+    return ("Sect. 4.3 found that the legs with the smallest joint moments are not the most "
+            "stable ones.  With free actuation: " + trend + ".  A moment cost that rises "
+            "with the required margin means the trade-off survives free actuation; compare "
+            "the feet-only rows for how much the actuation lowers the whole front.")
