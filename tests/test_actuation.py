@@ -195,3 +195,13 @@ def test_weighted_objective_reads_its_weights():
                         ["actuation.objective=weighted",
                          "actuation.weights={moment: 1.0, margin: 0.5}"])
     assert dict(prob.actuation.spec().weights) == {"moment": 1.0, "margin": 0.5}
+
+
+def test_free_names_follow_the_models_layout():
+    from hexopt.transcription.terms import entry_names
+    mdl = actuation_model(*P.structure_key(), 5)
+    names = entry_names(("act_l", "b1_e1"), mdl.layout)
+    assert names[:4] == ("cl1_1", "cl1_2", "cl1_3", "cl1_4") and names[-1] == "b1_e1"
+    assert len(names) == 3 * 4 + 1
+    with pytest.raises(KeyError):
+        entry_names(("act_l",))  # not in the paper's layout

@@ -292,7 +292,12 @@ class ActuationNLP:
             f = f + w["force_deviation"] * dev_ms / self.scales["force_deviation_ms"]
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": spec.tol, "ipopt.max_iter": spec.max_iter,
-                "ipopt.mu_strategy": "adaptive"}
+                "ipopt.mu_strategy": "adaptive",
+                # SX evaluation of the whole NLP: ~20-35 s more to build the nlpsol, but
+                # Ipopt's iterations 5-8x faster (the exact Hessian of the MX graph costs
+                # ~0.25 s per evaluation at 20 intervals); measured 47 s against 130 s for
+                # oc_max_margin.  Compiling the stack to C is no way out: 171 MB of C.
+                "expand": True}
         self.stack = GaitStack([block], stack_vars, [Objective("objective", f)], options=opts)
         self.w_index = self.stack.block_index[0]["w"]
         self.x0 = self.initial_guess(w_own0)
