@@ -225,7 +225,8 @@ def run_phases(problem) -> list[str]:
     return (["sweep"] + (["bifurcations"] if a.bifurcations else [])
             + (["circling families", "circling search"] if a.circling else [])
             + (["gait analyses"] if a.sensitivity or a.basin is not None else [])
-            + (["optimum"] if problem.design.objective != "none" else []) + ["outputs"])
+            + (["optimum"] if problem.design.objective != "none"
+               or problem.actuation.objective != "none" else []) + ["outputs"])
 
 
 def _monotone_runs(gaits):
@@ -415,6 +416,10 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     if problem.design.objective != "none":
         with run.phase("optimum", what=f"design optimisation: {problem.design.objective}"):
             optimum = _optimum(problem, out)
+    elif problem.actuation.objective != "none":
+        with run.phase("optimum", what=f"optimal control of the actuation: "
+                       f"{problem.actuation.objective}"):
+            optimum = _actuation_optimum(problem, out)
     _warn_meaningless(all_gaits)
     ok = [g for g in all_gaits if g.success]
     failed = [g for g in records if not g.success]
@@ -557,6 +562,18 @@ def _optimum(problem, out):
     if res.gaits:
         export_gait(res.gaits[0], out / "optimum")
     return res.record()
+
+
+def _actuation_optimum(problem, out):
+    """The ``optimum`` of an ``actuation:`` problem; its schedules go to ``out/optimum/``."""
+    from dataclasses import replace as _replace
+    from hexopt.design.actuation.solve import solve_actuation
+    from hexopt.results.records import OptimumRecord
+    sec = problem.actuation
+    opts = _replace(solver_options(problem), intervals=sec.intervals)
+    res = solve_actuation(problem.params(), problem.designs()[0], sec.spec(), out / "optimum",
+                          opts)
+    return OptimumRecord.from_dict(res.to_dict())
 
 
 def _export_reference(problem, gaits, out):

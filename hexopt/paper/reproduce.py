@@ -28,6 +28,10 @@ PARTS = {
                "basins of attraction along protocol I and at the preferred gait (with its "
                "exact sensitivities): basins.md, fig_basins_protocol1.png, the basins_protocol1 "
                "and basin_preferred solution folders"),
+    "optimal_control": ("hexopt.paper.optimal_control", "run_optimal_control",
+                        "free l_i, d_i actuation: moment-margin Pareto fronts at 10 % and 25 % "
+                        "force bands, feet-only against free, work, gain at 5 %, "
+                        "optimal_control.md"),
     "animations": ("hexopt.paper.animations", "paper_animations",
                    "anim_*.gif stride animations (preferred gait, its recovery from a perturbation, "
                    "a circling pair, the period-3 orbit, the max_margin optimum beside the paper's "
@@ -71,7 +75,8 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
                 fn = getattr(importlib.import_module(module), func)
                 kwargs = {"region": {"workers": workers, "progress": progress},
                           "sect43": {"progress": progress},
-                          "basins": {"progress": progress}}.get(name, {})
+                          "basins": {"progress": progress},
+                          "optimal_control": {"progress": progress}}.get(name, {})
                 info = fn(out, **kwargs)
             report[name] = {"status": "ok", "time_s": time.perf_counter() - t,
                             "message": str(info)[:500] if info else ""}
@@ -115,6 +120,9 @@ FILES = {
     "region": ("region", "Fig. 14 data: spectral radii, Brent-located boundaries per column, and the "
                          "boundary curves continued in (V_des, f) (continued_curves)"),
     "fig15": ("sect43", "Fig. 15: leg moments about the COM and the coxa-femur joints"),
+    "fig_oc": ("optimal_control", "optimal control of the actuation: Pareto fronts, work, "
+                                  "optimal schedules (see optimal_control.md)"),
+    "optimal_control": ("optimal_control", "free-actuation study (issue 12): report and data"),
     "fig_sect43": ("sect43", "Sect. 4.3 study figure (see sect43_report.md)"),
     "sect43": ("sect43", "Sect. 4.3 study: d-shifts, min-moment and max-margin designs, Pareto front"),
     "basins": ("basins", "basin extents along protocol I and at the preferred gait, against the "
