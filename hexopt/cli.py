@@ -482,9 +482,9 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
     _configure_logging(args)
-    interrupt.install()
     try:
-        return args.func(args)
+        with interrupt.remembered():
+            return args.func(args)
     except (ProblemError, ParameterError) as err:
         print(f"hexopt: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -12,7 +12,7 @@ evaluates a function, outside Ipopt's iterations, into the ``KeyboardInterrupt``
 
 Elsewhere a SIGINT can land inside a CasADi call that the caller treats as an ordinary
 failure (a simulation with "no liftoff", a failed lifting leg), and the run would go on.
-So the command line :func:`install`\ s a handler that remembers every SIGINT, and the
+So the command line runs inside :func:`remembered`, which notes every SIGINT, and the
 places that catch such failures, and every gait solve, call :func:`check`, which raises
 ``KeyboardInterrupt`` once one has arrived.
 """
@@ -24,7 +24,7 @@ import signal
 import threading
 
 
-_PENDING = {"sigint": False}
+_PENDING = {"remembering": False, "sigint": False}
 
 
 def _remember(signum, frame):
@@ -32,17 +32,27 @@ def _remember(signum, frame):
     raise KeyboardInterrupt
 
 
-def install():
-    """Remember every SIGINT of this process (the command line calls this once), so that
-    :func:`check` raises even where the ``KeyboardInterrupt`` itself was swallowed."""
-    _PENDING["sigint"] = False
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, _remember)
+@contextlib.contextmanager
+def remembered():
+    """Within the block, remember every SIGINT of this process (the command line runs each
+    command inside it), so that :func:`check` raises even where the ``KeyboardInterrupt``
+    itself was swallowed.  The previous handler is restored after the block."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, _remember)
+    _PENDING.update(remembering=True, sigint=False)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _PENDING.update(remembering=False, sigint=False)
 
 
 def check():
-    """Raise ``KeyboardInterrupt`` if a SIGINT arrived since :func:`install`."""
-    if _PENDING["sigint"]:
+    """Raise ``KeyboardInterrupt`` if a SIGINT arrived inside :func:`remembered` (a no-op
+    outside it, e.g. for library callers that handle their own interrupts)."""
+    if _PENDING["remembering"] and _PENDING["sigint"]:
         raise KeyboardInterrupt
 
 

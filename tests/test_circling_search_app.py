@@ -63,9 +63,10 @@ def test_a_frozen_period_one_motion_seeds_no_solves(monkeypatch):
     res = cs.circling_from_simulation(params, d, g.fixed_point, opts)
     run = cs.kicked_run(params, d, g.fixed_point, 3000)
     half = math.pi / d.omega
-    assert run["period"] == 1
-    assert max(s.duration for s in run["last_stances"]) < 1e-6 * half  # nothing left
-    assert res["record"].status is SearchStatus.NO_VERIFIED_GAIT and res["record"].period == 1
+    # the motion freezes in zero-length stances: the run stops there, a breakdown
+    assert run["broken_down"] and run["period"] is None
+    assert max(s.duration for s in run["last_stances"]) < cs.SHRUNK * half
+    assert res["record"].status is SearchStatus.BREAKS_DOWN and res["record"].period is None
     assert res["gaits"] == [] and calls == []
 
 
