@@ -78,8 +78,12 @@ def _prepare(out, args, markers=None):
 
 
 def cmd_validate(args) -> int:
-    from hexopt.app.scan_problem import is_scan_file, load_scan
-    problem = load_scan(args.file, args.set) if is_scan_file(args.file) else _load(args)
+    from hexopt.app.problem import is_scan_file
+    if is_scan_file(args.file):
+        from hexopt.app.scan_problem import load_scan  # the scan machinery only for scans
+        problem = load_scan(args.file, args.set)
+    else:
+        problem = _load(args)
     print(f"{args.file}: valid")
     if not args.quiet:
         print(problem.summary())

@@ -18,6 +18,7 @@ from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.sim.verify import section_map
 from hexopt.model.dynamics import model
 from hexopt.params import LAYOUT, Design, Params
+from hexopt.results.records import GaitStatus
 from hexopt.sim.simulator import RTOL, ATOL, Simulator
 
 P = Params()
@@ -144,7 +145,7 @@ def test_seed_near_the_spurious_root_fails_with_every_leg():
     lifting leg from the same seed; none gives a gait (and so none gives the spurious
     root): the result is a reported failure."""
     g = solve_gait(P, D, initial_durations=[0.054])
-    assert not g.success and g.message.startswith("NLP failed")
+    assert not g.success and g.status in (GaitStatus.NO_CONVERGENCE, GaitStatus.ITERATION_LIMIT)
     assert [a["lift_legs"] for a in g.solver["attempts"]] == [[3, 6], [1, 4], [2, 5]]
 
 

@@ -326,7 +326,7 @@ def test_speed_grid(tmp_path):
 
 def test_shipped_problem_files_are_valid(capsys):
     from pathlib import Path
-    from hexopt.app.scan_problem import is_scan_file
+    from hexopt.app.problem import is_scan_file
     files = [f for f in sorted((Path(__file__).parents[1] / "problems").glob("*.yaml"))
              if not is_scan_file(f)]  # scan files: tests/test_scan.py
     assert len(files) >= 6

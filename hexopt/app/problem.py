@@ -829,6 +829,17 @@ def load_problem(path, overrides=()) -> Problem:
     return problem
 
 
+def is_scan_file(path) -> bool:
+    """Whether the YAML file at ``path`` is a scan file (it has a top-level ``parameters``
+    mapping) rather than a problem file.  An unreadable file is not (the problem-file
+    loader then reports why)."""
+    try:
+        raw = read_yaml_mapping(path)
+    except ProblemError:
+        return False
+    return isinstance(raw.get("parameters"), dict)
+
+
 def read_yaml_mapping(path, overrides=()) -> dict:
     """The top-level mapping of a YAML file with ``--set`` overrides applied, unvalidated
     (empty file: ``{}``).  Raises :class:`~hexopt.errors.ProblemError` naming the file."""

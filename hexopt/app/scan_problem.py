@@ -34,7 +34,7 @@ from hexopt.app.problem import (Bool, Int, ModelSection, Num, SolverSection, _ex
 from hexopt.errors import ProblemError
 from hexopt.params import F_PREF, LAYOUT, V_PREF, Design
 
-__all__ = ["ScanProblem", "load_scan", "is_scan_file", "OUTPUTS"]
+__all__ = ["ScanProblem", "load_scan", "OUTPUTS"]
 
 #: Outputs of a scan whose Sobol' indices may be asked for (columns of the Parquet file).
 OUTPUTS = ("margin", "mean_speed", "spectral_radius", "stride_period", "stable")
@@ -296,14 +296,3 @@ def load_scan(path, overrides=()) -> ScanProblem:
         raise ProblemError(_explain(err, path, overrides, root=ScanProblem)) from None
     scan._source = path
     return scan
-
-
-def is_scan_file(path) -> bool:
-    """Whether the YAML file at ``path`` is a scan file (it has a top-level ``parameters``
-    mapping) rather than a problem file.  An unreadable file is not (the problem-file
-    loader then reports why)."""
-    try:
-        raw = read_yaml_mapping(path)
-    except ProblemError:
-        return False
-    return isinstance(raw.get("parameters"), dict)
