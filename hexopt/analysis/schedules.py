@@ -28,6 +28,37 @@ def stance_samples(T, kink_tau, n):
     return np.concatenate([np.linspace(0.0, kink_tau, n1), np.linspace(kink_tau, T, n - n1 + 1)[1:]])
 
 
+def stride_table(stances) -> dict:
+    """The schedule table (columns of :func:`schedules`) of one stride from its stances.
+
+    Parameters
+    ----------
+    stances : sequence of (t0, sigma, tau, d, l)
+        Per stance, left then right: its touchdown time ``t0`` [s], ``sigma`` (+1 left,
+        -1 right), the stance clock samples ``tau`` (n,) [s], and the active tripod's hip
+        positions ``d`` and rest lengths ``l``, (3, n) [m] each (legs 1-3 or 4-6).
+
+    Returns
+    -------
+    dict of ndarray
+        ``t_s``, ``stance``, ``tau_s``, ``l1_m`` .. ``l6_m``, ``d1_m`` .. ``d6_m``; NaN for
+        the swinging legs.
+    """
+    cols = {c: [] for c in ["t_s", "stance", "tau_s"] + [f"l{i}_m" for i in range(1, 7)]
+            + [f"d{i}_m" for i in range(1, 7)]}
+    for t0, sigma, tau, d, l in stances:
+        nan = np.full(tau.size, np.nan)
+        active = range(1, 4) if sigma > 0 else range(4, 7)
+        cols["t_s"].append(t0 + tau)
+        cols["stance"].append(np.full(tau.size, float(sigma)))
+        cols["tau_s"].append(tau)
+        for i in range(1, 7):
+            j = (i - 1) % 3
+            cols[f"l{i}_m"].append(l[j] if i in active else nan)
+            cols[f"d{i}_m"].append(d[j] if i in active else nan)
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
 def schedules(gait, samples_per_stance: int = 100):
     """Input schedules of one stride of ``gait`` and the metadata to replay it.
 
@@ -61,22 +92,12 @@ def schedules(gait, samples_per_stance: int = 100):
     fn = mdl.design
     kink = math.pi / design.omega
     T_L, T_R = (float(t) for t in gait.stance_durations)
-    cols = {c: [] for c in ["t_s", "stance", "tau_s"] + [f"l{i}_m" for i in range(1, 7)]
-            + [f"d{i}_m" for i in range(1, 7)]}
+    parts = []
     for t0, T, sigma in ((0.0, T_L, 1), (T_L, T_R, -1)):
         tau = stance_samples(T, kink, samples_per_stance)
         out = fn.map(tau.size)(tau[None, :], p)
-        d, l = np.asarray(out[6]), np.asarray(out[7])      # (3, n) each
-        nan = np.full(tau.size, np.nan)
-        active = range(1, 4) if sigma > 0 else range(4, 7)
-        cols["t_s"].append(t0 + tau)
-        cols["stance"].append(np.full(tau.size, float(sigma)))
-        cols["tau_s"].append(tau)
-        for i in range(1, 7):
-            j = (i - 1) % 3
-            cols[f"l{i}_m"].append(l[j] if i in active else nan)
-            cols[f"d{i}_m"].append(d[j] if i in active else nan)
-    table = {k: np.concatenate(v) for k, v in cols.items()}
+        parts.append((t0, sigma, tau, np.asarray(out[6]), np.asarray(out[7])))
+    table = stride_table(parts)
     feet = design.feet_of(params)
     s0 = gait.touchdown_state()
     metadata = {

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from hexopt.analysis.schedules import stride_table
 from hexopt.params import mirror_feet
 from hexopt.results.io import write_schedules
 from hexopt.sim.simulator import state_to_section
@@ -30,21 +31,12 @@ def optimal_schedules(anlp, x, samples_per_stance: int = 101):
     if nlp.formulation == "symmetric":
         Ts = Ts * 2
     T_L, T_R = Ts
-    cols = {c: [] for c in ["t_s", "stance", "tau_s"] + [f"l{i}_m" for i in range(1, 7)]
-            + [f"d{i}_m" for i in range(1, 7)]}
+    parts = []
     for t0, T, sigma in ((0.0, T_L, 1), (T_L, T_R, -1)):
         tau = np.linspace(0.0, T, samples_per_stance)
         d, l, _, _ = (np.asarray(v) for v in mdl.actuation.map(tau.size)(tau[None, :], sigma, p))
-        nan = np.full(tau.size, np.nan)
-        active = range(1, 4) if sigma > 0 else range(4, 7)
-        cols["t_s"].append(t0 + tau)
-        cols["stance"].append(np.full(tau.size, float(sigma)))
-        cols["tau_s"].append(tau)
-        for i in range(1, 7):
-            j = (i - 1) % 3
-            cols[f"l{i}_m"].append(l[j] if i in active else nan)
-            cols[f"d{i}_m"].append(d[j] if i in active else nan)
-    table = {k: np.concatenate(v) for k, v in cols.items()}
+        parts.append((t0, sigma, tau, d, l))
+    table = stride_table(parts)
     feet = tuple((float(a), float(b)) for a, b in pv.feet)
     f_hz = float(pv.f_hz)
     lift = anlp.lift + 1
