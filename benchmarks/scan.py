@@ -195,8 +195,9 @@ def write_md(res: dict, path: Path):
         "# `hexopt scan` at scale (issue 15, item 4)", "",
         "<!-- The tables are written by `python benchmarks/scan.py`; the text below them",
         "is by hand. -->", "",
-        f"Machine: {res['machine']}.  Measured {res['date']}, while other jobs shared the "
-        "cores: absolute times are noisy, ratios of one run less so.", "",
+        f"Machine: {res['machine']}.  Measured {res['date']}, load average "
+        f"{res.get('load_average', float('nan')):.2f} at the start (other jobs may share the "
+        "cores: absolute times are noisy, ratios of one run less so).", "",
         "| what | measured |", "| --- | --- |",
         f"| throughput, one core (batches in-process) | {tp['gaits_per_s_per_core']:.0f} verified "
         f"gaits/s ({tp['ms_per_sample']:.2f} ms a sample, {tp['verified_gaits']}/{tp['samples']} found) |",
@@ -251,7 +252,8 @@ def main(argv=None) -> int:
     n_tp, n_dask, n_10k = (512, 1024, 2048) if args.quick else (2048, 4096, 10_000)
     res = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
                       f"{platform.python_version()}",
-           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "quick": args.quick}
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "quick": args.quick,
+           "load_average": os.getloadavg()[0]}
     res["throughput"] = throughput(n_tp)
     print("throughput", json.dumps(res["throughput"]), flush=True)
     res["dask"] = dask_runs(n_dask, n_10k)
