@@ -42,7 +42,11 @@ Comparison rules (see :func:`compare`):
   2.6e-8 m/(m/s), and the per-speed eigenvalues and re-checks by up to 2.2e-6 relative.
   Those are held to 1e-5; the objective value itself stays at 1e-9;
 - heading changes (``ZERO_BY_SYMMETRY``) are exactly zero on a straight gait, where their
-  value is rounding noise (1e-16 rad); differences below 1e-12 rad pass;
+  value is rounding noise (1e-16 rad); differences below 1e-12 rad pass.  The mean turn of
+  a kicked long run is one of them: where the run settles on a non-turning period-1 orbit
+  (upright_fold's kicked runs, about 1e-14 rad per stride) it is rounding, and the early
+  stop of settled runs (the rest of the run repeats the settled orbit) moved it by up to
+  5.5e-13 rad; a turning run's mean turn (0.3 rad) is held to 1e-9 relative as before;
 - keys that measure the run, not the answer (``IGNORED``: times, versions, paths) are skipped,
   and so are messages (``MESSAGES``, text for people, compared and reported but not failing);
 - iteration counts are reported, not failed;
@@ -79,7 +83,7 @@ DIAGNOSTICS = {"residual", "return_error", "duration_error",
                "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
 LOOSE = {".touchdown.optimised_touchdown_frequency": 1e-5, ".touchdown.curves": 1e-5}
 STRICT = {".touchdown.optimised_touchdown_frequency.value"}
-ZERO_BY_SYMMETRY = {"delta_theta_per_stride", "delta_theta_per_period"}
+ZERO_BY_SYMMETRY = {"delta_theta_per_stride", "delta_theta_per_period", "mean_turn_rad_per_stride"}
 SYMMETRY_ATOL = 1e-12
 COUNTS = {"iterations", "ipopt_iterations", "newton_iterations", "iter_count"}
 
