@@ -277,3 +277,41 @@ def test_help_lists_the_options_with_examples(capsys):
     for option in ("--gait", "--strides", "--slow", "--fps", "--camera", "--compare", "--perturb",
                    "--out", "--format", "example:", "hexopt animate problems/preferred.yaml"):
         assert option in text
+
+
+def test_an_actuation_optimum_is_drawn_with_its_own_schedules(tmp_path):
+    """The optimum of an ``actuation:`` problem (a quick one: 10 intervals, 5 basis
+    functions, minimum force deviation, the feet fixed) is animated with its own model: the
+    simulation from its fixed point comes back after a stride (the return check), and the
+    drawn l_i, d_i are the exported schedules (hexopt solve's optimum/schedules.csv,
+    interpolated independently) to 1e-9 m, not the paper's inputs (which they leave by more
+    than 1e-5 m)."""
+    from dataclasses import replace
+    from scipy.interpolate import CubicSpline
+    from hexopt.app.animate import stride_frames
+    from hexopt.model.dynamics import model as paper_model
+    sets = ["actuation.objective=min_force_deviation", "actuation.intervals=10",
+            "actuation.knots=5", "actuation.feet_lower_m=null", "actuation.feet_upper_m=null",
+            "actuation.force_band=0.25"]
+    problem = tmp_path / "oc.yaml"
+    problem.write_text((ROOT / "problems" / "oc_max_margin.yaml").read_text())
+    assert main(["solve", str(problem), "--out", str(tmp_path / "out"), "-q",
+                 *sum((["--set", s] for s in sets), [])]) == 0
+    table = np.genfromtxt(tmp_path / "out" / "optimum" / "schedules.csv", delimiter=",",
+                          names=True)
+    g = load_gait(problem, "optimum", sets)
+    assert g.model is not None and g.model.layout != LAYOUT
+    frames, _ = stride_frames(g, 1, fps=40, slow=10.0)
+    assert frames.return_error < 1e-5
+    left = table["stance"] > 0
+    drawn = frames.sigma > 0
+    tau = frames.tau[drawn]
+    plain = replace(g.params, values=())  # the same animal without the coefficients
+    paper = paper_model(plain)
+    p0 = paper.layout.pack(plain, g.design)
+    for i in range(3):
+        for col, out in ((f"l{i + 1}_m", frames.l), (f"d{i + 1}_m", frames.d)):
+            spline = CubicSpline(table["tau_s"][left], table[col][left])
+            np.testing.assert_allclose(out[drawn, i], spline(tau), rtol=0, atol=1e-9)
+    d_paper = np.array([np.asarray(paper.design(t, p0)[6]).ravel() for t in tau])
+    assert np.max(np.abs(d_paper - frames.d[drawn])) > 1e-5

@@ -277,7 +277,7 @@ def stride_frames(gait: AnimatedGait, strides=DEFAULT_STRIDES, *, fps=DEFAULT_FP
     if pert is not None and pert.stride >= n_sim:
         raise ParameterError("perturbation.stride", pert.stride, f"a stride < strides = {n_sim}")
     res = simulate_gait(gait.params, gait.design, s0=gait.touchdown_state, strides=n_sim,
-                        samples=2, perturbation=pert)
+                        samples=2, perturbation=pert, model=gait.model)
     if not res.success:
         raise SolveError(f"{gait.label}: the simulation from the fixed point failed "
                          f"({res.message})")
@@ -300,11 +300,10 @@ def stride_frames(gait: AnimatedGait, strides=DEFAULT_STRIDES, *, fps=DEFAULT_FP
 
 def _sample(res, gait, times, end):
     """Frame arrays at ``times`` from the stances of simulation ``res``."""
-    from hexopt.model.dynamics import model
     from hexopt.sim.simulator import Simulator
-    sim = Simulator(gait.params, gait.design)
-    mdl = model(gait.params)
-    p = mdl.layout.pack(gait.params, gait.design)
+    sim = Simulator(gait.params, gait.design, model=gait.model)
+    mdl = sim.model
+    p = sim.p
     n = len(times)
     # Stance of each frame: the last touchdown at or before t (the end belongs to the last).
     k_of = np.clip(np.searchsorted(res.touchdown_times, times, side="right") - 1, 0, len(end) - 1)

@@ -122,6 +122,9 @@ class AnimatedGait:
     selector : GaitSelector
     info : dict
         V_des, f_hz, spectral radius, stable, verification message, fixed point.
+    model : Model or None
+        The model the gait belongs to (an actuation optimum's, whose spline coefficients
+        are in ``params.values``); None: the paper's.
     """
 
     label: str
@@ -134,6 +137,7 @@ class AnimatedGait:
     source: str
     selector: GaitSelector
     info: dict = field(default_factory=dict)
+    model: object = None
 
     def identity(self) -> dict:
         """JSON-ready description for the sidecar file."""
@@ -324,7 +328,7 @@ def _select_in_doc(doc, problem, sel: GaitSelector | None, where: str) -> Animat
 def _select_in_problem(problem, sel: GaitSelector | None, where: str) -> AnimatedGait:
     from hexopt.analysis.gait import solve_gait
     if sel is None:
-        if problem.design.objective != "none":
+        if problem.design.objective != "none" or problem.actuation.objective != "none":
             sel = GaitSelector(GaitKind.OPTIMUM)
         else:
             speeds = problem.speeds()
@@ -334,6 +338,8 @@ def _select_in_problem(problem, sel: GaitSelector | None, where: str) -> Animate
         gait = solve_gait(problem.params(), design, _solver_options(problem))
         label = f"{problem.name}: straight, V_des = {design.V_des:.3g} m/s"
         return _from_gait(gait, problem, sel, where, label)
+    if sel.kind is GaitKind.OPTIMUM and problem.actuation.objective != "none":
+        return _actuation_optimum(problem, sel, where)
     if sel.kind is GaitKind.OPTIMUM:
         if problem.design.objective == "none":
             raise ProblemError(f"{where}: design.objective is none, so there is no optimum; "
@@ -354,6 +360,48 @@ def _select_in_problem(problem, sel: GaitSelector | None, where: str) -> Animate
     raise ProblemError(f"{where}: {sel.kind.value} gaits come from the sweep of `hexopt solve`; "
                        f"run `hexopt solve {where}` first (it writes {solved}), then animate "
                        "that solution.json")
+
+
+def _actuation_optimum(problem, sel, where) -> AnimatedGait:
+    """The optimum of an ``actuation:`` problem, re-solved, as an AnimatedGait of its own
+    model: the optimal spline coefficients go into ``params.values`` and the optimal feet
+    and frequency into the design, so the simulation is the optimum's gait (the return
+    check of :func:`~hexopt.app.animate.stride_frames` confirms it)."""
+    import tempfile
+    from dataclasses import replace
+    from hexopt.app.runner import solver_options
+    from hexopt.design.actuation.model import COEFFICIENTS, RIGHT
+    from hexopt.design.actuation.solve import solve_actuation
+    from hexopt.sim.simulator import section_to_state, state_to_section
+    sec = problem.actuation
+    opts = replace(solver_options(problem), intervals=sec.intervals)
+    params, design = problem.params(), problem.designs()[0]
+    with tempfile.TemporaryDirectory() as tmp:  # its export is checked and not kept
+        res = solve_actuation(params, design, sec.spec(), tmp, opts)
+    if not res.success:
+        raise SolveError(f"{where}: the optimal control failed ({res.message}); there is no "
+                         "optimum to animate")
+    anlp, mdl = res.anlp, res.anlp.mdl
+    p = anlp.p_at(res.x)
+    view = mdl.layout.view(p)
+    coef = {name: tuple(map(tuple, np.asarray(getattr(view, name), float)))
+            for name in COEFFICIENTS + RIGHT if name in mdl.layout}
+    params_opt = replace(params, values=coef)
+    design_opt = replace(design, f_hz=float(view.f_hz),
+                         feet=tuple(tuple(map(float, b)) for b in np.asarray(view.feet)))
+    meas = res.nlp
+    s0 = np.asarray(meas["touchdown_state"], float)
+    T = list(meas["stance_durations_s"])
+    T = T * 2 if len(T) == 1 else T
+    x = state_to_section(s0)
+    info = {"fixed_point": dict(zip(("v", "delta", "theta", "omega"), map(float, x))),
+            "spectral_radius": res.recheck.get("spectral_radius"),
+            "stable": res.recheck.get("margin", -1.0) > 0,
+            "verification": "replayed from the exported schedules: " + res.message}
+    label = (f"{problem.name}: optimal actuation ({res.objective}), "
+             f"V_des = {design.V_des:.3g} m/s")
+    return AnimatedGait(label, params_opt, design_opt, section_to_state(x), 1, float(sum(T)),
+                        0.0, where, sel, info, model=mdl)
 
 
 def load_gait(file, selector=None, overrides=()) -> AnimatedGait:

@@ -196,7 +196,7 @@ class SimulationResult:
 # --- simulation ---------------------------------------------------------------------------
 
 def simulate_gait(params: Params, design: Design, s0=None, strides=10, samples=200,
-                  perturbation=None, settle_strides=0) -> SimulationResult:
+                  perturbation=None, settle_strides=0, model=None) -> SimulationResult:
     """Simulate ``strides`` full strides and evaluate the leg outputs on the samples.
 
     Parameters
@@ -216,6 +216,9 @@ def simulate_gait(params: Params, design: Design, s0=None, strides=10, samples=2
     settle_strides : int
         Strides simulated (and discarded) from ``s0`` before recording; the recording then
         starts at the state reached, translated to the origin (translation invariance).
+    model : Model, optional
+        The model to simulate (default the paper's, ``model(params)``); its added
+        parameters come from ``params.values`` (e.g. an actuation optimum's coefficients).
 
     Returns
     -------
@@ -233,7 +236,7 @@ def simulate_gait(params: Params, design: Design, s0=None, strides=10, samples=2
     pert = Perturbation.coerce(perturbation)
     if pert is not None and pert.stride >= strides:
         raise ParameterError("perturbation.stride", pert.stride, f"a stride < strides = {strides}")
-    sim = Simulator(params, design)
+    sim = Simulator(params, design, model=model)
     s = design_touchdown_state(params, design) if s0 is None else np.array(s0, float)
     if s.shape != (6,) or not np.all(np.isfinite(s)):
         raise ParameterError("s0", s0, "6 finite numbers (x, y, theta, xdot, ydot, thetadot)")

@@ -11,10 +11,12 @@ strides, the gaits, render time):
   ``protocol1/solution.json`` or, when that has none, found and solved as the circling search
   does (:func:`hexopt.analysis.circling_search.circling_from_simulation`);
 - ``anim_max_margin_vs_paper.gif``: the ``max_margin`` optimum (``problems/max_margin.yaml``,
-  feet free within +-3 mm) beside the paper's design at the same speed.  The optimal-control
-  optimum of issue 12 does not exist yet; this is the design optimum hexopt has.
+  feet free within +-3 mm) beside the paper's design at the same speed.
   ``anim_max_margin_vs_paper_perturbed.gif``: both after xdot is doubled at a touchdown
-  (Fig. 10), the optimum's recovery against the paper design's.
+  (Fig. 10), the optimum's recovery against the paper design's;
+- ``anim_oc_max_margin_vs_paper.gif``: the optimal-control optimum of
+  ``problems/oc_max_margin.yaml`` (free l_i, d_i schedules and feet, forces within 10 % of
+  the measured pattern) beside the paper's design, simulated with its own schedules.
 
 The protocol solutions come from the ``paper`` part (``<out>/protocol4/solution.json`` and
 so on), which should run first.
@@ -100,6 +102,16 @@ def _optimum_vs_paper(out: Path) -> dict:
                 **common)}
 
 
+def _actuation_vs_paper(out: Path) -> dict:
+    labels = ["optimal actuation: maximum margin", "paper's inputs and feet"]  # one solve only
+    title = ("V_des = 0.25 m/s: free l_i, d_i within 10 % of the measured forces (left) "
+             "against the paper's (right)")
+    return animate(PROBLEMS / "oc_max_margin.yaml", "optimum", strides=3, slow=20.0, fps=FPS,
+                   dpi=DPI, title=title, labels=labels,
+                   compare=(PROBLEMS / "preferred.yaml", "straight@0.25"),
+                   out=out / "anim_oc_max_margin_vs_paper.gif")
+
+
 def paper_animations(out_dir="results") -> dict:
     """Write the animations of the module docstring into ``out_dir``.
 
@@ -125,5 +137,6 @@ def paper_animations(out_dir="results") -> dict:
                                  slow=20.0, dpi=DPI, camera="fixed",
                                  out=out / "anim_orbit3_protocol1.gif")
     docs.update(_optimum_vs_paper(out))
+    docs["oc_max_margin_vs_paper"] = _actuation_vs_paper(out)
     return {k: {"file": Path(d["path"]).name, "bytes": d["bytes"], "frames": d["frames"],
                 "render_s": round(d["time_s"]["total"], 2)} for k, d in docs.items()}

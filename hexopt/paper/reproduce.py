@@ -34,8 +34,8 @@ PARTS = {
                         "optimal_control.md"),
     "animations": ("hexopt.paper.animations", "paper_animations",
                    "anim_*.gif stride animations (preferred gait, its recovery from a perturbation, "
-                   "a circling pair, the period-3 orbit, the max_margin optimum beside the paper's "
-                   "design), each with a JSON sidecar; needs the paper part's solutions"),
+                   "a circling pair, the period-3 orbit, the max_margin and optimal-control optima beside "
+                   "the paper's design), each with a JSON sidecar; needs the paper part's solutions"),
 }
 
 
@@ -135,6 +135,8 @@ FILES = {
     "anim_max_margin": ("animations", "the max_margin optimum beside the paper's design at 0.25 m/s"),
     "anim_max_margin_vs_paper_perturbed": ("animations", "the same two designs after xdot is doubled "
                                                          "at a touchdown (Fig. 10)"),
+    "anim_oc_max_margin": ("animations", "the optimal-control optimum (oc_max_margin: free l_i, d_i) "
+                                         "beside the paper's design at 0.25 m/s"),
 }
 
 
