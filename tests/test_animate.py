@@ -315,3 +315,24 @@ def test_an_actuation_optimum_is_drawn_with_its_own_schedules(tmp_path):
             np.testing.assert_allclose(out[drawn, i], spline(tau), rtol=0, atol=1e-9)
     d_paper = np.array([np.asarray(paper.design(t, p0)[6]).ravel() for t in tau])
     assert np.max(np.abs(d_paper - frames.d[drawn])) > 1e-5
+
+
+def test_a_gait_solved_in_python_animates_like_its_file(tmp_path):
+    """``animate_gait`` on a Gait from solve_gait draws the same frames as ``animate`` on the
+    problem file of that gait (the same fixed point, simulation and sampling), and it
+    refuses a failed gait with the same message as a file would."""
+    from hexopt.analysis.gait import solve_gait
+    from hexopt.app.animate import animate_gait
+    from hexopt.params import Design, Params
+    g = solve_gait(Params(), Design(0.25, 10.0))
+    problem = tmp_path / "p.yaml"
+    problem.write_text("name: p\nprotocol: {speeds: [0.25], frequency: 10.0}\n")
+    a = animate_gait(g, tmp_path / "a.gif", strides=1, fps=10, dpi=30)
+    b = animate(problem, "straight@0.25", out=tmp_path / "b.gif", strides=1, fps=10, dpi=30)
+    assert a["frames"] == b["frames"] and a["gaits"][0]["return_error"] == pytest.approx(
+        b["gaits"][0]["return_error"], rel=1e-6, abs=1e-12)
+    assert a["gaits"][0]["fixed_point"] == pytest.approx(b["gaits"][0]["fixed_point"], rel=1e-9)
+    bad = solve_gait(Params(), Design(0.25, 10.0), initial_durations=[0.054])
+    assert not bad.success
+    with pytest.raises(SolveError, match="no gait"):
+        animate_gait(bad, tmp_path / "c.gif")

@@ -44,12 +44,13 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from hexopt.app.animate_gaits import (SELECTOR_HELP, SPEED_MATCH, AnimatedGait, GaitKind,
-                                      GaitSelector, shown_path, load_gait)
+                                      GaitSelector, gait_panel, shown_path, load_gait)
 from hexopt.errors import ParameterError, SolveError
 from hexopt.params import mirror_feet
 
 __all__ = ["AnimatedGait", "GaitKind", "GaitSelector", "SELECTOR_HELP", "SPEED_MATCH",
-           "StrideFrames", "Timing", "animate", "load_gait", "sidecar_path", "stride_frames"]
+           "StrideFrames", "Timing", "animate", "animate_gait", "gait_panel", "load_gait",
+           "sidecar_path", "stride_frames"]
 
 #: Default number of strides drawn.
 DEFAULT_STRIDES = 3
@@ -382,8 +383,7 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
     dict
         The sidecar document: ``path``, ``sidecar``, ``bytes``, timing, gaits, render time.
     """
-    from hexopt.plots.animation import mp4_available, render_animation
-    from hexopt.results.io import write_json_atomic
+    from hexopt.plots.animation import mp4_available
     t_start = time.perf_counter()
     if camera not in CAMERAS:
         raise ParameterError("camera", camera, f"one of {CAMERAS}")
@@ -401,17 +401,67 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
     if compare is not None:
         f2, s2 = _compare_target(compare, file)
         panels.append(load_gait(f2, s2, overrides if Path(f2) == Path(file) else ()))
-    if labels is not None:
-        if len(labels) != len(panels):
-            raise ParameterError("labels", labels, f"{len(panels)} panel title(s)")
-        panels = [replace(g, label=str(lab)) for g, lab in zip(panels, labels)]
+    panels = _labelled(panels, labels)
+    if out is None:
+        out = _default_path(file, panels, fmt, overrides)
+    return _render(panels, out, fmt, t_start, strides=strides, slow=slow, fps=fps,
+                   camera=camera, perturb=perturb, dpi=dpi, title=title)
+
+
+def animate_gait(gait, out, *, compare=None, strides=DEFAULT_STRIDES, slow=DEFAULT_SLOW,
+                 fps=DEFAULT_FPS, camera="follow", perturb=None, dpi=72, title=None,
+                 labels=None) -> dict:
+    """:func:`animate` for gaits already solved in Python (no problem file).
+
+    Parameters
+    ----------
+    gait : Gait
+        A verified straight or circling gait (:func:`~hexopt.analysis.gait.solve_gait`,
+        :func:`~hexopt.analysis.bifurcation.circling_at`) of the paper's model.
+    out : str or Path
+        The animation file (.gif, or .mp4 where ffmpeg exists).
+    compare : Gait, optional
+        A second gait drawn beside the first over the same model time.
+    strides, slow, fps, camera, perturb, dpi, title, labels
+        As for :func:`animate`.
+
+    Returns
+    -------
+    dict
+        The sidecar document (:func:`animate`).
+    """
+    t_start = time.perf_counter()
+    if camera not in CAMERAS:
+        raise ParameterError("camera", camera, f"one of {CAMERAS}")
+    out = Path(out)
+    fmt = out.suffix.lower().lstrip(".") if out.suffix.lower().lstrip(".") in FORMATS else "gif"
+    panels = _labelled([gait_panel(g) for g in ([gait] if compare is None else [gait, compare])],
+                       labels)
+    return _render(panels, out, fmt, t_start, strides=strides, slow=slow, fps=fps,
+                   camera=camera, perturb=perturb, dpi=dpi, title=title)
+
+
+def _labelled(panels, labels):
+    """``panels`` with the titles ``labels`` (None: their own)."""
+    if labels is None:
+        return panels
+    if len(labels) != len(panels):
+        raise ParameterError("labels", labels, f"{len(panels)} panel title(s)")
+    return [replace(g, label=str(lab)) for g, lab in zip(panels, labels)]
+
+
+def _render(panels, out, fmt, t_start, *, strides, slow, fps, camera, perturb, dpi, title):
+    """Frames, the animation file and its sidecar for the loaded ``panels``."""
+    from hexopt.plots.animation import mp4_available, render_animation
+    from hexopt.results.io import write_json_atomic
+    if fmt == "mp4" and not mp4_available():
+        raise ParameterError("format", "mp4", "gif: MP4 needs ffmpeg, which Matplotlib cannot find "
+                             "on this machine")
     t_solved = time.perf_counter()
     frames0, timing = stride_frames(panels[0], strides, fps=fps, slow=slow, perturbation=perturb)
     frames = [frames0] + [stride_frames(g, strides, fps=fps, slow=slow, perturbation=perturb,
                                         duration=timing.duration)[0] for g in panels[1:]]
     t_framed = time.perf_counter()
-    if out is None:
-        out = _default_path(file, panels, fmt, overrides)
     out = Path(out)
     if out.suffix.lower() != f".{fmt}":
         out = out.with_name(out.name + f".{fmt}")

@@ -239,6 +239,19 @@ def _from_gait(gait, problem, selector, source, label) -> AnimatedGait:
                         gait.stride_period, float(gait.delta_theta), source, selector, info)
 
 
+def gait_panel(gait, source: str = "python") -> AnimatedGait:
+    """An AnimatedGait from a solved straight or circling :class:`~hexopt.analysis.gait.Gait`
+    (of the paper's model), labelled by its kind and speed; refused like any other if it
+    failed or did not verify."""
+    straight = bool(gait.symmetric)
+    turn = 1 if straight or gait.delta_theta > 0 else -1
+    sel = GaitSelector(GaitKind.STRAIGHT if straight else GaitKind.CIRCLING,
+                       float(gait.design.V_des), turn)
+    kind = "straight" if straight else f"circling {'left' if turn > 0 else 'right'}"
+    label = f"{kind}, V_des = {gait.design.V_des:.3g} m/s"
+    return _from_gait(gait, None, sel, source, label)
+
+
 def _entry_design(entry, problem) -> Design:
     return Design(float(entry["V_des"]), float(entry["f_hz"]),
                   feet=tuple(map(tuple, entry["feet_body_m"])) if entry.get("feet_body_m") else None,
