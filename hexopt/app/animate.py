@@ -383,19 +383,8 @@ def animate(file, gait=None, *, out=None, strides=DEFAULT_STRIDES, slow=DEFAULT_
     dict
         The sidecar document: ``path``, ``sidecar``, ``bytes``, timing, gaits, render time.
     """
-    from hexopt.plots.animation import mp4_available
     t_start = time.perf_counter()
-    if camera not in CAMERAS:
-        raise ParameterError("camera", camera, f"one of {CAMERAS}")
-    if out is not None and fmt is None:
-        suffix = Path(out).suffix.lower().lstrip(".")
-        fmt = suffix if suffix in FORMATS else "gif"
-    fmt = fmt or "gif"
-    if fmt not in FORMATS:
-        raise ParameterError("format", fmt, f"one of {FORMATS}")
-    if fmt == "mp4" and not mp4_available():
-        raise ParameterError("format", "mp4", "gif: MP4 needs ffmpeg, which Matplotlib cannot find "
-                             "on this machine")
+    fmt = _checked_format(camera, out, fmt)  # before any solve
     first = load_gait(file, gait, overrides)
     panels = [first]
     if compare is not None:
@@ -431,14 +420,30 @@ def animate_gait(gait, out, *, compare=None, strides=DEFAULT_STRIDES, slow=DEFAU
         The sidecar document (:func:`animate`).
     """
     t_start = time.perf_counter()
-    if camera not in CAMERAS:
-        raise ParameterError("camera", camera, f"one of {CAMERAS}")
     out = Path(out)
-    fmt = out.suffix.lower().lstrip(".") if out.suffix.lower().lstrip(".") in FORMATS else "gif"
+    fmt = _checked_format(camera, out, None)
     panels = _labelled([gait_panel(g) for g in ([gait] if compare is None else [gait, compare])],
                        labels)
     return _render(panels, out, fmt, t_start, strides=strides, slow=slow, fps=fps,
                    camera=camera, perturb=perturb, dpi=dpi, title=title)
+
+
+def _checked_format(camera, out, fmt) -> str:
+    """The animation format (``fmt``, else from the suffix of ``out``, else gif), refused
+    with :class:`~hexopt.errors.ParameterError` like a bad ``camera`` before any work."""
+    from hexopt.plots.animation import mp4_available
+    if camera not in CAMERAS:
+        raise ParameterError("camera", camera, f"one of {CAMERAS}")
+    if out is not None and fmt is None:
+        suffix = Path(out).suffix.lower().lstrip(".")
+        fmt = suffix if suffix in FORMATS else "gif"
+    fmt = fmt or "gif"
+    if fmt not in FORMATS:
+        raise ParameterError("format", fmt, f"one of {FORMATS}")
+    if fmt == "mp4" and not mp4_available():
+        raise ParameterError("format", "mp4", "gif: MP4 needs ffmpeg, which Matplotlib cannot find "
+                             "on this machine")
+    return fmt
 
 
 def _labelled(panels, labels):
@@ -452,11 +457,8 @@ def _labelled(panels, labels):
 
 def _render(panels, out, fmt, t_start, *, strides, slow, fps, camera, perturb, dpi, title):
     """Frames, the animation file and its sidecar for the loaded ``panels``."""
-    from hexopt.plots.animation import mp4_available, render_animation
+    from hexopt.plots.animation import render_animation
     from hexopt.results.io import write_json_atomic
-    if fmt == "mp4" and not mp4_available():
-        raise ParameterError("format", "mp4", "gif: MP4 needs ffmpeg, which Matplotlib cannot find "
-                             "on this machine")
     t_solved = time.perf_counter()
     frames0, timing = stride_frames(panels[0], strides, fps=fps, slow=slow, perturbation=perturb)
     frames = [frames0] + [stride_frames(g, strides, fps=fps, slow=slow, perturbation=perturb,

@@ -382,15 +382,12 @@ def _actuation_optimum(problem, sel, where) -> AnimatedGait:
     check of :func:`~hexopt.app.animate.stride_frames` confirms it)."""
     import tempfile
     from dataclasses import replace
-    from hexopt.app.runner import solver_options
+    from hexopt.app.runner import solve_actuation_problem
     from hexopt.design.actuation.model import COEFFICIENTS, RIGHT
-    from hexopt.design.actuation.solve import solve_actuation
     from hexopt.sim.simulator import section_to_state, state_to_section
-    sec = problem.actuation
-    opts = replace(solver_options(problem), intervals=sec.intervals)
     params, design = problem.params(), problem.designs()[0]
     with tempfile.TemporaryDirectory() as tmp:  # its export is checked and not kept
-        res = solve_actuation(params, design, sec.spec(), tmp, opts)
+        res = solve_actuation_problem(problem, tmp)
     if not res.success:
         raise SolveError(f"{where}: the optimal control failed ({res.message}); there is no "
                          "optimum to animate")

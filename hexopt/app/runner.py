@@ -564,16 +564,19 @@ def _optimum(problem, out):
     return res.record()
 
 
+def solve_actuation_problem(problem, out_dir):
+    """:func:`~hexopt.design.actuation.solve.solve_actuation` of an ``actuation:`` problem
+    (its one speed, its section's settings and intervals); schedules go to ``out_dir``."""
+    from hexopt.design.actuation.solve import solve_actuation
+    sec = problem.actuation
+    opts = replace(solver_options(problem), intervals=sec.intervals)
+    return solve_actuation(problem.params(), problem.designs()[0], sec.spec(), out_dir, opts)
+
+
 def _actuation_optimum(problem, out):
     """The ``optimum`` of an ``actuation:`` problem; its schedules go to ``out/optimum/``."""
-    from dataclasses import replace as _replace
-    from hexopt.design.actuation.solve import solve_actuation
     from hexopt.results.records import OptimumRecord
-    sec = problem.actuation
-    opts = _replace(solver_options(problem), intervals=sec.intervals)
-    res = solve_actuation(problem.params(), problem.designs()[0], sec.spec(), out / "optimum",
-                          opts)
-    return OptimumRecord.from_dict(res.to_dict())
+    return OptimumRecord.from_dict(solve_actuation_problem(problem, out / "optimum").to_dict())
 
 
 def _export_reference(problem, gaits, out):
