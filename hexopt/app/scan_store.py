@@ -11,16 +11,14 @@ order, into ``DIR/scan.parquet`` (one row group per part, so memory stays one ba
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from hexopt.results.io import (PointStoreMismatch, fingerprint_differences, fingerprint_key,
-                               read_json, write_json_atomic)
+from hexopt.results.io import (PointStoreMismatch, atomic_open, fingerprint_differences,
+                               fingerprint_key, read_json, write_json_atomic)
 
 __all__ = ["ScanStore", "rows_table", "COLUMN_UNITS", "SCAN_FILE", "PARTS"]
 
@@ -75,19 +73,6 @@ def rows_table(results, names, units: dict) -> pa.Table:
     all_units = {**{n: units[n] for n in names}, **COLUMN_UNITS}
     table = pa.table(cols)
     return table.replace_schema_metadata({b"units": json.dumps(all_units).encode()})
-
-
-def _write_atomic(table: pa.Table, path: Path):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        pq.write_table(table, tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class ScanStore:
@@ -147,7 +132,8 @@ class ScanStore:
         meta[_META] = json.dumps({"run": self.run_key, "batch": batch, "start": start,
                                   "rows": table.num_rows}).encode()
         path = self._path(batch)
-        _write_atomic(table.replace_schema_metadata(meta), path)
+        with atomic_open(path, "wb") as fh:
+            pq.write_table(table.replace_schema_metadata(meta), fh)
         return path
 
     def done(self, expected: dict) -> set[int]:
@@ -176,26 +162,19 @@ class ScanStore:
     def combine(self, batches) -> Path:
         """Stream the parts of ``batches`` (in this order) into ``DIR/scan.parquet``."""
         target = self.directory / SCAN_FILE
-        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=f".{SCAN_FILE}.", suffix=".tmp")
-        os.close(fd)
-        writer = None
-        try:
-            for b in batches:
-                table = pq.read_table(self._path(b))
-                meta = dict(table.schema.metadata or {})
-                meta.pop(_META, None)
-                meta[_META] = json.dumps({"run": self.run_key}).encode()
-                table = table.replace_schema_metadata(meta)
-                if writer is None:
-                    writer = pq.ParquetWriter(tmp, table.schema)
-                writer.write_table(table)
-            if writer is not None:
-                writer.close()
-                writer = None
-            os.replace(tmp, target)
-        except BaseException:
-            if writer is not None:
-                writer.close()
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_open(target, "wb") as fh:
+            writer = None
+            try:
+                for b in batches:
+                    table = pq.read_table(self._path(b))
+                    meta = dict(table.schema.metadata or {})
+                    meta.pop(_META, None)
+                    meta[_META] = json.dumps({"run": self.run_key}).encode()
+                    table = table.replace_schema_metadata(meta)
+                    if writer is None:
+                        writer = pq.ParquetWriter(fh, table.schema)
+                    writer.write_table(table)
+            finally:
+                if writer is not None:
+                    writer.close()
         return target

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["to_jsonable", "write_json_atomic", "read_json", "write_text_atomic",
+__all__ = ["to_jsonable", "atomic_open", "write_json_atomic", "read_json", "write_text_atomic",
            "prepare_out_dir", "PointStore", "PointStoreMismatch", "point_key", "write_schedules",
            "read_schedules", "SCHEDULE_COLUMNS", "SOLVE_MARKERS"]
 
@@ -82,8 +82,10 @@ os.umask(_UMASK)
 
 
 @contextlib.contextmanager
-def _atomic_open(path, mode="w"):
-    """Open a temporary file next to ``path``; on success move it onto ``path``."""
+def atomic_open(path, mode="w"):
+    """Open a temporary file next to ``path``; on success move it onto ``path`` (fsynced,
+    readable by everyone like any result, the directory entry fsynced too); on any error
+    remove it, so ``path`` is either the old file or the whole new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -104,7 +106,7 @@ def _atomic_open(path, mode="w"):
 def write_json_atomic(path, obj, *, indent=2) -> Path:
     """Write ``obj`` (see :func:`to_jsonable`) as JSON to ``path`` atomically."""
     data = to_jsonable(obj)
-    with _atomic_open(path) as fh:
+    with atomic_open(path) as fh:
         json.dump(data, fh, indent=indent, allow_nan=False)
         fh.write("\n")
     return Path(path)
@@ -118,7 +120,7 @@ def read_json(path):
 
 def write_text_atomic(path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically."""
-    with _atomic_open(path) as fh:
+    with atomic_open(path) as fh:
         fh.write(text)
     return Path(path)
 
@@ -517,7 +519,7 @@ def write_schedules(directory, table: dict, metadata: dict | None = None) -> dic
     paths = {"csv": write_text_atomic(directory / "schedules.csv", "\n".join(lines) + "\n")}
     meta = {"columns": columns, **(metadata or {})}
     paths["json"] = write_json_atomic(directory / "schedules.json", meta)
-    with _atomic_open(directory / "schedules.mat", "wb") as fh:
+    with atomic_open(directory / "schedules.mat", "wb") as fh:
         savemat(fh, {**{c: data[:, j] for j, c in enumerate(columns)},
                      "metadata_json": json.dumps(to_jsonable(meta), allow_nan=False)})
     paths["mat"] = directory / "schedules.mat"
