@@ -116,8 +116,10 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
     with tempfile.TemporaryDirectory() as tmp:
         for name, (desc, argv_, target, _) in cmds.items():
             out = Path(tmp) / name
-            n = 1 if name == "reproduce" else repeat
-            warm = run(argv_, out)                      # fills the compile cache
+            whole = name == "reproduce"
+            n = 1 if whole else repeat
+            # fills the compile cache; `reproduce` (minutes) runs once, after the others
+            warm = (float("nan"), 0, "", 0.0) if whole else run(argv_, out)
             times, cpus, status, err = [], [], warm[1], warm[2]
             for _ in range(n):
                 t, status, err, cpu = run(argv_, out)
@@ -130,7 +132,11 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
                    "met": None if target is None else med <= target}
             if status != 0:
                 res["stderr"] = err
-            if profile and target is not None and med > target:
+            if whole and (out / "reproduce.json").exists():  # its own per-part wall times
+                rep = json.loads((out / "reproduce.json").read_text())
+                res["parts_s"] = {k: v["time_s"] for k, v in rep["parts"].items()}
+                res["workers"] = rep.get("workers")
+            elif profile and target is not None and med > target:
                 prof = Path(tmp) / f"{name}.prof"
                 run(argv_, out, profile=prof)
                 res["profile"] = profile_summary(prof)
@@ -175,6 +181,10 @@ def markdown(doc: dict) -> str:
         lines.append(f"| {res['description']} | {res['median_s']:.2f} s | "
                      f"{res['median_cpu_s']:.2f} s | {target} | {base} | {ratio} | {met} |")
     for name, res in results.items():
+        if "parts_s" in res:
+            lines += ["", f"`hexopt reproduce` by part ({res.get('workers')} workers, wall time "
+                      "from its `reproduce.json`):", "", "| part | wall time |", "|---|---|",
+                      *[f"| {k} | {v:.1f} s |" for k, v in res["parts_s"].items()]]
         if "profile" in res:
             lines += ["", f"Profile of `{name}` (cumulative time, one run):", "",
                       "| function | where | calls | cumulative |", "|---|---|---|---|",

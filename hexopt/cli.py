@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -220,10 +221,14 @@ def cmd_reproduce(args) -> int:
     if unknown:
         raise ProblemError(f"--only {' '.join(unknown)}: no such part; choose from "
                            f"{', '.join(PARTS)}")
-    doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers,
+    doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers or _cores(),
                         progress=not args.quiet)
     if not args.quiet:
-        print(f"figures and tables in {args.out}/")
+        for name, part in doc["parts"].items():
+            print(f"{name:16s} {part['status']:7s} {part['time_s']:7.1f} s"
+                  + (f"  {part['message']}" if part["status"] != "ok" else ""))
+        print(f"figures and tables in {args.out}/ ({doc['time_s']:.0f} s, "
+              f"{doc['workers']} workers)")
     return _failures(doc)
 
 
@@ -459,9 +464,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default="results", help="output root (default results)")
     p.add_argument("--only", metavar="NAME", nargs="+", default=None,
                    help="regenerate only these figures/tables")
-    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                   help="parallel processes (default 1)")
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                   help="parallel processes (default: every core, here "
+                        f"{_cores()}); the results do not depend on it")
     return parser
+
+
+def _cores() -> int:
+    """Cores this process may use (the default of ``reproduce --workers``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def _configure_logging(args):

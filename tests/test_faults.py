@@ -99,15 +99,24 @@ def test_ctrl_c_stops_ipopt_within_a_second(tmp_path):
 
 
 def test_ctrl_c_stops_a_solve_with_status_130(tmp_path):
-    """``hexopt solve problems/max_margin.yaml`` spends most of its seconds in Ipopt; a SIGINT
-    two seconds in ends the process within two seconds, exit 130, with the resume hint."""
+    """``hexopt solve problems/max_margin.yaml`` spends most of its seconds in its optimum
+    phase (the NLP and Ipopt); a SIGINT half a second into that phase ends the process within
+    two seconds, exit 130, with the resume hint.  The phase start is read from the ``-v`` log,
+    so a slow start-up on a loaded machine cannot move the signal out of the solve."""
     import signal
     import time
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "hexopt.cli", "solve", "problems/max_margin.yaml",
-                             "--out", str(tmp_path / "out"), "-q"], cwd=ROOT, env=env,
+                             "--out", str(tmp_path / "out"), "-v"], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
+    seen = []
+    for line in proc.stderr:                 # the -v log: "... optimum: design optimisation"
+        seen.append(line)
+        if "optimum:" in line:
+            break
+    else:
+        raise AssertionError("no optimum phase in the log:\n" + "".join(seen[-20:]))
+    time.sleep(0.5)
     assert proc.poll() is None, "finished before the interrupt: the test needs a longer solve"
     sent = time.perf_counter()
     proc.send_signal(signal.SIGINT)

@@ -38,7 +38,8 @@ from hexopt.sim.simulator import Simulator, section_to_state, state_to_section
 from hexopt.sim.verify import compiled_simulator
 
 __all__ = ["COORDINATES", "UNITS", "BasinSpec", "Basin", "gait_basin", "strides_to_return",
-           "kicked_section", "figure_kicks", "basin_simulator"]
+           "kicked_section", "figure_kicks", "basin_simulator", "basin_pieces",
+           "measure_piece", "assemble"]
 
 #: Kickable section coordinates and their index in x = (v, delta, theta, omega).
 COORDINATES = {"v": 0, "delta": 1, "omega": 3}
@@ -127,9 +128,9 @@ class Basin:
             message=f"{self.simulations} kicked simulations of up to {s.strides} strides")
 
 
-def basin_simulator(gait):
-    """The compiled simulator of the gait's model and design (scipy's without a compiler)."""
-    sim = Simulator(gait.params, gait.design)
+def basin_simulator(params, design):
+    """The compiled simulator of the paper's model at ``design`` (scipy's without a compiler)."""
+    sim = Simulator(params, design)
     return compiled_simulator(sim) or sim
 
 
@@ -219,6 +220,47 @@ def _slice(sim, x_star, cx, cy, spec, count):
             "strides_to_return": n}
 
 
+def basin_pieces(spec: BasinSpec) -> list[tuple]:
+    """The independent pieces of a basin measurement, in the order :func:`assemble` takes.
+
+    ``("ray", coordinate, sign)`` for each coordinate and sign (-1.0 first), then
+    ``("slice", x, y)`` for each slice.  Each piece needs only the simulator, x* and
+    ``spec`` (:func:`measure_piece`), so pieces can run in other processes.
+    """
+    rays = [("ray", c, sign) for c in COORDINATES for sign in (-1.0, 1.0)]
+    return rays + [("slice", cx, cy) for cx, cy in spec.slices]
+
+
+def measure_piece(sim, x_star, piece: tuple, spec: BasinSpec) -> tuple:
+    """One piece of :func:`basin_pieces`: ``(result, simulations run)``.
+
+    A ray's result is ``(extent, bracket)``, a slice's its dict (:class:`Basin`).
+    """
+    count = [0]
+    x_star = np.asarray(x_star, float)
+    if piece[0] == "ray":
+        out = _ray(sim, x_star, piece[1], piece[2], spec, count)
+    elif piece[0] == "slice":
+        out = _slice(sim, x_star, piece[1], piece[2], spec, count)
+    else:
+        raise ValueError(f"basin piece {piece!r}: 'ray' or 'slice'")
+    return out, count[0]
+
+
+def assemble(spec: BasinSpec, x_star, results: list, counts: list) -> Basin:
+    """The :class:`Basin` from the measured pieces (in :func:`basin_pieces` order)."""
+    pieces = basin_pieces(spec)
+    if len(results) != len(pieces) or len(counts) != len(pieces):
+        raise ValueError(f"{len(results)} results for {len(pieces)} basin pieces")
+    extents, brackets, slices = {}, {}, []
+    rays = {(pc[1], pc[2]): r for pc, r in zip(pieces, results) if pc[0] == "ray"}
+    for c in COORDINATES:
+        (lo, blo), (hi, bhi) = rays[(c, -1.0)], rays[(c, 1.0)]
+        extents[c], brackets[c] = (lo, hi), {"minus": blo, "plus": bhi}
+    slices = [r for pc, r in zip(pieces, results) if pc[0] == "slice"]
+    return Basin(spec, np.asarray(x_star, float), extents, brackets, slices, int(sum(counts)))
+
+
 def gait_basin(gait, spec: BasinSpec | None = None, sim=None, progress=None) -> Basin:
     """Measure the basin of ``gait`` (a verified Gait or GaitRecord with its params/design).
 
@@ -227,32 +269,24 @@ def gait_basin(gait, spec: BasinSpec | None = None, sim=None, progress=None) -> 
     gait : Gait
     spec : BasinSpec, optional
     sim : simulator, optional
-        Default :func:`basin_simulator` of the gait.
+        Default :func:`basin_simulator` of the gait's params and design.
     progress : callable, optional
-        ``progress(done, total)`` after each ray and slice.
+        ``progress(done, total)`` after each piece (ray or slice).
     """
     spec = spec or BasinSpec()
     if not gait.success:
         raise ValueError("a basin needs a found gait")
-    sim = sim or basin_simulator(gait)
+    sim = sim or basin_simulator(gait.params, gait.design)
     x_star = np.asarray(gait.fixed_point, float)
-    count = [0]
-    extents, brackets = {}, {}
-    total, done = 2 * len(COORDINATES) + len(spec.slices), 0
-    for c in COORDINATES:
-        lo, blo = _ray(sim, x_star, c, -1.0, spec, count)
-        hi, bhi = _ray(sim, x_star, c, 1.0, spec, count)
-        extents[c], brackets[c] = (lo, hi), {"minus": blo, "plus": bhi}
-        done += 2
+    pieces = basin_pieces(spec)
+    results, counts = [], []
+    for done, piece in enumerate(pieces, 1):
+        out, n = measure_piece(sim, x_star, piece, spec)
+        results.append(out)
+        counts.append(n)
         if progress:
-            progress(done, total)
-    slices = []
-    for cx, cy in spec.slices:
-        slices.append(_slice(sim, x_star, cx, cy, spec, count))
-        done += 1
-        if progress:
-            progress(done, total)
-    return Basin(spec, x_star, extents, brackets, slices, count[0])
+            progress(done, len(pieces))
+    return assemble(spec, x_star, results, counts)
 
 
 def figure_kicks(gait, factor: float = 2.0) -> dict:

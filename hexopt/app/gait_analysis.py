@@ -14,7 +14,8 @@ import logging
 from dataclasses import replace
 from pathlib import Path
 
-from hexopt.analysis.basin import BasinSpec, figure_kicks, gait_basin
+from hexopt.analysis.basin import (BasinSpec, assemble, basin_pieces, basin_simulator,
+                                   figure_kicks, gait_basin, measure_piece)
 from hexopt.analysis.gait import Gait, solve_gait
 from hexopt.analysis.sensitivity import gait_sensitivity
 from hexopt.app.progress import progress as show_progress
@@ -59,7 +60,7 @@ def _basin_targets(section, records):
 
 
 def add_gait_analyses(problem, params, design_at, records, gaits, opts, out_dir,
-                      progress=True) -> tuple[list, list]:
+                      progress=True, workers=1) -> tuple[list, list]:
     """``records`` with the analyses the problem asks for, and the figures to draw.
 
     Parameters
@@ -75,6 +76,10 @@ def add_gait_analyses(problem, params, design_at, records, gaits, opts, out_dir,
     opts : SolverOptions
     out_dir : Path
     progress : bool
+    workers : int
+        Processes for the basins: their rays and slices (:func:`~hexopt.analysis.basin.
+        basin_pieces`) are independent simulations, so the basins are the same as in one
+        process.
 
     Returns
     -------
@@ -113,18 +118,55 @@ def add_gait_analyses(problem, params, design_at, records, gaits, opts, out_dir,
             jobs.append(lambda s=sens_of[i], r=records[i]: _sensitivity_figure(s, r, out_dir))
     if an.basin is not None:
         spec = basin_spec(an.basin)
-        for i in _basin_targets(an.basin, records):
-            live = _live(source[i], params, design_at, opts)
-            if live is None:
-                continue
-            bar = show_progress(total=2 * 3 + len(spec.slices),
-                                desc=f"basin at V_des = {records[i].V_des:g}", enabled=progress)
-            basin = gait_basin(live, spec, progress=lambda done, total: bar.update(done - bar.n))
-            bar.close()
+        lives = {i: _live(source[i], params, design_at, opts)
+                 for i in _basin_targets(an.basin, records)}
+        lives = {i: g for i, g in lives.items() if g is not None}
+        for i, basin in _basins(lives, spec, progress, workers).items():
             records[i] = replace(records[i], basin=basin.record())
             if figures:
-                jobs.append(lambda b=basin, g=live, r=records[i]: _basin_figure(b, g, r, out_dir))
+                jobs.append(lambda b=basin, g=lives[i], r=records[i]: _basin_figure(b, g, r, out_dir))
     return records, jobs
+
+
+def _basins(lives: dict, spec: BasinSpec, progress: bool, workers: int) -> dict:
+    """Index -> :class:`~hexopt.analysis.basin.Basin` of each live gait."""
+    if workers <= 1:
+        out = {}
+        for i, live in lives.items():
+            bar = show_progress(total=len(basin_pieces(spec)),
+                                desc=f"basin at V_des = {live.design.V_des:g}", enabled=progress)
+            out[i] = gait_basin(live, spec, progress=lambda done, total: bar.update(done - bar.n))
+            bar.close()
+        return out
+    from hexopt.app.parallel import map_points
+    pieces = basin_pieces(spec)
+    items = [(live.params, live.design, [float(v) for v in live.fixed_point], spec, piece)
+             for live in lives.values() for piece in pieces]
+    res = map_points(_basin_piece, items, keys=[str(k) for k in range(len(items))],
+                     workers=workers, progress=progress, desc="basin rays and slices")
+    bad = [r.get("message", "") for r in res if r.get("status") != "ok"]
+    if bad:
+        raise RuntimeError(f"{len(bad)} basin pieces failed: {bad[0]}")
+    out = {}
+    for k, (i, live) in enumerate(lives.items()):
+        mine = res[k * len(pieces):(k + 1) * len(pieces)]
+        out[i] = assemble(spec, live.fixed_point, [r["result"] for r in mine],
+                          [r["simulations"] for r in mine])
+    return out
+
+
+#: One simulator per (params, design) in a worker process.
+_SIMULATORS: dict = {}
+
+
+def _basin_piece(item) -> dict:
+    """One ray or slice of a basin (a picklable point of :func:`_basins`)."""
+    params, design, x_star, spec, piece = item
+    key = (repr(params), repr(design))
+    if key not in _SIMULATORS:
+        _SIMULATORS[key] = basin_simulator(params, design)
+    result, n = measure_piece(_SIMULATORS[key], x_star, piece, spec)
+    return {"status": "ok", "result": result, "simulations": n}
 
 
 def _sensitivity_figure(sens, record: GaitRecord, out_dir: Path):

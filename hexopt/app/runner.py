@@ -324,7 +324,7 @@ def _record(g) -> GaitRecord:
 
 
 def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, progress=True,
-              verbose=False) -> dict:
+              verbose=False, split_sweep=True) -> dict:
     """Solve a problem and write ``solution.json`` (:mod:`hexopt.results.schema`) into
     ``out_dir``.
 
@@ -335,6 +335,13 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     workers, scheduler :
         With ``workers > 1`` or a dask ``scheduler`` address the speed range is split into
         chunks continued in parallel (:func:`parallel_sweep`); else one continuation.
+        ``workers`` processes also share the circling search and the basins (each point
+        as in one process).
+    split_sweep : bool
+        False keeps the sweep one continuation even with ``workers > 1`` (its chunks
+        start afresh, so their gaits agree with one continuation only to solver
+        tolerance); ``hexopt reproduce`` uses this so its numbers do not depend on
+        ``--workers``.
     resume : bool
         Reuse points saved by an interrupted earlier run.
 
@@ -369,7 +376,7 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
                                    "rerun without --resume")
             gaits, folds, info = arclength_sweep(problem, out_dir=out, progress=progress,
                                                  desc=run.label("sweep"))
-        elif (workers > 1 or scheduler is not None) and len(speeds) > 2:
+        elif (workers > 1 or scheduler is not None) and len(speeds) > 2 and split_sweep:
             gaits = parallel_sweep(problem, workers=workers, scheduler=scheduler, out_dir=out,
                                    resume=resume, progress=progress, desc=run.label("sweep"))
         else:
@@ -411,7 +418,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
     if "gait analyses" in run.phases:
         with run.phase("gait analyses", bar=False, what="sensitivities and basins of attraction"):
             all_gaits, figure_jobs = add_gait_analyses(problem, params, design_at, all_gaits,
-                                                       gaits, opts, out, progress)
+                                                       gaits, opts, out, progress,
+                                                       workers=workers)
     optimum = None
     if problem.design.objective != "none":
         with run.phase("optimum", what=f"design optimisation: {problem.design.objective}"):

@@ -112,31 +112,74 @@ def _actuation_vs_paper(out: Path) -> dict:
                    out=out / "anim_oc_max_margin_vs_paper.gif")
 
 
-def paper_animations(out_dir="results") -> dict:
+def _preferred(out: Path) -> dict:
+    return {"preferred": animate(PROBLEMS / "preferred.yaml", "straight@0.25", strides=3,
+                                 fps=FPS, slow=20.0, dpi=DPI, out=out / "anim_preferred.gif")}
+
+
+def _perturb_theta(out: Path) -> dict:
+    return {"perturb_theta": animate(
+        PROBLEMS / "preferred.yaml", "straight@0.25", strides=6, fps=FPS, slow=10.0, dpi=DPI,
+        camera="follow", perturb={"stride": 1, "variable": "theta", "factor": 2.0},
+        out=out / "anim_perturb_theta.gif",
+        title="preferred gait: theta doubled at the 2nd left touchdown")}
+
+
+def _pair(out: Path) -> dict:
+    return {"circling_pair": _circling_pair(out)}
+
+
+def _orbit3(out: Path) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        return {"orbit3": animate(_orbit_file(out, Path(tmp)), "orbit@0.16", strides=3, fps=FPS,
+                                  slow=20.0, dpi=DPI, camera="fixed",
+                                  out=out / "anim_orbit3_protocol1.gif")}
+
+
+def _actuation(out: Path) -> dict:
+    return {"oc_max_margin_vs_paper": _actuation_vs_paper(out)}
+
+
+#: The animations, each job writing one or two files; slowest first (the optimal-control
+#: optimum is solved afresh, about half the part's time).
+JOBS = (_actuation, _optimum_vs_paper, _pair, _perturb_theta, _preferred, _orbit3)
+#: Order of the entries in the returned summary.
+ORDER = ("preferred", "perturb_theta", "circling_pair", "orbit3", "max_margin_vs_paper",
+         "max_margin_vs_paper_perturbed", "oc_max_margin_vs_paper")
+
+
+def _job(item) -> dict:
+    """One job of :data:`JOBS` (a picklable point of :func:`paper_animations`)."""
+    job, out = item
+    return {"status": "ok", "docs": job(Path(out))}
+
+
+def paper_animations(out_dir="results", workers=1) -> dict:
     """Write the animations of the module docstring into ``out_dir``.
+
+    ``workers`` processes share the jobs of :data:`JOBS` (each renders what it renders
+    alone).
 
     Returns
     -------
     dict
         Per animation: file, size [bytes], frames and render time [s].
+
+    Raises
+    ------
+    RuntimeError
+        If a job failed (the others are written first); the message says why.
     """
+    from hexopt.app.parallel import map_points
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    docs = {
-        "preferred": animate(PROBLEMS / "preferred.yaml", "straight@0.25", strides=3, fps=FPS,
-                             slow=20.0, dpi=DPI, out=out / "anim_preferred.gif"),
-        "perturb_theta": animate(PROBLEMS / "preferred.yaml", "straight@0.25", strides=6,
-                                 fps=FPS, slow=10.0, dpi=DPI, camera="follow",
-                                 perturb={"stride": 1, "variable": "theta", "factor": 2.0},
-                                 out=out / "anim_perturb_theta.gif",
-                                 title="preferred gait: theta doubled at the 2nd left touchdown"),
-        "circling_pair": _circling_pair(out),
-    }
-    with tempfile.TemporaryDirectory() as tmp:
-        docs["orbit3"] = animate(_orbit_file(out, Path(tmp)), "orbit@0.16", strides=3, fps=FPS,
-                                 slow=20.0, dpi=DPI, camera="fixed",
-                                 out=out / "anim_orbit3_protocol1.gif")
-    docs.update(_optimum_vs_paper(out))
-    docs["oc_max_margin_vs_paper"] = _actuation_vs_paper(out)
-    return {k: {"file": Path(d["path"]).name, "bytes": d["bytes"], "frames": d["frames"],
-                "render_s": round(d["time_s"]["total"], 2)} for k, d in docs.items()}
+    res = map_points(_job, [(job, str(out)) for job in JOBS], keys=[j.__name__ for j in JOBS],
+                     workers=workers, progress=False)
+    failed = [f"{j.__name__.strip('_')}: {r.get('message', '')}" for j, r in zip(JOBS, res)
+              if r.get("status") != "ok"]
+    if failed:
+        raise RuntimeError("animations failed: " + "; ".join(failed))
+    docs = {k: d for r in res for k, d in r["docs"].items()}
+    return {k: {"file": Path(docs[k]["path"]).name, "bytes": docs[k]["bytes"],
+                "frames": docs[k]["frames"], "render_s": round(docs[k]["time_s"]["total"], 2)}
+            for k in ORDER}

@@ -31,15 +31,20 @@ class _Speed(NamedTuple):
     V_des: float
 
 
-def run_basins(out_dir="results", progress=True) -> dict:
-    """Solve both basin problems into ``out_dir`` and write ``basins.md`` and the figure."""
+def run_basins(out_dir="results", progress=True, workers=1) -> dict:
+    """Solve both basin problems into ``out_dir`` and write ``basins.md`` and the figure.
+
+    ``workers`` processes share the basins' rays and slices; each sweep stays one
+    continuation, so the numbers do not depend on ``workers``.
+    """
     from hexopt.app.problem import load_problem
     from hexopt.app.runner import run_solve
     out = Path(out_dir)
     docs = {}
     for name in PROBLEMS:
         problem = load_problem(ROOT / "problems" / f"{name}.yaml")
-        docs[name] = run_solve(problem, out / name, progress=progress)
+        docs[name] = run_solve(problem, out / name, progress=progress, workers=workers,
+                               split_sweep=False)
     write_basins(docs, out)
     return {"speeds": len(_rows(docs["basins_protocol1"]))}
 

@@ -37,7 +37,8 @@ from hexopt.params import Design, Params
 
 
 def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: int = 5000,
-                 n_seeds: int = 6, options: SolverOptions | None = None) -> dict:
+                 n_seeds: int = 6, options: SolverOptions | None = None, workers: int = 1,
+                 progress: bool = False) -> dict:
     """The three checks of the module docstring for protocol I (f fixed at ``f_hz``).
 
     Parameters
@@ -54,24 +55,40 @@ def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: in
     options : SolverOptions, optional
         Settings of the search solves (default: full formulation, at most 60 Ipopt
         iterations: a seed far from any gait is given up early).
+    workers : int
+        Processes for the speeds (each speed is independent: the same rows as in one
+        process).
+    progress : bool
+        A progress bar over the speeds.
     """
+    from hexopt.app.parallel import map_points
     opts = options or SolverOptions(formulation="full", max_iter=60)
     t0 = time.perf_counter()
     lo = min(g.design.V_des for g in pitchforks) - 0.05
     hi = max(g.design.V_des for g in pitchforks) + 0.05
     ends = [dict(family_end(g, (lo, hi), da), pitchfork_V_des=g.design.V_des)
             for g in pitchforks for da in (0.05, -0.05)]
-    rows = []
-    for V in speeds:
-        design = Design(float(V), f_hz)
-        straight = solve_gait(params, design)
-        run = kicked_run(params, design, straight.fixed_point, strides)
-        search = seeded_search(params, design, run, n_seeds, opts)
-        orbit = settled_orbit(params, design, run, opts) if run["period"] else None
-        lam = straight.spectrum.nontrivial
-        rows.append({"V_des": float(V), "straight_eigenvalues": [[z.real, z.imag] for z in lam],
-                     "search": search, "run": run, "orbit": orbit})
+    items = [(params, float(f_hz), float(V), strides, n_seeds, opts) for V in speeds]
+    out = map_points(_gap_row, items, keys=[f"{V:.12g}" for V in speeds], workers=workers,
+                     progress=progress, desc="circling gap speeds")
+    bad = [o.get("message", "") for o in out if o.get("status") != "ok"]
+    if bad:
+        raise RuntimeError("circling gap: " + "; ".join(bad))
+    rows = [o["row"] for o in out]
     return {"f_hz": f_hz, "family_ends": ends, "speeds": rows, "time_s": time.perf_counter() - t0}
+
+
+def _gap_row(item) -> dict:
+    """The checks 2-3 at one speed (a picklable point of :func:`circling_gap`)."""
+    params, f_hz, V, strides, n_seeds, opts = item
+    design = Design(V, f_hz)
+    straight = solve_gait(params, design)
+    run = kicked_run(params, design, straight.fixed_point, strides)
+    search = seeded_search(params, design, run, n_seeds, opts)
+    orbit = settled_orbit(params, design, run, opts) if run["period"] else None
+    lam = straight.spectrum.nontrivial
+    return {"status": "ok", "row": {"V_des": V, "straight_eigenvalues": [[z.real, z.imag] for z in lam],
+                                    "search": search, "run": run, "orbit": orbit}}
 
 
 def _summary(res: dict) -> dict:
@@ -102,7 +119,8 @@ def speeds_without_circling(doc: dict) -> tuple[list, list]:
 
 
 def run_circling_gap(out_dir, protocol1_doc: dict, params: Params | None = None, *,
-                     strides: int = 5000, n_seeds: int = 6) -> dict:
+                     strides: int = 5000, n_seeds: int = 6, workers: int = 1,
+                     progress: bool = False) -> dict:
     """Run :func:`circling_gap` on protocol I's result document and write its outputs.
 
     The speeds are those of ``protocol1_doc`` where the straight gait has a real
@@ -119,7 +137,8 @@ def run_circling_gap(out_dir, protocol1_doc: dict, params: Params | None = None,
     # process, from the design state, as the study always has.
     pf = [solve_gait(params, Design(b["V_des"], b["f_hz"]))
           for b in protocol1_doc["bifurcations"] if b["type"] == BifurcationKind.PITCHFORK.value]
-    res = circling_gap(params, f_hz, pf, speeds, strides=strides, n_seeds=n_seeds)
+    res = circling_gap(params, f_hz, pf, speeds, strides=strides, n_seeds=n_seeds,
+                       workers=workers, progress=progress)
     doc = _summary(res)
     out = Path(out_dir)
     write_json_atomic(out / "circling_gap.json", doc)

@@ -3,7 +3,7 @@
 At V_des = 0.25 m/s, f = 10 Hz, feet free within +-3 mm of Table 1 (as the problem files):
 
 - Pareto fronts of the moment cost against the margin (epsilon constraint on the margin,
-  one NLP per band, each point warm-started from the previous one), for free actuation and
+  one NLP per band and mode, each point warm-started from the previous one), for free actuation and
   for the feet alone (every spline coefficient fixed at zero: the paper's inputs), at 10 %
   and 25 % force bands; the positive work of every front point (work against margin);
 - the maximum margin at each band, and the optimal l_i, d_i and foot forces of the
@@ -65,21 +65,25 @@ def _row(anlp, res, extra=None):
     return row
 
 
-def _front(params, design, band, gait, log):
+MODES = ("free actuation", "feet only")
+
+
+def _front(params, design, band, mode, gait, log):
+    """One front: minimum moment cost at each margin of :data:`MARGINS`, each solve
+    warm-started from the previous success; ``mode`` "feet only" fixes every spline
+    coefficient at zero (the paper's inputs)."""
     anlp = build(params, design, _spec("moment", band), SolverOptions(intervals=INTERVALS), gait)
-    fixed = {(0, n): (0.0, 0.0) for n in coefficient_names(anlp.spec.n_basis)}
-    out = {}
-    for mode, extra in (("free actuation", {}), ("feet only", fixed)):
-        x, rows = anlp.x0, []
-        for m in MARGINS:
-            res = anlp.solve(x, bounds={"rho": (0.0, math.sqrt(1.0 - m)), **extra})
-            rows.append(_row(anlp, res, {"min_margin": m}))
-            log(f"band {band:.0%} {mode} margin >= {m}: {res.status}, "
-                f"cost {rows[-1]['moment_cost_N2m2s']:.3g}")
-            if res.success:
-                x = res.w
-        out[mode] = rows
-    return out, anlp
+    extra = {} if mode == "free actuation" else \
+        {(0, n): (0.0, 0.0) for n in coefficient_names(anlp.spec.n_basis)}
+    x, rows = anlp.x0, []
+    for m in MARGINS:
+        res = anlp.solve(x, bounds={"rho": (0.0, math.sqrt(1.0 - m)), **extra})
+        rows.append(_row(anlp, res, {"min_margin": m}))
+        log(f"band {band:.0%} {mode} margin >= {m}: {res.status}, "
+            f"cost {rows[-1]['moment_cost_N2m2s']:.3g}")
+        if res.success:
+            x = res.w
+    return rows
 
 
 def _max_margin(params, design, band, gait, out_dir, log):
@@ -114,35 +118,63 @@ def _stance_curves(anlp, w):
     return {"tau_s": tau, "l": l, "d": d, "F": Fi}
 
 
-def run_optimal_control(out_dir="results", progress=True) -> dict:
-    """Run the study; write ``optimal_control.md``, ``optimal_control.json`` and figures."""
+#: The study's independent pieces, slowest first (each builds its own NLP; with
+#: ``workers > 1`` they run in parallel, each exactly as in one process).  Measured on 2
+#: workers: 102, 64, 54, 21, 21, 20, 15 and 13 s.
+TASKS = (("front", (0.10, "free actuation")), ("front", (0.25, "free actuation")),
+         ("front", (0.10, "feet only")), ("max_margin", 0.10), ("gain", "margin"),
+         ("max_margin", 0.25), ("front", (0.25, "feet only")), ("gain", "moment"))
+
+
+def _task(item) -> dict:
+    """One piece of the study (a picklable point of :func:`run_optimal_control`)."""
+    kind, arg, out_dir, progress = item
+    t0 = time.perf_counter()
+    log = (lambda s: print(f"[optimal_control {kind} {arg}: {time.perf_counter() - t0:4.0f} s] "
+                           f"{s}", flush=True)) if progress else (lambda s: None)
+    params, design = Params(), Design(V_des=0.25, f_hz=10.0)
+    gait = initial_gait(params, design, SolverOptions(intervals=INTERVALS))
+    if kind == "front":
+        return {"status": "ok", "rows": _front(params, design, *arg, gait, log)}
+    if kind == "max_margin":
+        row, a_m, r_m = _max_margin(params, design, arg, gait, Path(out_dir), log)
+        out = {"status": "ok", "row": row}
+        if arg == BANDS[0]:  # the paper's measures and the schedule figure's curves
+            out["paper"] = _row(a_m, _Fake(a_m.x0))
+            out["curves"] = (_stance_curves(a_m, a_m.x0), _stance_curves(a_m, r_m.w))
+        return out
+    a = build(params, design, _spec(arg, 0.05), SolverOptions(intervals=INTERVALS), gait)
+    row = _row(a, a.solve())
+    log(f"band 5% {arg}: {row['status']}")
+    return {"status": "ok", "row": row}
+
+
+def run_optimal_control(out_dir="results", progress=True, workers=1) -> dict:
+    """Run the study; write ``optimal_control.md``, ``optimal_control.json`` and figures.
+
+    ``workers`` processes share the pieces of :data:`TASKS`; the numbers do not depend on it.
+    """
+    from hexopt.app.parallel import map_points
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log = (lambda s: print(f"[optimal_control {time.perf_counter() - t0:6.0f} s] {s}",
-                           flush=True)) if progress else (lambda s: None)
-    params, design = Params(), Design(V_des=0.25, f_hz=10.0)
-    gait = initial_gait(params, design, SolverOptions(intervals=INTERVALS))
+    res = map_points(_task, [(k, a, str(out), progress) for k, a in TASKS],
+                     keys=[f"{k} {a}" for k, a in TASKS], workers=workers, progress=False)
+    failed = [f"{k} {a}: {r.get('message', '')}" for (k, a), r in zip(TASKS, res)
+              if r.get("status") != "ok"]
+    if failed:
+        raise RuntimeError("optimal-control study: " + "; ".join(failed))
+    got = {task: r for task, r in zip(TASKS, res)}
     doc = {"intervals": INTERVALS, "bands": list(BANDS), "margins": list(MARGINS)}
-    fronts, maxm, anlps = {}, {}, {}
-    for band in BANDS:
-        front, anlp = _front(params, design, band, gait, log)
-        fronts[band] = front
-        row, a_m, r_m = _max_margin(params, design, band, gait, out, log)
-        maxm[band] = row
-        anlps[band] = (a_m, r_m)
-    paper = _row(anlps[BANDS[0]][0], _Fake(anlps[BANDS[0]][0].x0))
+    first = got[("max_margin", BANDS[0])]
+    paper = first["paper"]
     doc["paper"] = paper
+    fronts = {b: {mode: got[("front", (b, mode))]["rows"] for mode in MODES} for b in BANDS}
     doc["fronts"] = {f"{b:.2f}": f for b, f in fronts.items()}
-    doc["max_margin"] = {f"{b:.2f}": r for b, r in maxm.items()}
-    # the gain at a 5 % band
-    gain = {}
-    for obj in ("moment", "margin"):
-        a = build(params, design, _spec(obj, 0.05), SolverOptions(intervals=INTERVALS), gait)
-        gain[obj] = _row(a, a.solve())
-        log(f"band 5% {obj}: {gain[obj]['status']}")
-    doc["gain_5pct"] = gain
+    doc["max_margin"] = {f"{b:.2f}": got[("max_margin", b)]["row"] for b in BANDS}
+    doc["gain_5pct"] = {obj: got[("gain", obj)]["row"] for obj in ("moment", "margin")}
     doc["time_s"] = time.perf_counter() - t0
+    doc["workers"] = workers
     write_json_atomic(out / "optimal_control.json", doc)
     series = {f"{mode}, band {b:.0%}": rows for b, f in fronts.items() for mode, rows in f.items()}
     figs.save(figs.fronts(series, paper, "moment_cost_N2m2s", "moment cost [N^2 m^2 s]",
@@ -151,9 +183,8 @@ def run_optimal_control(out_dir="results", progress=True) -> dict:
     figs.save(figs.fronts(series, paper, "work_J", "positive actuator work [J]",
                           "Work of the min-moment optima against their margin"),
               out / "fig_oc_work.png")
-    a_m, r_m = anlps[BANDS[0]]
-    figs.save(figs.schedules(_stance_curves(a_m, a_m.x0), _stance_curves(a_m, r_m.w),
-                             f"max margin, band {BANDS[0]:.0%}"), out / "fig_oc_schedules.png")
+    figs.save(figs.schedules(*first["curves"], f"max margin, band {BANDS[0]:.0%}"),
+              out / "fig_oc_schedules.png")
     write_text_atomic(out / "optimal_control.md", report(doc))
     return doc
 
@@ -232,7 +263,7 @@ def report(doc) -> str:
               f"≥ 0, which binds), and the margin rise from {_fmt(p['margin'])} to "
               f"{_fmt(gg['margin'])}.  (The paper's gait itself is outside a 5 % band.)"]
     lines += ["", "## Sect. 4.3 conclusion", "", _conclusion(doc), "",
-              f"Study time {doc['time_s']:.0f} s on a shared machine."]
+              f"Study time {doc['time_s']:.0f} s with {doc.get('workers', 1)} worker(s)."]
     return "\n".join(lines) + "\n"
 
 

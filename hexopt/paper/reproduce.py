@@ -11,7 +11,7 @@ import time
 import traceback
 from pathlib import Path
 
-from hexopt.results.io import write_text_atomic
+from hexopt.results.io import write_json_atomic, write_text_atomic
 
 #: part -> (module, function, what it makes)
 PARTS = {
@@ -42,9 +42,10 @@ PARTS = {
 def _paper(out, workers, progress):
     from hexopt.paper.circling_gap import run_circling_gap
     from hexopt.paper.runs import claims_table, figures, run_all
-    docs = run_all(out, progress=progress)
+    docs = run_all(out, progress=progress, workers=workers)
     figures(docs, out)
-    gap = run_circling_gap(out, docs["protocol1"]) if "protocol1" in docs else None
+    gap = run_circling_gap(out, docs["protocol1"], workers=workers, progress=progress) \
+        if "protocol1" in docs else None
     claims_table(docs, Path(out) / "claims.md", gap=gap)
     return {"runs": sorted(docs)}
 
@@ -52,11 +53,16 @@ def _paper(out, workers, progress):
 def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dict:
     """Run the parts named in ``only`` (default: all) into ``out_dir``.
 
+    ``workers`` processes share the independent pieces of a part (the paper's runs, the
+    circling-gap speeds, the region's columns); each piece runs as it would alone, so the
+    results do not depend on ``workers``.
+
     Returns
     -------
     dict
-        ``parts`` (per part: status, time_s, message) and ``summary`` (n_points = parts
-        run, n_failed).
+        ``parts`` (per part: status, time_s [s], message), ``summary`` (n_points = parts
+        run, n_failed), ``time_s`` [s] and ``workers``; also written to
+        ``out_dir/reproduce.json``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -64,7 +70,7 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
     unknown = [n for n in names if n not in PARTS]
     if unknown:
         raise ValueError(f"unknown part(s) {unknown}; choose from {list(PARTS)}")
-    report = {}
+    report, t0 = {}, time.perf_counter()
     for name in names:
         module, func, _ = PARTS[name]
         t = time.perf_counter()
@@ -74,9 +80,10 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
             else:
                 fn = getattr(importlib.import_module(module), func)
                 kwargs = {"region": {"workers": workers, "progress": progress},
-                          "sect43": {"progress": progress},
-                          "basins": {"progress": progress},
-                          "optimal_control": {"progress": progress}}.get(name, {})
+                          "sect43": {"progress": progress, "workers": workers},
+                          "basins": {"progress": progress, "workers": workers},
+                          "optimal_control": {"progress": progress, "workers": workers},
+                          "animations": {"workers": workers}}.get(name, {})
                 info = fn(out, **kwargs)
             report[name] = {"status": "ok", "time_s": time.perf_counter() - t,
                             "message": str(info)[:500] if info else ""}
@@ -84,9 +91,13 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
             report[name] = {"status": "failed", "time_s": time.perf_counter() - t,
                             "message": f"{type(exc).__name__}: {exc}",
                             "traceback": traceback.format_exc(limit=5)}
-    write_index(out)
     failed = sum(r["status"] != "ok" for r in report.values())
-    return {"parts": report, "summary": {"n_points": len(report), "n_failed": failed}}
+    doc = {"parts": report, "summary": {"n_points": len(report), "n_failed": failed},
+           "time_s": time.perf_counter() - t0, "workers": workers,
+           "units": {"time_s": "s (wall)"}}
+    write_json_atomic(out / "reproduce.json", doc)
+    write_index(out)
+    return doc
 
 
 INDEX_HEAD = """# results/
@@ -102,6 +113,8 @@ from the paper are discussed in `claims.md` and `sect43_report.md`.
 
 #: file prefix -> (part that makes it, what it is)
 FILES = {
+    "reproduce": (None, "the last `hexopt reproduce` run: each part's status and wall time [s], "
+                        "the number of workers"),
     "fig05": ("simulation", "Fig. 5: design COM path of eq. (9) over one stride"),
     "fig06": ("simulation", "Fig. 6: inputs d_i(t), l_i(t) of legs 1-3 at V_pref, Omega = 20 pi, k = 1 N/m"),
     "fig07": ("simulation", "Fig. 7: steady gait at V_pref (velocities, yaw, COM path, body-frame velocities)"),
@@ -156,6 +169,6 @@ def write_index(out):
             continue
         else:
             part, what = FILES[hit]
-            cmd = f"`hexopt reproduce --only {part}`"
+            cmd = "`hexopt reproduce`" if part is None else f"`hexopt reproduce --only {part}`"
         rows.append(f"| `{f.name}` | {what} | {cmd} |")
     write_text_atomic(out / "README.md", INDEX_HEAD + "\n".join(rows) + "\n")

@@ -32,16 +32,44 @@ RUNS = {  # name -> (problem file, overrides)
 }
 
 
-def run_all(out_root="results", progress=True, resume=False, names=None):
-    """Solve every run of :data:`RUNS` into ``out_root/<name>/``; return the documents."""
-    docs = {}
-    for name, (file, overrides) in RUNS.items():
-        if names and name not in names:
-            continue
-        problem = load_problem(PROBLEMS / file, overrides)
-        out = Path(out_root) / name
-        docs[name] = run_solve(problem, out, resume=resume, progress=progress)
-    return docs
+#: Wall time [s] of each run on the 2-core machine (one process, quiet): the pool takes
+#: the longest first so that the runs end together.
+RUN_SECONDS = {"upright_fold": 53, "protocol4_outward": 18, "protocol2": 10, "protocol4": 9,
+               "protocol1": 7, "protocol3": 4, "upright": 1}
+
+
+def run_all(out_root="results", progress=True, resume=False, names=None, workers=1):
+    """Solve every run of :data:`RUNS` into ``out_root/<name>/``; return the documents.
+
+    With ``workers > 1`` the runs go to that many processes, one whole run per process
+    (each run is the same serial continuation as in one process, so the documents are the
+    same).  The documents returned are the ``solution.json`` files as written.
+
+    Raises
+    ------
+    RuntimeError
+        If a run raised; the other runs are finished and written first.
+    """
+    from hexopt.app.parallel import map_points
+    chosen = [n for n in RUNS if not names or n in names]
+    order = sorted(chosen, key=lambda n: -RUN_SECONDS.get(n, 0))
+    items = [(n, str(out_root), bool(resume), progress and workers == 1) for n in order]
+    results = map_points(_run_one, items, keys=order, workers=workers,
+                         progress=progress and workers > 1, desc="paper runs")
+    failed = [f"{n}: {r.get('message', '')}" for n, r in zip(order, results)
+              if r.get("status") != "ok"]
+    if failed:
+        raise RuntimeError("runs failed: " + "; ".join(failed))
+    return {n: d for n, d in load_docs(out_root).items() if n in chosen}
+
+
+def _run_one(item) -> dict:
+    """One run of :data:`RUNS` (a picklable point of :func:`run_all`)."""
+    name, out_root, resume, progress = item
+    file, overrides = RUNS[name]
+    doc = run_solve(load_problem(PROBLEMS / file, overrides), Path(out_root) / name,
+                    resume=resume, progress=progress)
+    return {"status": "ok", "summary": doc.get("summary", {})}
 
 
 def load_docs(out_root="results"):

@@ -204,7 +204,7 @@ def joint_sensitivity(params, r_mar_gait, paper_gait, progress):
 
 # --- (v) touchdown law --------------------------------------------------------------------------
 
-def touchdown_laws(params, progress, speeds=TOUCHDOWN_SPEEDS):
+def touchdown_laws(params, progress, speeds=TOUCHDOWN_SPEEDS, figure=True):
     _log(progress, "(v) touchdown laws over 0.2-0.4 m/s")
     law3 = PROTOCOL_FREQUENCY[3]
     curves = {}
@@ -246,6 +246,8 @@ def touchdown_laws(params, progress, speeds=TOUCHDOWN_SPEEDS):
             ms.append(1 - g.spectral_radius if g.success else float("nan"))
         checks[label] = (list(map(float, dense)), ms)
         curves[label] = checks[label]
+    if not figure:
+        return curves, r_td, r_tf, None
     from hexopt.plots.design import margins_by_speed
     return curves, r_td, r_tf, margins_by_speed(curves)
 
@@ -277,44 +279,93 @@ def alternatives(params, progress):
 
 # --- report -------------------------------------------------------------------------------------
 
-def run_sect43(out_dir="results", progress=True) -> dict:
+def _optima_task(params, progress) -> dict:
+    """(ii)-(iv): the one-speed optima, the Pareto front and the joint sensitivity (they
+    build on each other, so they are one task)."""
+    r_mom, r_peak, r_mar, starts = one_speed_optima(params, progress)
+    doc = {"min_moment": _opt_summary(r_mom), "min_peak_moment": _opt_summary(r_peak),
+           "max_margin": _opt_summary(r_mar),
+           "max_margin_starts": {k: {"success": r.success, "margin": r.margin,
+                                     "moment_cost_N2m2s": r.moment_cost,
+                                     "feet_body_m": [list(b) for b in r.designs[0].feet],
+                                     "time_s": r.solver["total_s"]} for k, r in starts.items()},
+           "pareto": pareto_front(params, r_mom, r_mar, progress),
+           "marks": {"min-moment optimum": (r_mom.margin, r_mom.moment_cost),
+                     "max-margin optimum": (r_mar.margin, r_mar.moment_cost),
+                     "min-peak-moment optimum": (r_peak.margin, r_peak.moment_cost)}}
+    # the paper's gait exactly as preferred() solves it
+    paper_gait = solve_gait(params, Design(V_PREF, 10.0))
+    doc["joint_sensitivity"] = joint_sensitivity(params, r_mar.gaits[0], paper_gait, progress)
+    return doc
+
+
+def _touchdown_task(params, progress) -> dict:
+    """(v): the touchdown laws and their optimisations."""
+    curves, r_td, r_tf, _ = touchdown_laws(params, progress, figure=False)
+    return {"touchdown": {"curves": curves, "optimised_touchdown": _opt_summary(r_td),
+                          "optimised_touchdown_frequency": _opt_summary(r_tf)}}
+
+
+def _rest_task(params, progress, out) -> dict:
+    """The preferred gait with Fig. 15, (i) the hip shifts and (vi) the fixed-hip protocols."""
+    from hexopt.plots.design import dshift as dshift_fig, save
+    doc = {}
+    doc["preferred"], _ = preferred(params, out, progress)
+    doc["dshift"] = dshift_experiment(params, progress)
+    save(dshift_fig(doc["dshift"], DSHIFT_SPEEDS), out / "fig_sect43_dshift.png")
+    doc["alternatives"], doc["alternatives_clock"] = alternatives(params, progress)
+    return doc
+
+
+#: The study's independent tasks, slowest first.
+TASKS = ("optima", "touchdown", "rest")
+
+
+def _task(item) -> dict:
+    """One task of :data:`TASKS` (a picklable point of :func:`run_sect43`)."""
+    name, out, progress = item
+    params = Params()
+    if name == "optima":
+        doc = _optima_task(params, progress)
+    elif name == "touchdown":
+        doc = _touchdown_task(params, progress)
+    else:
+        doc = _rest_task(params, progress, Path(out))
+    return {"status": "ok", "doc": doc}
+
+
+def run_sect43(out_dir="results", progress=True, workers=1) -> dict:
     """Run the Sect. 4.3 study; write ``sect43_report.md``, ``sect43.json`` and figures.
 
-    Returns the data document (also in ``sect43.json``).
+    ``workers`` processes share the tasks of :data:`TASKS` (each computes what it computes
+    alone).  Returns the data document (also in ``sect43.json``).
     """
+    from hexopt.app.parallel import map_points
+    from hexopt.plots.design import margins_by_speed, pareto, save
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = Params()
-    from hexopt.plots.design import dshift as dshift_fig, pareto, save
+    res = map_points(_task, [(name, str(out), progress) for name in TASKS], keys=TASKS,
+                     workers=workers, progress=False)
+    failed = [f"{n}: {r.get('message', '')}" for n, r in zip(TASKS, res) if r.get("status") != "ok"]
+    if failed:
+        raise RuntimeError("Sect. 4.3 study: " + "; ".join(failed))
+    got = {n: r["doc"] for n, r in zip(TASKS, res)}
     doc = {"params": {"joints_body_m": [list(j) for j in params.joints],
                       "feet_box_half_width_m": FEET_HALF_WIDTH}}
-    doc["preferred"], paper_gait = preferred(params, out, progress)
-    rows = dshift_experiment(params, progress)
-    doc["dshift"] = rows
-    save(dshift_fig(rows, DSHIFT_SPEEDS), out / "fig_sect43_dshift.png")
-    r_mom, r_peak, r_mar, starts = one_speed_optima(params, progress)
-    doc["min_moment"], doc["min_peak_moment"] = _opt_summary(r_mom), _opt_summary(r_peak)
-    doc["max_margin"] = _opt_summary(r_mar)
-    doc["max_margin_starts"] = {k: {"success": r.success, "margin": r.margin,
-                                    "moment_cost_N2m2s": r.moment_cost,
-                                    "feet_body_m": [list(b) for b in r.designs[0].feet],
-                                    "time_s": r.solver["total_s"]} for k, r in starts.items()}
-    front = pareto_front(params, r_mom, r_mar, progress)
-    doc["pareto"] = front
+    rest, opt = got["rest"], got["optima"]
+    doc["preferred"], doc["dshift"] = rest["preferred"], rest["dshift"]
+    for key in ("min_moment", "min_peak_moment", "max_margin", "max_margin_starts", "pareto"):
+        doc[key] = opt[key]
     paper = doc["preferred"]["gait"]
     marks = {"paper design (Table 1)": (paper["margin"], paper["moment_cost_N2m2s"]),
-             "min-moment optimum": (r_mom.margin, r_mom.moment_cost),
-             "max-margin optimum": (r_mar.margin, r_mar.moment_cost),
-             "min-peak-moment optimum": (r_peak.margin, r_peak.moment_cost)}
-    save(pareto([p for p in front if p["success"]], marks), out / "fig_sect43_pareto.png")
-    doc["joint_sensitivity"] = joint_sensitivity(params, r_mar.gaits[0], paper_gait, progress)
-    curves, r_td, r_tf, fig = touchdown_laws(params, progress)
-    save(fig, out / "fig_sect43_touchdown.png")
-    doc["touchdown"] = {"curves": curves, "optimised_touchdown": _opt_summary(r_td),
-                        "optimised_touchdown_frequency": _opt_summary(r_tf)}
-    alt, clock = alternatives(params, progress)
-    doc["alternatives"], doc["alternatives_clock"] = alt, clock
+             **opt["marks"]}
+    save(pareto([p for p in doc["pareto"] if p["success"]], marks), out / "fig_sect43_pareto.png")
+    doc["joint_sensitivity"] = opt["joint_sensitivity"]
+    doc["touchdown"] = got["touchdown"]["touchdown"]
+    save(margins_by_speed(doc["touchdown"]["curves"]), out / "fig_sect43_touchdown.png")
+    doc["alternatives"], doc["alternatives_clock"] = rest["alternatives"], rest["alternatives_clock"]
     doc["time_s"] = time.perf_counter() - t0
     write_json_atomic(out / "sect43.json", doc)
     write_text_atomic(out / "sect43_report.md", report(doc))
