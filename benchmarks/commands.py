@@ -57,10 +57,14 @@ COMMANDS = {
     "help": ("hexopt --help", ["-m", "hexopt.cli", "--help"], None, None),
     "validate": ("hexopt validate problems/protocol4.yaml",
                  ["-m", "hexopt.cli", "validate", "problems/protocol4.yaml"], None, None),
-    "fig14": ("Fig. 14: hexopt reproduce --only region",
+    "fig14": ("Fig. 14: hexopt reproduce --only region (default: every core)",
               ["-m", "hexopt.cli", "reproduce", "--only", "region"], 10.0, None),
+    "fig14_w1": ("Fig. 14 on one process: hexopt reproduce --only region --workers 1",
+                 ["-m", "hexopt.cli", "reproduce", "--only", "region", "--workers", "1"], 10.0,
+                 None),
 }
-REPRODUCE = ("hexopt reproduce (every part)", ["-m", "hexopt.cli", "reproduce"], 120.0, None)
+REPRODUCE = ("hexopt reproduce (every part; default: every core)", ["-m", "hexopt.cli", "reproduce"],
+             120.0, None)
 #: The ratio target of the gaits-only sweep against the baseline.
 RATIO_TARGET = 50.0
 

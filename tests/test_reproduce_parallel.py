@@ -81,3 +81,16 @@ def test_basins_on_two_workers_give_the_serial_basins():
     for i in lives:
         assert serial[i].simulations > 6
         assert_same(serial[i].record().__dict__, parallel[i].record().__dict__, f"basin {i}")
+
+
+def test_reproduce_reports_each_part_in_reproduce_json(tmp_path):
+    import json
+
+    from hexopt.paper.reproduce import run_reproduce
+    doc = run_reproduce(tmp_path, only=["simulation"], workers=1, progress=False)
+    written = json.loads((tmp_path / "reproduce.json").read_text())
+    assert written["parts"]["simulation"]["status"] == "ok"
+    assert 0 < written["parts"]["simulation"]["time_s"] <= written["time_s"] == doc["time_s"]
+    assert written["summary"] == {"n_points": 1, "n_failed": 0}
+    assert (tmp_path / "fig05_design_path.png").exists()
+    assert "`reproduce.json`" in (tmp_path / "README.md").read_text()

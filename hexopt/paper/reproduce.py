@@ -47,15 +47,15 @@ def _paper(out, workers, progress):
     gap = run_circling_gap(out, docs["protocol1"], workers=workers, progress=progress) \
         if "protocol1" in docs else None
     claims_table(docs, Path(out) / "claims.md", gap=gap)
-    return {"runs": sorted(docs)}
 
 
 def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dict:
     """Run the parts named in ``only`` (default: all) into ``out_dir``.
 
-    ``workers`` processes share the independent pieces of a part (the paper's runs, the
-    circling-gap speeds, the region's columns); each piece runs as it would alone, so the
-    results do not depend on ``workers``.
+    ``workers`` processes share the independent pieces of each part (the paper's runs, the
+    circling-gap speeds, the region's columns, the Sect. 4.3 tasks, the basins' rays and
+    slices, the optimal-control solves, the animations); each piece runs as it would alone,
+    so the results do not depend on ``workers``.
 
     Returns
     -------
@@ -75,8 +75,9 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
         module, func, _ = PARTS[name]
         t = time.perf_counter()
         try:
+            # each part writes its own files; the report keeps its status and time
             if name == "paper":
-                info = _paper(out, workers, progress)
+                _paper(out, workers, progress)
             else:
                 fn = getattr(importlib.import_module(module), func)
                 kwargs = {"region": {"workers": workers, "progress": progress},
@@ -84,9 +85,8 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
                           "basins": {"progress": progress, "workers": workers},
                           "optimal_control": {"progress": progress, "workers": workers},
                           "animations": {"workers": workers}}.get(name, {})
-                info = fn(out, **kwargs)
-            report[name] = {"status": "ok", "time_s": time.perf_counter() - t,
-                            "message": str(info)[:500] if info else ""}
+                fn(out, **kwargs)
+            report[name] = {"status": "ok", "time_s": time.perf_counter() - t, "message": ""}
         except Exception as exc:  # report and go on: nothing else is lost
             report[name] = {"status": "failed", "time_s": time.perf_counter() - t,
                             "message": f"{type(exc).__name__}: {exc}",

@@ -32,9 +32,9 @@ RUNS = {  # name -> (problem file, overrides)
 }
 
 
-#: Wall time [s] of each run on the 2-core machine (one process, quiet): the pool takes
-#: the longest first so that the runs end together.
-RUN_SECONDS = {"upright_fold": 53, "protocol4_outward": 18, "protocol2": 10, "protocol4": 9,
+#: Wall time [s] of each run on the 2-core machine, one process (``reproduce --workers 1``):
+#: the pool takes the longest first so that the runs end together.
+RUN_SECONDS = {"protocol4_outward": 18, "upright_fold": 13, "protocol2": 11, "protocol4": 8,
                "protocol1": 7, "protocol3": 4, "upright": 1}
 
 
