@@ -12,8 +12,10 @@ Where the cache lives, and switches:
 ``HEXOPT_CACHE``            cache directory (default ``$XDG_CACHE_HOME/hexopt`` or
                             ``~/.cache/hexopt``); never inside the repository
 ``HEXOPT_COMPILE``          ``auto`` (default): a :class:`LazyFunction` loads its library
-                            if cached, else compiles after ``HEXOPT_COMPILE_AFTER`` calls;
-                            ``eager``: compile at the first call; ``0``: never compile
+                            if cached, else starts gcc in the background after
+                            ``HEXOPT_COMPILE_AFTER`` calls and switches to the library
+                            when it is ready; ``eager``: compile at the first call and
+                            wait; ``0``: never compile
 ``HEXOPT_COMPILE_AFTER``    calls before ``auto`` compiles (default 100: a few gait solves
                             never pay gcc's seconds, a sweep does once)
 ``CC``                      C compiler (default ``gcc``, then ``cc``)
@@ -28,6 +30,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -305,12 +308,69 @@ def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = Non
     return ext
 
 
+class BackgroundBuild:
+    """gcc on a function's C code in a detached process that installs the library itself.
+
+    The C source is generated here (it needs the function); the compiler then runs in its
+    own session, so neither the end of this process nor a Ctrl-C stops it: the library
+    reaches the cache (atomically, by ``mv``) for the next run even when this one is done
+    first.  :meth:`done` polls without blocking.
+    """
+
+    def __init__(self, fn: ca.Function, flags, key: str):
+        cc = compiler()
+        if cc is None:
+            raise RuntimeError("no C compiler")
+        self.name, self.lib = fn.name(), _library_path(fn.name(), key)
+        t = time.perf_counter()
+        tmpdir = tempfile.mkdtemp(prefix=f"{self.name}_", dir=cache_dir())
+        c_file, out = Path(tmpdir) / f"{self.name}.c", Path(tmpdir) / f"{self.name}.so"
+        c_file.write_text(generate_c([fn], f"{self.name}_gen"))
+        STATS.codegen_s += time.perf_counter() - t
+        compile_cmd = shlex.join([cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out),
+                                  "-lm"])
+        script = (f"{compile_cmd} && mv -f {shlex.quote(str(out))} {shlex.quote(str(self.lib))}; "
+                  f"rm -rf {shlex.quote(tmpdir)}")
+        self.started = time.perf_counter()
+        self.proc = subprocess.Popen(["sh", "-c", script], stdin=subprocess.DEVNULL,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True)
+
+    def done(self) -> bool:
+        return self.proc.poll() is not None
+
+    def wait(self) -> None:
+        self.proc.wait()
+
+    def load(self) -> ca.Function | None:
+        """The compiled function once the build is done (None if gcc failed)."""
+        STATS.gcc_s += time.perf_counter() - self.started
+        if not self.lib.exists():
+            _warn_once(("cc", self.name), f"hexopt: compiling {self.name} failed (exit "
+                       f"{self.proc.returncode}); using the uncompiled function")
+            return None
+        STATS.misses += 1
+        t = time.perf_counter()
+        try:
+            ext = ca.external(self.name, str(self.lib))
+        except RuntimeError as exc:
+            _warn_once(("load", str(self.lib)), f"hexopt: cannot load {self.lib}: {exc}")
+            return None
+        STATS.load_s += time.perf_counter() - t
+        STATS.libraries.append(str(self.lib))
+        return ext
+
+
 class LazyFunction:
     """A numeric stand-in for a ``casadi.Function`` that switches to compiled code.
 
     Calls go to ``fn`` until the compiled library is there: at construction if it is
-    already cached, else after :func:`compile_after` calls (policy ``auto``) or at the first
-    call (``eager``).  Results are those of ``fn`` to rounding.
+    already cached; else, under policy ``auto``, gcc starts in the background
+    (:class:`BackgroundBuild`) after :func:`compile_after` calls and the calls switch to the
+    library at the first call after it is ready (the calls in between are not held up);
+    under ``eager`` the first call compiles and waits.  The generated C performs the
+    operations of ``fn`` in its order, so the results are the same either way (the tests
+    compare to 1e-14).
 
     Parameters
     ----------
@@ -322,7 +382,7 @@ class LazyFunction:
     def __init__(self, fn: ca.Function, flags=DEFAULT_FLAGS):
         self.function, self.flags = fn, tuple(flags)
         self.calls, self.compiled, self._tried = 0, False, False
-        self._impl, self._key = fn, None
+        self._impl, self._key, self._build = fn, None, None
         if enabled() and mode() == "auto" and is_cached(fn.name(), self.key):
             self.compile()
 
@@ -332,19 +392,52 @@ class LazyFunction:
             self._key = function_key([self.function], self.flags)
         return self._key
 
+    @property
+    def building(self) -> bool:
+        """Whether a background build is under way."""
+        return self._build is not None
+
     def compile(self) -> bool:
-        """Compile (or load) now; return whether compiled code is in use."""
+        """Compile (or load) now, waiting for a background build; return whether compiled
+        code is in use."""
         self._tried = True
+        if self._build is not None:
+            self._build.wait()
+            self._finish_build()
         if not self.compiled and enabled():
             impl = compile_function(self.function, self.flags, key=self.key)
             self.compiled = impl is not self.function
             self._impl = impl
         return self.compiled
 
+    def _start_build(self):
+        self._tried = True  # tried once: a failure falls back for good
+        if not enabled():
+            return
+        if is_cached(self.function.name(), self.key):
+            self.compile()
+            return
+        try:
+            self._build = BackgroundBuild(self.function, self.flags, self.key)
+        except (OSError, RuntimeError) as exc:  # no sh, no compiler, unwritable cache
+            _warn_once(("bg", self.function.name()), f"hexopt: background compile of "
+                       f"{self.function.name()} not started ({exc}); compiling now")
+            self.compile()
+
+    def _finish_build(self):
+        impl, self._build = self._build.load(), None
+        if impl is not None:
+            self._impl, self.compiled = impl, True
+
     def _count(self):
         self.calls += 1
+        if self._build is not None and self._build.done():
+            self._finish_build()
         if not self._tried and self.calls >= (1 if mode() == "eager" else compile_after()):
-            self.compile()  # tried once: a failure falls back for good
+            if mode() == "eager":
+                self.compile()
+            else:
+                self._start_build()
 
     def __call__(self, *args):
         self._count()

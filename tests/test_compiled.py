@@ -5,6 +5,11 @@ the uncompiled CasADi function, Ipopt on the full NLP, scipy's solve_ivp.
 """
 
 import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -19,6 +24,7 @@ from hexopt.sim.simulator import Simulator, design_touchdown_state
 from hexopt.transcription.periodic import GaitNLP
 from hexopt.transcription.shooting import StanceGrid
 
+ROOT = Path(__file__).resolve().parents[1]
 needs_cc = pytest.mark.skipif(compiled.compiler() is None, reason="no C compiler")
 P = Params()
 PREF = Design(0.25, 10.0)
@@ -66,15 +72,46 @@ def test_lazy_function_compiles_after_the_threshold(tmp_path, monkeypatch):
         x, y = ca.SX.sym("x"), ca.SX.sym("y")
         lazy = compiled.LazyFunction(ca.Function("hx_test_lazy", [x, y], [x * ca.exp(y)]))
         values = [float(lazy(1.5, 0.25)) for _ in range(2)]
-        assert not lazy.compiled
-        values += [float(lazy(1.5, 0.25)) for _ in range(2)]
-        assert lazy.compiled
+        assert not lazy.compiled and not lazy.building
+        values.append(float(lazy(1.5, 0.25)))     # the threshold: gcc starts, the call does not wait
+        assert lazy.building and not lazy.compiled
+        lazy._build.wait()
+        values.append(float(lazy(1.5, 0.25)))     # the first call after the build: compiled
+        assert lazy.compiled and not lazy.building
         assert max(values) - min(values) <= 1e-15 * abs(values[0])
         # a new process (a new LazyFunction) finds the library and loads it at once
         again = compiled.LazyFunction(ca.Function("hx_test_lazy", [x, y], [x * ca.exp(y)]))
         assert again.compiled
     finally:
         compiled.configure()
+
+
+@needs_cc
+def test_a_background_build_lands_in_the_cache_after_its_process_exits(tmp_path):
+    """The process that started gcc exits at once; the detached build still installs the
+    library, so the next process finds it (nothing lost)."""
+    script = tmp_path / "start.py"
+    script.write_text(
+        "import casadi as ca\n"
+        "from hexopt import compiled\n"
+        "compiled.configure('auto', after=1)\n"
+        "x = ca.SX.sym('x', 40)\n"
+        "f = ca.Function('hx_test_detached', [x], [ca.sum1(ca.sin(x) * ca.exp(x))])\n"
+        "lazy = compiled.LazyFunction(f)\n"
+        "lazy([0.1] * 40)\n"
+        "assert lazy.building and not lazy.compiled\n"
+        "print(lazy._build.lib)\n")
+    env = dict(os.environ, HEXOPT_CACHE=str(tmp_path / "cache"), PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, str(script)], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lib = Path(proc.stdout.strip())
+    def left():  # the build folder goes once the library is in place
+        return [d for d in lib.parent.iterdir() if d.is_dir()]
+    deadline = time.monotonic() + 120
+    while (not lib.exists() or left()) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert lib.exists() and not left()
 
 
 @pytest.mark.parametrize("form", ["symmetric", "full"])
