@@ -40,6 +40,8 @@ GAITS_ONLY = ["--set", "analysis.bifurcations=false", "--set", "analysis.circlin
 COMMANDS = {
     "main": ("main job: hexopt solve problems/protocol4.yaml (every analysis on)",
              ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml"], 5.0, None),
+    "main_cold": ("main job on a fresh machine: an empty compile cache, compilation included",
+                  ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml"], 30.0, None),
     "main_w2": ("main job with --workers 2 (sweep and circling search in parallel)",
                 ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml", "--workers", "2"], 5.0,
                 None),
@@ -69,13 +71,20 @@ REPRODUCE = ("hexopt reproduce (every part; default: every core)", ["-m", "hexop
 RATIO_TARGET = 50.0
 
 
-def run(argv, out_dir: Path, profile: Path | None = None) -> tuple[float, int, str, float]:
+#: Commands timed with an empty compile cache of their own (no warm-up run).
+COLD = ("main_cold",)
+
+
+def run(argv, out_dir: Path, profile: Path | None = None,
+        cache: Path | None = None) -> tuple[float, int, str, float]:
     """Wall time [s], exit status, stderr tail and CPU time [s] (user + system, summed over
     the process and its worker processes) of one fresh process.
 
     On a shared machine the wall time grows with the load; the CPU time much less, so the
     table gives both."""
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    if cache is not None:
+        env["HEXOPT_CACHE"] = str(cache)
     cmd = [sys.executable]
     if profile is not None:
         cmd += ["-m", "cProfile", "-o", str(profile)]  # then "-m module" or a script, as python
@@ -108,7 +117,8 @@ def profile_summary(path: Path, n: int = 12) -> list[str]:
 def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = False) -> dict:
     """Time the commands ``names`` (keys of :data:`COMMANDS`) as fresh processes.
 
-    Each is run once to warm the compile cache, then ``repeat`` times (median); with
+    Each is run once to warm the compile cache, then ``repeat`` times (median; a command of
+    :data:`COLD` has no warm-up and an empty cache of its own each time); with
     ``profile`` a command over its target is run once more under cProfile.  Returns the
     document written to ``commands.json`` (ratios against the baseline of the same run).
     """
@@ -120,13 +130,14 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
     with tempfile.TemporaryDirectory() as tmp:
         for name, (desc, argv_, target, _) in cmds.items():
             out = Path(tmp) / name
-            whole = name == "reproduce"
+            whole, cold = name == "reproduce", name in COLD
             n = 1 if whole else repeat
             # fills the compile cache; `reproduce` (minutes) runs once, after the others
-            warm = (float("nan"), 0, "", 0.0) if whole else run(argv_, out)
+            warm = (float("nan"), 0, "", 0.0) if whole or cold else run(argv_, out)
             times, cpus, status, err = [], [], warm[1], warm[2]
-            for _ in range(n):
-                t, status, err, cpu = run(argv_, out)
+            for k in range(n):
+                cache = Path(tmp) / f"{name}_cache_{k}" if cold else None  # empty each time
+                t, status, err, cpu = run(argv_, out, cache=cache)
                 times.append(t)
                 cpus.append(cpu)
             med = statistics.median(times)
@@ -140,7 +151,7 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
                 rep = json.loads((out / "reproduce.json").read_text())
                 res["parts_s"] = {k: v["time_s"] for k, v in rep["parts"].items()}
                 res["workers"] = rep.get("workers")
-            elif profile and target is not None and med > target:
+            elif profile and target is not None and med > target and not cold:
                 prof = Path(tmp) / f"{name}.prof"
                 run(argv_, out, profile=prof)
                 res["profile"] = profile_summary(prof)

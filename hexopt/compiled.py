@@ -308,13 +308,23 @@ def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = Non
     return ext
 
 
+#: Seconds after which another process's build marker counts as abandoned.
+BUILD_STALE_S = 600.0
+
+
+class BuildRunning(Exception):
+    """Another process is already compiling this library."""
+
+
 class BackgroundBuild:
     """gcc on a function's C code in a detached process that installs the library itself.
 
     The C source is generated here (it needs the function); the compiler then runs in its
     own session, so neither the end of this process nor a Ctrl-C stops it: the library
     reaches the cache (atomically, by ``mv``) for the next run even when this one is done
-    first.  :meth:`done` polls without blocking.
+    first.  A marker ``<library>.building`` (removed by the build) keeps other processes
+    from compiling the same library meanwhile (:class:`BuildRunning`).  :meth:`done` polls
+    without blocking.
     """
 
     def __init__(self, fn: ca.Function, flags, key: str):
@@ -322,6 +332,17 @@ class BackgroundBuild:
         if cc is None:
             raise RuntimeError("no C compiler")
         self.name, self.lib = fn.name(), _library_path(fn.name(), key)
+        marker = self.lib.with_suffix(".building")
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            try:
+                fresh = time.time() - marker.stat().st_mtime < BUILD_STALE_S
+            except FileNotFoundError:  # it just finished
+                fresh = True
+            if fresh:
+                raise BuildRunning(str(marker)) from None
+            marker.touch()  # an abandoned build (killed machine): take it over
         t = time.perf_counter()
         tmpdir = tempfile.mkdtemp(prefix=f"{self.name}_", dir=cache_dir())
         c_file, out = Path(tmpdir) / f"{self.name}.c", Path(tmpdir) / f"{self.name}.so"
@@ -330,7 +351,7 @@ class BackgroundBuild:
         compile_cmd = shlex.join([cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out),
                                   "-lm"])
         script = (f"{compile_cmd} && mv -f {shlex.quote(str(out))} {shlex.quote(str(self.lib))}; "
-                  f"rm -rf {shlex.quote(tmpdir)}")
+                  f"rm -rf {shlex.quote(tmpdir)}; rm -f {shlex.quote(str(marker))}")
         self.started = time.perf_counter()
         self.proc = subprocess.Popen(["sh", "-c", script], stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -382,7 +403,7 @@ class LazyFunction:
     def __init__(self, fn: ca.Function, flags=DEFAULT_FLAGS):
         self.function, self.flags = fn, tuple(flags)
         self.calls, self.compiled, self._tried = 0, False, False
-        self._impl, self._key, self._build = fn, None, None
+        self._impl, self._key, self._build, self._elsewhere = fn, None, None, False
         if enabled() and mode() == "auto" and is_cached(fn.name(), self.key):
             self.compile()
 
@@ -419,6 +440,8 @@ class LazyFunction:
             return
         try:
             self._build = BackgroundBuild(self.function, self.flags, self.key)
+        except BuildRunning:  # another process compiles it: load it when it is there
+            self._elsewhere = True
         except (OSError, RuntimeError) as exc:  # no sh, no compiler, unwritable cache
             _warn_once(("bg", self.function.name()), f"hexopt: background compile of "
                        f"{self.function.name()} not started ({exc}); compiling now")
@@ -433,6 +456,9 @@ class LazyFunction:
         self.calls += 1
         if self._build is not None and self._build.done():
             self._finish_build()
+        elif self._elsewhere and self.calls % 50 == 0 and is_cached(self.function.name(), self.key):
+            self._elsewhere = False
+            self.compile()  # loads the other process's library
         if not self._tried and self.calls >= (1 if mode() == "eager" else compile_after()):
             if mode() == "eager":
                 self.compile()
@@ -452,7 +478,7 @@ class LazyFunction:
 def clear_cache() -> int:
     """Delete every cached library; return how many files were removed."""
     n = 0
-    for path in cache_dir().glob("*.so"):
+    for path in [*cache_dir().glob("*.so"), *cache_dir().glob("*.building")]:
         path.unlink(missing_ok=True)
         n += 1
     return n

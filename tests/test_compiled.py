@@ -87,6 +87,31 @@ def test_lazy_function_compiles_after_the_threshold(tmp_path, monkeypatch):
 
 
 @needs_cc
+def test_a_second_process_waits_for_a_running_build_instead_of_compiling_again(tmp_path,
+                                                                              monkeypatch):
+    """While one build runs (its marker is there), another LazyFunction of the same function
+    does not start gcc; it loads the library once the first build has put it in place."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    compiled.configure("auto", after=1)
+    try:
+        x = ca.SX.sym("x")
+        first = compiled.LazyFunction(ca.Function("hx_test_shared", [x], [ca.sin(x) * x]))
+        second = compiled.LazyFunction(ca.Function("hx_test_shared", [x], [ca.sin(x) * x]))
+        first(0.5)
+        assert first.building
+        second(0.5)
+        assert not second.building and not second.compiled   # no second gcc
+        first._build.wait()
+        first(0.5)
+        assert first.compiled and not list(tmp_path.glob("*.building"))
+        values = [float(second(0.5)) for _ in range(50)]      # it looks again every 50 calls
+        assert second.compiled
+        assert values[0] == values[-1] == float(first(0.5))
+    finally:
+        compiled.configure()
+
+
+@needs_cc
 def test_a_background_build_lands_in_the_cache_after_its_process_exits(tmp_path):
     """The process that started gcc exits at once; the detached build still installs the
     library, so the next process finds it (nothing lost)."""
