@@ -242,8 +242,8 @@ def compile_source(source: str | None, name: str, flags=DEFAULT_FLAGS, key: str 
             c_file.write_text(source)
             out = Path(tmpdir) / f"{name}.so"
             t = time.perf_counter()
-            cmd = [cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"]
-            proc = subprocess.run(cmd, capture_output=True, text=True)
+            proc = subprocess.run(_cc_command(cc, flags, c_file, out), capture_output=True,
+                                  text=True)
             STATS.gcc_s += time.perf_counter() - t
             if proc.returncode != 0:
                 _warn_once(("cc", name), f"hexopt: compiling {name} failed, using the uncompiled "
@@ -254,6 +254,24 @@ def compile_source(source: str | None, name: str, flags=DEFAULT_FLAGS, key: str 
         finally:
             shutil.rmtree(tmpdir, ignore_errors=True)
     return lib
+
+
+def _cc_command(cc, flags, c_file: Path, out: Path) -> list[str]:
+    """The compiler call that makes the shared library ``out`` from ``c_file``."""
+    return [cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"]
+
+
+def _load(name: str, lib: Path) -> ca.Function | None:
+    """``casadi.external`` of a cached library (None, with one warning, if it cannot load)."""
+    t = time.perf_counter()
+    try:
+        ext = ca.external(name, str(lib))
+    except RuntimeError as exc:  # e.g. a truncated library from a crashed writer
+        _warn_once(("load", str(lib)), f"hexopt: cannot load {lib}: {exc}")
+        return None
+    STATS.load_s += time.perf_counter() - t
+    STATS.libraries.append(str(lib))
+    return ext
 
 
 def generate_c(functions, prefix="hexopt_gen") -> str:
@@ -297,15 +315,8 @@ def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = Non
                          make_source=lambda: generate_c([fn], f"{fn.name()}_gen"))
     if lib is None:
         return fn
-    t = time.perf_counter()
-    try:
-        ext = ca.external(fn.name(), str(lib))
-    except RuntimeError as exc:  # e.g. a truncated library from a crashed writer
-        _warn_once(("load", str(lib)), f"hexopt: cannot load {lib}: {exc}")
-        return fn
-    STATS.load_s += time.perf_counter() - t
-    STATS.libraries.append(str(lib))
-    return ext
+    ext = _load(fn.name(), lib)
+    return fn if ext is None else ext
 
 
 #: Seconds after which another process's build marker counts as abandoned.
@@ -348,8 +359,7 @@ class BackgroundBuild:
         c_file, out = Path(tmpdir) / f"{self.name}.c", Path(tmpdir) / f"{self.name}.so"
         c_file.write_text(generate_c([fn], f"{self.name}_gen"))
         STATS.codegen_s += time.perf_counter() - t
-        compile_cmd = shlex.join([cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out),
-                                  "-lm"])
+        compile_cmd = shlex.join(_cc_command(cc, flags, c_file, out))
         script = (f"{compile_cmd} && mv -f {shlex.quote(str(out))} {shlex.quote(str(self.lib))}; "
                   f"rm -rf {shlex.quote(tmpdir)}; rm -f {shlex.quote(str(marker))}")
         self.started = time.perf_counter()
@@ -371,15 +381,7 @@ class BackgroundBuild:
                        f"{self.proc.returncode}); using the uncompiled function")
             return None
         STATS.misses += 1
-        t = time.perf_counter()
-        try:
-            ext = ca.external(self.name, str(self.lib))
-        except RuntimeError as exc:
-            _warn_once(("load", str(self.lib)), f"hexopt: cannot load {self.lib}: {exc}")
-            return None
-        STATS.load_s += time.perf_counter() - t
-        STATS.libraries.append(str(self.lib))
-        return ext
+        return _load(self.name, self.lib)
 
 
 class LazyFunction:
