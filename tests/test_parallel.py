@@ -11,7 +11,7 @@ import pytest
 
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.params import Design, Params
-from hexopt.app.parallel import map_points
+from hexopt.app.parallel import map_all, map_points
 from hexopt.model.laws import PROTOCOL_FREQUENCY
 
 SPEEDS = [0.20, 0.25, 0.30, 0.35]
@@ -142,3 +142,17 @@ def test_resume_with_point_store_on_disk(tmp_path):
     assert out[1]["status"] == "failed" and [r["V_des"] for r in out[2:]] == SPEEDS[2:]
     assert store.done_keys() == set(keys)
     assert map_points(raising_point, SPEEDS, keys=keys, store=store, progress=False) == out
+
+
+def test_map_all_names_every_failed_point_after_running_the_rest():
+    with pytest.raises(RuntimeError,
+                       match=r"speeds: 1 of 3 failed: V 0.25: RuntimeError: boom at 0.25") as err:
+        map_all(raising_point, [0.2, 0.25, 0.3], keys=["V 0.2", "V 0.25", "V 0.3"],
+                what="speeds", workers=1, progress=False)
+    assert "V 0.2:" not in str(err.value) and "V 0.3:" not in str(err.value)
+    assert map_all(abs_point, [-1, 2], keys=["a", "b"], what="abs", progress=False) == \
+        [{"status": "ok", "value": 1}, {"status": "ok", "value": 2}]
+
+
+def abs_point(x):
+    return {"status": "ok", "value": abs(x)}

@@ -138,15 +138,14 @@ def _basins(lives: dict, spec: BasinSpec, progress: bool, workers: int) -> dict:
             out[i] = gait_basin(live, spec, progress=lambda done, total: bar.update(done - bar.n))
             bar.close()
         return out
-    from hexopt.app.parallel import map_points
+    from hexopt.app.parallel import map_all
     pieces = basin_pieces(spec)
     items = [(live.params, live.design, [float(v) for v in live.fixed_point], spec, piece)
              for live in lives.values() for piece in pieces]
-    res = map_points(_basin_piece, items, keys=[str(k) for k in range(len(items))],
-                     workers=workers, progress=progress, desc="basin rays and slices")
-    bad = [r.get("message", "") for r in res if r.get("status") != "ok"]
-    if bad:
-        raise RuntimeError(f"{len(bad)} basin pieces failed: {bad[0]}")
+    keys = [f"gait {k} (V_des {live.design.V_des:g}) {' '.join(map(str, piece))}"
+            for k, live in enumerate(lives.values()) for piece in pieces]
+    res = map_all(_basin_piece, items, keys=keys, what="basin rays and slices",
+                  workers=workers, progress=progress, desc="basin rays and slices")
     out = {}
     for k, (i, live) in enumerate(lives.items()):
         mine = res[k * len(pieces):(k + 1) * len(pieces)]

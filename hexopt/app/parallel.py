@@ -147,6 +147,22 @@ def map_points(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence 
     return results
 
 
+def map_all(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence, what: str,
+            **options) -> list[dict]:
+    """:func:`map_points` for work that needs every point: the results, in input order, or
+    a ``RuntimeError`` naming each failed point by its key (after all points have run).
+
+    ``what`` names the work in the message; ``options`` go to :func:`map_points`.
+    """
+    keys = [str(k) for k in keys]
+    results = map_points(fn, items, keys=keys, **options)
+    failed = [f"{k}: {r.get('message', '')}" for k, r in zip(keys, results)
+              if r.get("status") == FAILED]
+    if failed:
+        raise RuntimeError(f"{what}: {len(failed)} of {len(keys)} failed: " + "; ".join(failed))
+    return results
+
+
 def _run_pool(fn, items, todo, workers, record, warm):
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,

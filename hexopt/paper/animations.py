@@ -170,15 +170,12 @@ def paper_animations(out_dir="results", workers=1) -> dict:
     RuntimeError
         If a job failed (the others are written first); the message says why.
     """
-    from hexopt.app.parallel import map_points
+    from hexopt.app.parallel import map_all
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    res = map_points(_job, [(job, str(out)) for job in JOBS], keys=[j.__name__ for j in JOBS],
-                     workers=workers, progress=False)
-    failed = [f"{j.__name__.strip('_')}: {r.get('message', '')}" for j, r in zip(JOBS, res)
-              if r.get("status") != "ok"]
-    if failed:
-        raise RuntimeError("animations failed: " + "; ".join(failed))
+    res = map_all(_job, [(job, str(out)) for job in JOBS],
+                  keys=[j.__name__.strip("_") for j in JOBS], what="animations",
+                  workers=workers, progress=False)
     docs = {k: d for r in res for k, d in r["docs"].items()}
     return {k: {"file": Path(docs[k]["path"]).name, "bytes": docs[k]["bytes"],
                 "frames": docs[k]["frames"], "render_s": round(docs[k]["time_s"]["total"], 2)}

@@ -61,7 +61,7 @@ def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: in
     progress : bool
         A progress bar over the speeds.
     """
-    from hexopt.app.parallel import map_points
+    from hexopt.app.parallel import map_all
     opts = options or SolverOptions(formulation="full", max_iter=60)
     t0 = time.perf_counter()
     lo = min(g.design.V_des for g in pitchforks) - 0.05
@@ -69,11 +69,8 @@ def circling_gap(params: Params, f_hz: float, pitchforks, speeds, *, strides: in
     ends = [dict(family_end(g, (lo, hi), da), pitchfork_V_des=g.design.V_des)
             for g in pitchforks for da in (0.05, -0.05)]
     items = [(params, float(f_hz), float(V), strides, n_seeds, opts) for V in speeds]
-    out = map_points(_gap_row, items, keys=[f"{V:.12g}" for V in speeds], workers=workers,
-                     progress=progress, desc="circling gap speeds")
-    bad = [o.get("message", "") for o in out if o.get("status") != "ok"]
-    if bad:
-        raise RuntimeError("circling gap: " + "; ".join(bad))
+    out = map_all(_gap_row, items, keys=[f"V_des {V:.12g}" for V in speeds], what="circling gap",
+                  workers=workers, progress=progress, desc="circling gap speeds")
     rows = [o["row"] for o in out]
     return {"f_hz": f_hz, "family_ends": ends, "speeds": rows, "time_s": time.perf_counter() - t0}
 

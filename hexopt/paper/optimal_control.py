@@ -154,16 +154,13 @@ def run_optimal_control(out_dir="results", progress=True, workers=1) -> dict:
 
     ``workers`` processes share the pieces of :data:`TASKS`; the numbers do not depend on it.
     """
-    from hexopt.app.parallel import map_points
+    from hexopt.app.parallel import map_all
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    res = map_points(_task, [(k, a, str(out), progress) for k, a in TASKS],
-                     keys=[f"{k} {a}" for k, a in TASKS], workers=workers, progress=False)
-    failed = [f"{k} {a}: {r.get('message', '')}" for (k, a), r in zip(TASKS, res)
-              if r.get("status") != "ok"]
-    if failed:
-        raise RuntimeError("optimal-control study: " + "; ".join(failed))
+    res = map_all(_task, [(k, a, str(out), progress) for k, a in TASKS],
+                  keys=[f"{k} {a}" for k, a in TASKS], what="optimal-control study",
+                  workers=workers, progress=False)
     got = {task: r for task, r in zip(TASKS, res)}
     doc = {"intervals": INTERVALS, "bands": list(BANDS), "margins": list(MARGINS)}
     first = got[("max_margin", BANDS[0])]

@@ -50,16 +50,12 @@ def run_all(out_root="results", progress=True, resume=False, names=None, workers
     RuntimeError
         If a run raised; the other runs are finished and written first.
     """
-    from hexopt.app.parallel import map_points
+    from hexopt.app.parallel import map_all
     chosen = [n for n in RUNS if not names or n in names]
     order = sorted(chosen, key=lambda n: -RUN_SECONDS.get(n, 0))
     items = [(n, str(out_root), bool(resume), progress and workers == 1) for n in order]
-    results = map_points(_run_one, items, keys=order, workers=workers,
-                         progress=progress and workers > 1, desc="paper runs")
-    failed = [f"{n}: {r.get('message', '')}" for n, r in zip(order, results)
-              if r.get("status") != "ok"]
-    if failed:
-        raise RuntimeError("runs failed: " + "; ".join(failed))
+    map_all(_run_one, items, keys=order, what="paper runs", workers=workers,
+            progress=progress and workers > 1, desc="paper runs")
     return {n: d for n, d in load_docs(out_root).items() if n in chosen}
 
 

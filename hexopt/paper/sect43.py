@@ -340,17 +340,14 @@ def run_sect43(out_dir="results", progress=True, workers=1) -> dict:
     ``workers`` processes share the tasks of :data:`TASKS` (each computes what it computes
     alone).  Returns the data document (also in ``sect43.json``).
     """
-    from hexopt.app.parallel import map_points
+    from hexopt.app.parallel import map_all
     from hexopt.plots.design import margins_by_speed, pareto, save
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = Params()
-    res = map_points(_task, [(name, str(out), progress) for name in TASKS], keys=TASKS,
-                     workers=workers, progress=False)
-    failed = [f"{n}: {r.get('message', '')}" for n, r in zip(TASKS, res) if r.get("status") != "ok"]
-    if failed:
-        raise RuntimeError("Sect. 4.3 study: " + "; ".join(failed))
+    res = map_all(_task, [(name, str(out), progress) for name in TASKS], keys=TASKS,
+                  what="Sect. 4.3 study", workers=workers, progress=False)
     got = {n: r["doc"] for n, r in zip(TASKS, res)}
     doc = {"params": {"joints_body_m": [list(j) for j in params.joints],
                       "feet_box_half_width_m": FEET_HALF_WIDTH}}
