@@ -204,7 +204,10 @@ def joint_sensitivity(params, r_mar_gait, paper_gait, progress):
 
 # --- (v) touchdown law --------------------------------------------------------------------------
 
-def touchdown_laws(params, progress, speeds=TOUCHDOWN_SPEEDS, figure=True):
+def touchdown_laws(params, progress, speeds=TOUCHDOWN_SPEEDS):
+    """Margins along 0.2-0.4 m/s of the touchdown laws and their optimisations:
+    ``(curves, optimised touchdown, optimised touchdown + frequency)``; the figure is drawn
+    from ``curves`` (:func:`hexopt.plots.design.margins_by_speed`)."""
     _log(progress, "(v) touchdown laws over 0.2-0.4 m/s")
     law3 = PROTOCOL_FREQUENCY[3]
     curves = {}
@@ -246,10 +249,7 @@ def touchdown_laws(params, progress, speeds=TOUCHDOWN_SPEEDS, figure=True):
             ms.append(1 - g.spectral_radius if g.success else float("nan"))
         checks[label] = (list(map(float, dense)), ms)
         curves[label] = checks[label]
-    if not figure:
-        return curves, r_td, r_tf, None
-    from hexopt.plots.design import margins_by_speed
-    return curves, r_td, r_tf, margins_by_speed(curves)
+    return curves, r_td, r_tf
 
 
 # --- (vi) fixed-hip protocols -------------------------------------------------------------------
@@ -301,7 +301,7 @@ def _optima_task(params, progress) -> dict:
 
 def _touchdown_task(params, progress) -> dict:
     """(v): the touchdown laws and their optimisations."""
-    curves, r_td, r_tf, _ = touchdown_laws(params, progress, figure=False)
+    curves, r_td, r_tf = touchdown_laws(params, progress)
     return {"touchdown": {"curves": curves, "optimised_touchdown": _opt_summary(r_td),
                           "optimised_touchdown_frequency": _opt_summary(r_tf)}}
 
