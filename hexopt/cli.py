@@ -373,10 +373,8 @@ def build_parser() -> argparse.ArgumentParser:
                  parents=[problem, out, common])
     p.add_argument("--json", action="store_true",
                    help="also print the solution document (solution.json) to stdout")
-    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                   help="parallel processes for the sweep (default 1)")
-    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="run the sweep on this dask.distributed scheduler, e.g. tcp://host:8786")
+    _parallel_options(p, "the sweep's chunks, the circling search and the basins",
+                      "the sweep's chunks and the circling search")
 
     p = _command(sub, "scan", cmd_scan, "solve the gait at every sample of a parameter scan "
                  "(grid, Sobol' or Latin hypercube over named parameters), stream the rows to "
@@ -387,10 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
                  parents=[problem, out, common])
     p.add_argument("--json", action="store_true",
                    help="also print the summary (summary.json) to stdout")
-    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                   help="local worker processes (default 1)")
-    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="run the batches on this dask.distributed scheduler, e.g. tcp://host:8786")
+    _parallel_options(p, "the batches", "the batches")
 
     p = _command(sub, "simulate", cmd_simulate, "simulate strides from the gait found, with "
                  "the perturbation of the problem file if any",
@@ -468,6 +463,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parallel processes (default: every core, here "
                         f"{_cores()}); the results do not depend on it")
     return parser
+
+
+def _parallel_options(p, local: str, remote: str):
+    """``--workers`` (local processes for ``local``) and ``--scheduler`` (``remote`` on dask)."""
+    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                   help=f"local worker processes for {local} (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help=f"run {remote} on this dask.distributed scheduler, e.g. tcp://host:8786")
 
 
 def _cores() -> int:
