@@ -50,6 +50,8 @@ _DEFAULT = Params()
 Num = Annotated[float, Strict(), Field(allow_inf_nan=False)]
 Int = Annotated[int, Strict()]
 Bool = Annotated[bool, Strict()]
+#: A study or scan name: it names its results folder (letters, digits, '_', '.', '-').
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 Pair = Annotated[tuple[Num, ...], Field(min_length=2, max_length=2)]
 Pairs3 = Annotated[tuple[Pair, ...], Field(min_length=3, max_length=3)]
 IntPair = Annotated[tuple[Int, ...], Field(min_length=2, max_length=2)]
@@ -607,7 +609,7 @@ class Problem(_Section):
     came from (None when built in Python).
     """
 
-    name: str = Field("problem", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="Name of the study; results go to results/<name>/. Letters, digits, '_', '.', '-'; default: the file's stem, each run of other characters made one '_' (\"my problem.yaml\" -> my_problem).")
+    name: str = Field("problem", pattern=NAME_PATTERN, description="Name of the study; results go to results/<name>/. Letters, digits, '_', '.', '-'; default: the file's stem, each run of other characters made one '_' (\"my problem.yaml\" -> my_problem).")
     description: str = Field("", description="Free text; default empty.")
     model: ModelSection = Field(default_factory=ModelSection, description="Animal and force pattern; defaults = Table 1.")
     protocol: ProtocolSection = Field(default_factory=ProtocolSection, description="Speeds, frequency law, touchdown law, hip shifts.")

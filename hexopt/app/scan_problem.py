@@ -29,8 +29,8 @@ from hexopt import __version__
 from hexopt.analysis import sampling
 from hexopt.analysis.gait import SolverOptions
 from hexopt.analysis.scan import SCANNABLE, ScanSetup, nominal_values
-from hexopt.app.problem import (Bool, Int, ModelSection, Num, SolverSection, _explain, _reject,
-                                _Section, read_yaml_mapping)
+from hexopt.app.problem import (NAME_PATTERN, Bool, Int, ModelSection, Num, SolverSection,
+                                _explain, _reject, _Section, read_yaml_mapping)
 from hexopt.errors import ProblemError
 from hexopt.params import F_PREF, LAYOUT, V_PREF, Design
 
@@ -108,7 +108,7 @@ class RunSection(_Section):
 class ScanProblem(_Section):
     """A validated scan file.  Build it with :func:`load_scan`."""
 
-    name: str = Field("scan", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="Name of the scan; results go to results/<name>/. Default: the file's stem.")
+    name: str = Field("scan", pattern=NAME_PATTERN, description="Name of the scan; results go to results/<name>/. Default: the file's stem.")
     description: str = Field("", description="Free text; default empty.")
     model: ModelSection = Field(default_factory=ModelSection, description="The nominal animal and force pattern (the keys of a problem file's model); defaults = Table 1.")
     nominal: NominalDesign = Field(default_factory=NominalDesign, description="The nominal design (speed, frequency, hip shifts).")
