@@ -67,7 +67,7 @@ def run_front(points: int, band: float = 0.25) -> dict:
     t1 = time.perf_counter()
     x, rows = anlp.x0, []
     for m in np.linspace(0.1, 0.6, points):
-        res = anlp.solve(x, bounds={"rho": (0.0, float(np.sqrt(1 - m)))})
+        res = anlp.solve(x, bounds=anlp.margin_bounds(float(m)))
         meas = anlp.measures(res.w)
         rows.append({"min_margin": float(m), "success": res.success, "time_s": res.time_s,
                      "iterations": res.iterations, "margin": meas["margin"],

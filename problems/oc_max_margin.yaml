@@ -7,7 +7,9 @@
 # measured pattern at every node.  The objective is the stability margin 1 - spectral
 # radius, written smoothly (deflated root conditions on the half-stride Jacobian).  The
 # measured pattern itself deviates from Table 1 by up to ~23 % of a peak on the paper's own
-# gait, so the 10 % band starts infeasible and Ipopt must first bring the forces in.  The optimal schedules go to results/oc_max_margin/optimum/ and are re-checked
+# gait, so the 10 % band starts infeasible and Ipopt must first bring the forces in.  The
+# half-stride modulus bound stays >= 0.1 (margins above 0.99 are not told apart).
+# The optimal schedules go to results/oc_max_margin/optimum/ and are re-checked
 # from those files by an independent simulation.
 #
 #   python -m hexopt.cli solve problems/oc_max_margin.yaml     # -> results/oc_max_margin/

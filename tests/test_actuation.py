@@ -161,6 +161,29 @@ def test_moved_schedule_is_another_gait(fixed_inputs):
     assert abs(a["work_nodes_J"] - b["work_nodes_J"]) > 1e-3 * a["work_nodes_J"]
 
 
+def test_minimum_work_slacks_are_the_positive_parts_of_the_powers():
+    """Where the work is minimised, u >= 0, u >= P are variables: at the optimum every u is
+    max(0, P) of its node and actuator, so the work is the exact one (the Simpson sum of
+    max(0, P), ``work_nodes``), and no larger than the paper's inputs' (a feasible start)."""
+    spec = ActuationSpec(weights=(("work", 1.0),), n_basis=4, target_speed_mps="initial")
+    anlp = build(P, D, spec, SolverOptions(intervals=8))
+    assert anlp.uses_power_slacks
+    res = anlp.solve()
+    assert res.success, res.status
+    st, out = anlp.stack, anlp.stack.evaluate(res.w)
+    scale = max(np.abs(out["P_l[0]"]).max(), np.abs(out["P_d[0]"]).max())
+    # the interior point leaves each u ~1e-8 W above max(0, P) (measured; Ipopt's last
+    # barrier parameter): 1e-3 of the largest power
+    for part in ("P_l", "P_d"):
+        u = res.w[st.block_index[0][f"{part}_positive"]]
+        np.testing.assert_allclose(u, np.maximum(0.0, np.ravel(out[f"{part}[0]"])),
+                                   rtol=0, atol=1e-3 * scale)
+    m, m0 = anlp.measures(res.w), anlp.measures(anlp.x0)
+    assert m["work_J"] == pytest.approx(m["work_nodes_J"], rel=1e-3)
+    assert m0["work_J"] == pytest.approx(m0["work_nodes_J"], rel=1e-12)  # the start: exact
+    assert m["work_J"] < 0.99 * m0["work_J"]
+
+
 @pytest.mark.parametrize("name,band,margin,objective", [
     ("oc_min_moment", 0.25, 0.5, "moment"), ("oc_max_margin", 0.10, None, "margin"),
     ("oc_min_work", 0.25, 0.2, "work")])
@@ -188,6 +211,30 @@ def test_bad_actuation_sections_are_refused_by_name(overrides, key):
     from hexopt.errors import ProblemError
     with pytest.raises(ProblemError, match=key.replace(".", r"\.")):
         load_problem(ROOT / "problems" / "oc_min_moment.yaml", overrides)
+
+
+def test_maximised_margin_bounds_every_eigenvalue():
+    """rho bounds every half-stride eigenvalue modulus at the optimum.  With rho free down to
+    0 the root conditions degenerate there (lam = b0 = 0, b1 free): this solve then ended
+    at rho = -1e-8 with a modulus of 0.09 left unbounded."""
+    from hexopt.design.actuation.nlp import RHO_MIN_MAXIMISED
+    spec = ActuationSpec(weights=(("margin", 1.0),), n_basis=4, force_band=0.3)
+    anlp = build(P, D, spec, SolverOptions(intervals=8))
+    res = anlp.solve()
+    assert res.success, res.status
+    rho = float(res.w[anlp.stack.index["rho"]][0])
+    assert rho >= RHO_MIN_MAXIMISED - 1e-8
+    half_moduli = np.sqrt(anlp.measures(res.w)["eigenvalue_moduli"])  # full stride = half^2
+    assert half_moduli.max() <= rho + 1e-6
+
+
+def test_min_margin_is_refused_above_the_rho_floor():
+    from hexopt.app.problem import MAX_MARGIN
+    from hexopt.design.actuation.nlp import RHO_MIN_MAXIMISED
+    from hexopt.errors import ProblemError
+    assert MAX_MARGIN == 1.0 - RHO_MIN_MAXIMISED ** 2
+    with pytest.raises(ProblemError, match=r"actuation\.min_margin"):
+        load_problem(ROOT / "problems" / "oc_min_moment.yaml", ["actuation.min_margin=0.999"])
 
 
 def test_weighted_objective_reads_its_weights():

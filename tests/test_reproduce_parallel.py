@@ -87,8 +87,13 @@ def test_reproduce_reports_each_part_in_reproduce_json(tmp_path):
     import json
 
     from hexopt.paper.reproduce import run_reproduce
+    earlier = {"status": "ok", "time_s": 96.0, "message": "", "workers": 2}
+    (tmp_path / "reproduce.json").write_text(json.dumps({"parts": {"paper": earlier,
+                                                                   "simulation": {}}}))
     doc = run_reproduce(tmp_path, only=["simulation"], workers=1, progress=False)
     written = json.loads((tmp_path / "reproduce.json").read_text())
+    assert written["parts"]["paper"] == earlier  # --only keeps the other parts' record
+    assert written["ran"] == ["simulation"] and doc["parts"].keys() == {"simulation"}
     assert written["parts"]["simulation"]["status"] == "ok"
     assert 0 < written["parts"]["simulation"]["time_s"] <= written["time_s"] == doc["time_s"]
     assert written["summary"] == {"n_points": 1, "n_failed": 0}

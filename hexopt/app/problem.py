@@ -39,6 +39,10 @@ from hexopt.model.laws import (PROTOCOL_FREQUENCY, TOUCHDOWN_LAWS, FrequencyLaw,
                                       touchdown_feet)
 
 __all__ = ["Problem", "load_problem", "apply_overrides", "MIN_FOOT_DISTANCE_M"]
+#: Largest actuation ``min_margin``: 1 - RHO_MIN_MAXIMISED^2 of
+#: :mod:`hexopt.design.actuation.nlp` (not imported here: validation stays free of CasADi;
+#: a test checks they agree).
+MAX_MARGIN = 1.0 - 0.1 ** 2
 
 #: A foot closer than this to the COM [m] gives a leg of (nearly) zero length at touchdown.
 MIN_FOOT_DISTANCE_M = 1e-4
@@ -542,6 +546,9 @@ class ActuationSection(_Section):
             (self.weights is not None and self.weights.margin > 0)
         if self.independent_tripods and uses_margin:
             _reject("independent_tripods", True, "false when the margin enters (not available yet)")
+        if self.min_margin is not None and self.min_margin > MAX_MARGIN:
+            _reject("min_margin", self.min_margin, f"<= {MAX_MARGIN:.4g} (margins above it "
+                    "are not told apart: the modulus bound rho stays >= 0.1)")
         t = self.target_speed_mps
         if isinstance(t, float) and not t > 0:
             _reject("target_speed_mps", t, "a speed > 0 m/s or 'initial'")

@@ -81,8 +81,10 @@ class HalfStrideJacobian:
             raise ValueError("HalfStrideJacobian needs the 'symmetric' formulation")
         st = nlp.sym["stances"][0]
         taus, hs = stance_times(nlp)
+        self.calls = []  # the recursion's map (MappedCall), for assembled derivatives
         lifted = lifted_half_stride_jacobian(nlp.mdl, nlp.grids[0], st["s0"], st["nodes"],
-                                             st["T"], st["sigma"], nlp.sym["p"], lift, taus, hs)
+                                             st["T"], st["sigma"], nlp.sym["p"], lift, taus, hs,
+                                             self.calls)
         self.Y, self.residual, self.DG = lifted.Y, lifted.residual, lifted.DG
         self._Y_sequential = lifted.Y_sequential
 

@@ -49,7 +49,8 @@ import numpy as np
 
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
-from hexopt.transcription.shooting import StanceGrid, interval_function, propagate_stance
+from hexopt.transcription.shooting import (MappedCall, StanceGrid, interval_function,
+                                            propagate_stance)
 
 #: The reflection S of a straight gait in section coordinates (v, delta, theta, omega).
 REFLECT = np.diag([1.0, -1.0, -1.0, -1.0])
@@ -323,7 +324,7 @@ class LiftedHalfStride:
 
 
 def lifted_half_stride_jacobian(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p,
-                                lift: int, taus, hs) -> LiftedHalfStride:
+                                lift: int, taus, hs, calls=None) -> LiftedHalfStride:
     """The half-stride Jacobian of a stance whose nodes are NLP variables.
 
     The same map as :func:`half_stride_jacobian` (event correction by
@@ -349,6 +350,8 @@ def lifted_half_stride_jacobian(mdl: Model, grid: StanceGrid, s0, nodes, T, sigm
     taus, hs : lists of MX
         Interval start times and lengths [s]
         (:meth:`~hexopt.transcription.shooting.StanceGrid.taus_and_steps`).
+    calls : list or None
+        Receives the :class:`~hexopt.transcription.shooting.MappedCall` of the recursion.
     """
     n = grid.n_intervals
     dtau = ca.jacobian(ca.vertcat(*taus), T).T
@@ -359,8 +362,11 @@ def lifted_half_stride_jacobian(mdl: Model, grid: StanceGrid, s0, nodes, T, sigm
     step = sensitivity_step(mdl, grid.substeps)
     starts = ca.horzcat(s0, nodes[:, :-1])
     Y_in = ca.horzcat(Y0, Y[:, :-4])
-    nxt = step.map(n)(starts, Y_in, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p,
-                      dtau, dh)
+    inputs = (starts, Y_in, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], ca.MX(sigma), p,
+              dtau, dh)
+    nxt = step.map(n)(*inputs)
+    if calls is not None:
+        calls.append(MappedCall(step, n, inputs, (nxt,)))
     residual = ca.vec(Y - nxt)
     Yk, cols = Y0, []
     for k in range(n):

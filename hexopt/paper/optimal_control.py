@@ -3,9 +3,10 @@
 At V_des = 0.25 m/s, f = 10 Hz, feet free within +-3 mm of Table 1 (as the problem files):
 
 - Pareto fronts of the moment cost against the margin (epsilon constraint on the margin,
-  one NLP per band and mode, each point warm-started from the previous one), for free actuation and
-  for the feet alone (every spline coefficient fixed at zero: the paper's inputs), at 10 %
-  and 25 % force bands; the positive work of every front point (work against margin);
+  one NLP per band and mode, from the band's maximum-margin gait down the margins, each
+  point warm-started from the previous one), for free actuation and for the feet alone
+  (every spline coefficient fixed at zero: the paper's inputs), at 10 % and 25 % force
+  bands; the positive work of every front point (work against margin);
 - the maximum margin at each band, and the optimal l_i, d_i and foot forces of the
   maximum-margin optimum against the paper's;
 - the gain at a 5 % band: the minimum moment cost and the maximum margin there against the
@@ -29,7 +30,7 @@ import numpy as np
 
 from hexopt.analysis.gait import SolverOptions
 from hexopt.design.actuation.model import coefficient_names
-from hexopt.design.actuation.nlp import ActuationSpec, build, initial_gait
+from hexopt.design.actuation.nlp import RHO_MIN_MAXIMISED, ActuationSpec, build, initial_gait
 from hexopt.design.actuation.recheck import recheck_schedules
 from hexopt.design.actuation.schedules import export_optimum
 from hexopt.params import TABLE1_FEET, Design, Params
@@ -52,7 +53,7 @@ def _spec(objective, band):
     lo, hi = _feet_box()
     return ActuationSpec(weights=((objective, 1.0),), feet_lower_m=lo, feet_upper_m=hi,
                          force_band=band, min_margin=0.0 if objective != "margin" else None,
-                         max_iter=300)
+                         max_iter=500)
 
 
 def _row(anlp, res, extra=None):
@@ -66,24 +67,50 @@ def _row(anlp, res, extra=None):
 
 
 MODES = ("free actuation", "feet only")
+#: Objectives of the gain at a 5 % band (the force deviation's optimum is the measured
+#: pattern itself, so it has no gain to show).
+GAINS = ("moment", "margin", "work")
 
 
 def _front(params, design, band, mode, gait, log):
-    """One front: minimum moment cost at each margin of :data:`MARGINS`, each solve
-    warm-started from the previous success; ``mode`` "feet only" fixes every spline
-    coefficient at zero (the paper's inputs)."""
-    anlp = build(params, design, _spec("moment", band), SolverOptions(intervals=INTERVALS), gait)
+    """One front: minimum moment cost at each margin of :data:`MARGINS`; ``mode`` "feet
+    only" fixes every spline coefficient at zero (the paper's inputs).
+
+    The front starts from the band's maximum-margin gait of the same mode, which meets
+    every margin bound and the band (the paper's gait misses a 10 % band), and walks the
+    margins downwards, each solve warm-started from the last success: every solution is
+    then a feasible start of the next.  From the paper's gait directly, 3 of the 6 points
+    at a 10 % band had hit the iteration limit.  Where a solve fails, or ends above a
+    success at a larger margin bound (feasible here too), the row is that success, marked
+    ``carried_from`` (its bound) with this solve's ``solve_status`` and ``solve_success``.
+    """
+    opts = SolverOptions(intervals=INTERVALS)
+    anlp = build(params, design, _spec("moment", band), opts, gait)
     extra = {} if mode == "free actuation" else \
         {(0, n): (0.0, 0.0) for n in coefficient_names(anlp.spec.n_basis)}
-    x, rows = anlp.x0, []
-    for m in MARGINS:
-        res = anlp.solve(x, bounds={"rho": (0.0, math.sqrt(1.0 - m)), **extra})
-        rows.append(_row(anlp, res, {"min_margin": m}))
+    top = build(params, design, _spec("margin", band), opts, gait)
+    start = top.solve(bounds=extra)
+    log(f"band {band:.0%} {mode} start (max margin): {start.status}")
+    x = anlp.initial_guess(top.w_own(start.w)) if start.success else anlp.x0
+    rows, best = [], None
+    for m in sorted(MARGINS, reverse=True):
+        res = anlp.solve(x, bounds={**anlp.margin_bounds(m), **extra})
+        row = _row(anlp, res, {"min_margin": m})
         log(f"band {band:.0%} {mode} margin >= {m}: {res.status}, "
-            f"cost {rows[-1]['moment_cost_N2m2s']:.3g}")
+            f"cost {row['moment_cost_N2m2s']:.3g}")
         if res.success:
             x = res.w
-    return rows
+        # a success at a larger margin bound is feasible here too: the front is the lower
+        # envelope (an interior-point solve from a feasible start can end higher)
+        if best is not None and (not row["success"]
+                                 or row["moment_cost_N2m2s"] > best["moment_cost_N2m2s"]):
+            row = {**best, "min_margin": m, "solve_status": res.status,
+                   "solve_success": bool(res.success),
+                   "carried_from": best.get("carried_from", best["min_margin"])}
+        if row["success"]:
+            best = row
+        rows.append(row)
+    return rows[::-1]
 
 
 def _max_margin(params, design, band, gait, out_dir, log):
@@ -120,10 +147,10 @@ def _stance_curves(anlp, w):
 
 #: The study's independent pieces, slowest first (each builds its own NLP; with
 #: ``workers > 1`` they run in parallel, each exactly as in one process).  Measured on 2
-#: workers: 102, 64, 54, 21, 21, 20, 15 and 13 s.
-TASKS = (("front", (0.10, "free actuation")), ("front", (0.25, "free actuation")),
-         ("front", (0.10, "feet only")), ("max_margin", 0.10), ("gain", "margin"),
-         ("max_margin", 0.25), ("front", (0.25, "feet only")), ("gain", "moment"))
+#: workers: 174, 130, 74, 17, 14, 8, 7, 6 and 5 s.
+TASKS = (("front", (0.10, "feet only")), ("front", (0.10, "free actuation")),
+         ("front", (0.25, "free actuation")), ("gain", "work"), ("front", (0.25, "feet only")),
+         ("max_margin", 0.10), ("gain", "margin"), ("max_margin", 0.25), ("gain", "moment"))
 
 
 def _task(item) -> dict:
@@ -169,7 +196,7 @@ def run_optimal_control(out_dir="results", progress=True, workers=1) -> dict:
     fronts = {b: {mode: got[("front", (b, mode))]["rows"] for mode in MODES} for b in BANDS}
     doc["fronts"] = {f"{b:.2f}": f for b, f in fronts.items()}
     doc["max_margin"] = {f"{b:.2f}": got[("max_margin", b)]["row"] for b in BANDS}
-    doc["gain_5pct"] = {obj: got[("gain", obj)]["row"] for obj in ("moment", "margin")}
+    doc["gain_5pct"] = {obj: got[("gain", obj)]["row"] for obj in GAINS}
     doc["time_s"] = time.perf_counter() - t0
     doc["workers"] = workers
     write_json_atomic(out / "optimal_control.json", doc)
@@ -217,7 +244,9 @@ def report(doc) -> str:
     for band, front in doc["fronts"].items():
         for mode, rows in front.items():
             for r in rows:
-                lines.append(f"| {float(band):.0%} | {mode} | {r['min_margin']} | {r['status']} | "
+                status = r["status"] if "carried_from" not in r else \
+                    f"the m = {r['carried_from']} point ({r['solve_status']} here)"
+                lines.append(f"| {float(band):.0%} | {mode} | {r['min_margin']} | {status} | "
                              f"{_fmt(r['margin'])} | {_fmt(r['moment_cost_N2m2s'])} | "
                              f"{_fmt(r['work_J'])} | {_fmt(r['force_deviation'], '.3f')} | "
                              f"{_fmt(r['mean_speed'])} |")
@@ -229,20 +258,19 @@ def report(doc) -> str:
         lines.append(f"| {float(band):.0%} | {r['status']} | {_fmt(r['margin'])} | "
                      f"{_fmt(r['replay_margin'])} | {_fmt(r['moment_cost_N2m2s'])} | "
                      f"{_fmt(r['work_J'])} | {_fmt(r['force_deviation'], '.3f')} |")
-    best = {}
-    for band, front in doc["fronts"].items():
-        ok = [r["margin"] for rows in front.values() for r in rows if r["success"]]
-        r = doc["max_margin"][band]
-        best[band] = max(ok + ([r["margin"]] if r["status"].startswith("Solve") else []),
-                         default=float("nan"))
-    g = doc["gain_5pct"]["margin"]
-    lines += ["", "Ipopt finds local optima: the largest margin seen at each band over every "
-              "solve of this study is " + ", ".join(f"{_fmt(v)} ({float(b):.0%})"
-                                                    for b, v in best.items())
-              + f", and the maximum-margin solve at a 5 % band reached {_fmt(g['margin'])}, "
-              "so a wider band (a larger feasible set) does not give a larger margin from "
-              "this one start; the margins of the table are lower bounds of the true maxima "
-              "(a multistart would tighten them)."]
+    floor = 1.0 - RHO_MIN_MAXIMISED ** 2
+    on_floor = [b for b, r in doc["max_margin"].items() if r["margin"] >= floor - 1e-6]
+    lines += ["", f"A maximised margin stops at {floor:.4g}: the half-stride modulus bound "
+              f"rho stays >= {RHO_MIN_MAXIMISED} (at rho = 0 the root conditions degenerate "
+              "and leave one eigenvalue free; docs/design.md).  "
+              + (f"Every maximum-margin solve here ends on that bound "
+                 f"({', '.join(f'{float(b):.0%}' for b in on_floor)} band): with free actuation "
+                 "the gait can be made nearly deadbeat (every full-stride eigenvalue modulus "
+                 f"<= {RHO_MIN_MAXIMISED ** 2:.2g}) even with every force within "
+                 f"{min(float(b) for b in on_floor):.0%} of the measured pattern."
+                 if len(on_floor) == len(doc["max_margin"]) else
+                 f"The solves at {', '.join(f'{float(b):.0%}' for b in on_floor) or 'no band'} "
+                 "end on that bound; the others are local optima below it.")]
     lines += ["", "Optimal l_i, d_i and axial forces of the maximum-margin optimum at the "
               "narrowest band against the paper's:", "", "![schedules](fig_oc_schedules.png)",
               "", "## Gain at a 5 % band", "",
@@ -257,33 +285,50 @@ def report(doc) -> str:
               f"it: the moment cost can fall from {_fmt(p['moment_cost_N2m2s'])} to "
               f"{_fmt(gm['moment_cost_N2m2s'])} N² m² s "
               f"({p['moment_cost_N2m2s'] / gm['moment_cost_N2m2s']:.1f}-fold, at margin "
-              f"≥ 0, which binds), and the margin rise from {_fmt(p['margin'])} to "
-              f"{_fmt(gg['margin'])}.  (The paper's gait itself is outside a 5 % band.)"]
+              f"≥ 0, which binds), the margin rise from {_fmt(p['margin'])} to "
+              f"{_fmt(gg['margin'])}, and the positive work fall from {_fmt(p['work_J'])} to "
+              f"{_fmt(doc['gain_5pct']['work']['work_J'])} J "
+              f"({doc['gain_5pct']['work']['status']}).  (The paper's gait itself is outside "
+              "a 5 % band.)"]
     lines += ["", "## Sect. 4.3 conclusion", "", _conclusion(doc), "",
               f"Study time {doc['time_s']:.0f} s with {doc.get('workers', 1)} worker(s)."]
     return "\n".join(lines) + "\n"
 
 
+def _trend(rows) -> tuple | None:
+    """(cost at the smallest margin bound, at the largest, those bounds) of the points of
+    one front whose own solve converged (a carried row counts if its solve converged
+    higher), or None with fewer than two."""
+    ok = [r for r in rows if r.get("solve_success", r["success"])]
+    if len(ok) < 2:
+        return None
+    return (ok[0]["moment_cost_N2m2s"], ok[-1]["moment_cost_N2m2s"], ok[0]["min_margin"],
+            ok[-1]["min_margin"])
+
+
 def _conclusion(doc) -> str:
-    parts = []
+    """Sect. 4.3's trade-off (low moments against a large margin), front by front, from
+    the numbers: it holds on a front whose cost rises by more than 10 % with the bound."""
+    parts, held = [], []
     for band, front in doc["fronts"].items():
-        rows = [r for r in front["free actuation"] if r["success"]]
-        if len(rows) >= 2:
-            c = [r["moment_cost_N2m2s"] for r in rows]
-            parts.append(f"at a {float(band):.0%} band the minimum moment cost with free "
-                         f"actuation goes from {c[0]:.3g} (margin ≥ {rows[0]['min_margin']}) to "
-                         f"{c[-1]:.3g} N² m² s (margin ≥ {rows[-1]['min_margin']})")
-    trend = "; ".join(parts) if parts else "the fronts did not converge at enough points"
-    feet = [r for r in doc["fronts"].get("0.25", {}).get("feet only", []) if r["success"]]
-    free = [r for r in doc["fronts"].get("0.25", {}).get("free actuation", []) if r["success"]]
-    ratio = ""
-    if feet and free and feet[0]["min_margin"] == free[0]["min_margin"]:
-        ratio = (f"  At a 25 % band and margin >= {free[0]['min_margin']} free actuation "
-                 f"lowers the minimum moment cost {feet[0]['moment_cost_N2m2s'] / free[0]['moment_cost_N2m2s']:.0f}-fold "
-                 "against the feet alone; at a 10 % band the feet alone are infeasible (the "
-                 "paper's inputs miss the measured pattern by up to 23 % of a peak).")
+        for mode, rows in front.items():
+            t = _trend(rows)
+            if t is None:
+                parts.append(f"{mode} at a {float(band):.0%} band: fewer than two converged "
+                             "points")
+                continue
+            lo, hi, m0, m1 = t
+            rises = hi > 1.1 * lo
+            held.append(rises)
+            parts.append(f"{mode} at a {float(band):.0%} band: {lo:.3g} (margin ≥ {m0}) to "
+                         f"{hi:.3g} N² m² s (margin ≥ {m1}), "
+                         + f"{hi / lo:.2g}-fold: "
+                         + ("the trade-off holds" if rises else "no trade-off"))
+    caveat = ("  Every point is a local optimum, so each front is an upper bound of the true "
+              "one, and a front walked from another start can differ (docs/design.md).")
+    verdict = ("The trade-off holds on every front with two converged points." if all(held)
+               else "It disappears on " + str(held.count(False)) + " of " + str(len(held))
+               + " fronts with two converged points." if held else "")
     return ("Sect. 4.3 found that the legs with the smallest joint moments are not the most "
-            "stable ones.  With free actuation: " + trend + ".  The moment cost rises with "
-            "the required margin on every converged front, so the trade-off survives free "
-            "actuation, but it is much flatter: the actuation buys large margins at small "
-            "moment costs." + ratio)
+            "stable ones.  The minimum moment cost against the margin bound: "
+            + "; ".join(parts) + ".  " + verdict + caveat)

@@ -7,6 +7,7 @@ Each part is independent; a part that fails is reported and the others still run
 from __future__ import annotations
 
 import importlib
+import json
 import time
 import traceback
 from pathlib import Path
@@ -49,6 +50,15 @@ def _paper(out, workers, progress):
     claims_table(docs, Path(out) / "claims.md", gap=gap)
 
 
+def _previous_parts(out: Path) -> dict:
+    """The parts of an earlier ``reproduce.json`` in ``out`` (none if absent or unreadable)."""
+    try:
+        parts = json.loads((out / "reproduce.json").read_text(encoding="utf-8"))["parts"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    return {k: v for k, v in parts.items() if k in PARTS and isinstance(v, dict)}
+
+
 def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dict:
     """Run the parts named in ``only`` (default: all) into ``out_dir``.
 
@@ -60,9 +70,10 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
     Returns
     -------
     dict
-        ``parts`` (per part: status, time_s [s], message), ``summary`` (n_points = parts
-        run, n_failed), ``time_s`` [s] and ``workers``; also written to
-        ``out_dir/reproduce.json``.
+        ``parts`` (per part run: status, time_s [s], message, workers), ``summary``
+        (n_points = parts run, n_failed), ``time_s`` [s] and ``workers``.  Written to
+        ``out_dir/reproduce.json`` with the parts of its earlier record that did not run
+        now, and ``ran`` (the parts of this run).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -92,10 +103,14 @@ def run_reproduce(out_dir="results", only=None, workers=1, progress=True) -> dic
                             "message": f"{type(exc).__name__}: {exc}",
                             "traceback": traceback.format_exc(limit=5)}
     failed = sum(r["status"] != "ok" for r in report.values())
+    for r in report.values():
+        r["workers"] = workers
     doc = {"parts": report, "summary": {"n_points": len(report), "n_failed": failed},
            "time_s": time.perf_counter() - t0, "workers": workers,
            "units": {"time_s": "s (wall)"}}
-    write_json_atomic(out / "reproduce.json", doc)
+    # the file keeps the last record of every part: --only PART replaces that part's
+    write_json_atomic(out / "reproduce.json", {**doc, "parts": {**_previous_parts(out),
+                                                                **report}, "ran": names})
     write_index(out)
     return doc
 

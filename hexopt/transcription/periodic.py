@@ -386,6 +386,7 @@ class GaitNLP:
         s0 = _touchdown(formulation, z0)
         self.touchdown = s0
         stances, parts, shoot, forces = [], [z0], [], []
+        self.calls = []  # the interval maps (MappedCall), for assembled derivatives
         u_parts = []
         sigma, s_start = 1.0, s0
         for k, grid in enumerate(self.grids):
@@ -397,7 +398,7 @@ class GaitNLP:
                 res, F = shoot_controlled(mdl, grid, s_start, nodes, T, sigma, p,
                                            self.controls, hook, u)
             else:
-                res, F = shoot_stance(mdl, grid, s_start, nodes, T, sigma, p)
+                res, F = shoot_stance(mdl, grid, s_start, nodes, T, sigma, p, self.calls)
             stances.append(Stance(s_start, nodes, T, F, sigma, grid, u))
             parts += [ca.vec(nodes), T]
             u_parts.append(u)

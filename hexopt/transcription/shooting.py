@@ -101,7 +101,29 @@ class StanceGrid:
         return taus, hs
 
 
-def shoot_stance(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p):
+@dataclass(frozen=True)
+class MappedCall:
+    """One ``function.map(n)`` call of an NLP's graph, for derivatives assembled interval
+    by interval (:mod:`hexopt.transcription.derivatives`).
+
+    Attributes
+    ----------
+    function : casadi.Function
+        The per-interval function (SX), not its map.
+    n : int
+        Number of intervals (columns).
+    inputs, outputs : tuple of MX
+        The map's inputs as passed (a (rows, n) matrix or one shared (rows, 1) column each)
+        and its outputs, the very MX nodes the NLP's expressions use.
+    """
+
+    function: ca.Function
+    n: int
+    inputs: tuple
+    outputs: tuple
+
+
+def shoot_stance(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p, calls=None):
     """Shooting residuals and forces of one stance.
 
     Parameters
@@ -113,6 +135,9 @@ def shoot_stance(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p):
     T : casadi expression
         Stance duration [s].
 
+    calls : list or None
+        Receives the :class:`MappedCall` of the intervals.
+
     Returns
     -------
     residual : shape (6 * n_intervals,)
@@ -120,10 +145,13 @@ def shoot_stance(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p):
     forces : shape (3, n_intervals * substeps)
         Axial forces at every RK4 step end; the last column is at liftoff.
     """
-    step = interval_function(mdl, grid.substeps).map(grid.n_intervals)
+    fn = interval_function(mdl, grid.substeps)
     taus, hs = grid.taus_and_steps(T, mdl.omega(p))
-    starts = ca.horzcat(s0, nodes[:, :-1])
-    nxt, forces = step(starts, ca.horzcat(*taus), ca.horzcat(*hs), s0[:3], sigma, p)
+    inputs = (ca.horzcat(s0, nodes[:, :-1]), ca.horzcat(*taus), ca.horzcat(*hs), s0[:3],
+              ca.MX(sigma), p)
+    nxt, forces = fn.map(grid.n_intervals)(*inputs)
+    if calls is not None:
+        calls.append(MappedCall(fn, grid.n_intervals, inputs, (nxt, forces)))
     return ca.vec(nodes - nxt), forces
 
 

@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from hexopt.interrupt import interruptible
+from hexopt.transcription.derivatives import constraint_jacobian, lagrangian_hessian
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.terms import INF, Outputs
 
@@ -74,10 +75,23 @@ class GaitStack:
         ``{name: MX}`` of the stack's ``x`` and parameter.
     options : dict
         nlpsol options (``ipopt.*``), complete.
+    calls : sequence of MappedCall
+        The mapped calls of the blocks' graphs (``GaitNLP.calls``, ...): when given, the
+        Lagrangian Hessian and the constraint Jacobian are assembled interval by interval
+        (:mod:`~hexopt.transcription.derivatives`) instead of by CasADi on the whole graph:
+        the same matrices, ~2 s instead of ~20 s to build.
+
+    Scaling
+    -------
+    :meth:`scale_variables` (before the first solve) makes Ipopt work on x / D instead of
+    x, D > 0 a typical magnitude of each variable.  Ipopt scales no variables itself; in
+    SI units the stack's variables span 1e-4 m (spline coefficients) to 1e2 (some
+    sensitivities), and its steps are then badly sized.  Inputs and results of
+    :meth:`solve` stay in x.
     """
 
     def __init__(self, blocks, variables=(), objectives=(), constraints=(), outputs=None,
-                 options=None):
+                 options=None, calls=()):
         self.blocks = tuple(blocks)
         self.variables = tuple(variables)
         self.objectives, self.constraints = tuple(objectives), tuple(constraints)
@@ -124,6 +138,21 @@ class GaitStack:
         self._outputs = Outputs("stack_outputs", [self.x, self.p], exprs)
         self._opts = dict(options or {})
         self._solver = None
+        self._scale = None
+        self.calls = tuple(calls)
+        self.derivatives_build_s = 0.0
+
+    def scale_variables(self, x_typical, floor: float):
+        """Solve in x / D with D_i = max(|x_typical_i|, floor); a variable whose typical
+        value is 0 uses its largest finite bound magnitude (at most 1) instead, if that is
+        larger.  Must come before the solver is built."""
+        if self._solver is not None:
+            raise RuntimeError("scale_variables after the solver was built")
+        x = np.abs(np.asarray(x_typical, float))
+        lbx, ubx, _, _ = self.bounds()
+        fin = lambda b: np.where(np.isfinite(b), np.abs(b), 0.0)
+        bound = np.where(x == 0, np.minimum(np.maximum(fin(lbx), fin(ubx)), 1.0), 0.0)
+        self._scale = np.maximum.reduce([x, bound, np.full_like(x, float(floor))])
 
     def _add_constraint(self, g, key, c, goff):
         if key in self.constraint_index:
@@ -140,10 +169,34 @@ class GaitStack:
     def solver(self):
         """The Ipopt nlpsol of the stack (built at first use)."""
         if self._solver is None:
-            self._solver = ca.nlpsol("stack", "ipopt",
-                                     {"x": self.x, "p": self.p, "f": self.f, "g": self.g},
-                                     self._opts)
+            x, f, g, opts = self.x, self.f, self.g, dict(self._opts)
+            D = None if self._scale is None else ca.DM(self._scale)
+            if D is not None:  # Ipopt works on x_s = x / D
+                x = ca.MX.sym("x_scaled", self.x.shape[0])
+                f, g = ca.Function("fg", [self.x, self.p], [self.f, self.g])(D * x, self.p)
+            if self.calls:
+                opts.update(self._assembled_derivatives(x, D))
+            self._solver = ca.nlpsol("stack", "ipopt", {"x": x, "p": self.p, "f": f, "g": g},
+                                     opts)
         return self._solver
+
+    def _assembled_derivatives(self, xs, D) -> dict:
+        """nlpsol's ``hess_lag`` and ``jac_g`` from :mod:`~hexopt.transcription.derivatives`,
+        in the solver's variables ``xs`` (x / D, or x itself when D is None)."""
+        t = time.perf_counter()
+        hess = lagrangian_hessian(self.x, self.p, self.f, self.g, self.calls)
+        jac = constraint_jacobian(self.x, self.p, self.g, self.calls)
+        self.derivatives_build_s = time.perf_counter() - t
+        if D is None:
+            return {"hess_lag": hess, "jac_g": jac}
+        # d/dx_s = d/dx diag(D), d2/dx_s2 = diag(D) d2/dx2 diag(D) (still upper triangular)
+        lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.g.shape[0])
+        H = ca.mtimes([ca.diag(D), hess(D * xs, self.p, lf, lg), ca.diag(D)])
+        g_val, J = jac(D * xs, self.p)
+        return {"hess_lag": ca.Function("hess_lag", [xs, self.p, lf, lg], [H],
+                                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
+                "jac_g": ca.Function("jac_g", [xs, self.p], [g_val, ca.mtimes(J, ca.diag(D))],
+                                     ["x", "p"], ["g", "jac_g_x"])}
 
     def bounds(self, bounds=None):
         """``(lbx, ubx, lbg, ubg)``, fresh arrays; ``bounds`` = ``{name: (lo, hi)}`` replaces
@@ -196,14 +249,16 @@ class GaitStack:
         lbx, ubx, lbg, ubg = self.bounds(bounds)
         pv = self.p_value if p is None else np.asarray(p, float)
         solver = self.solver
+        D = np.ones(lbx.size) if self._scale is None else self._scale
         t = time.perf_counter()
         with interruptible():  # Ctrl-C stops Ipopt and the run, not just this solve
-            sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx), p=pv, lbx=lbx, ubx=ubx,
-                         lbg=lbg, ubg=ubg)
+            sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx) / D, p=pv, lbx=lbx / D,
+                         ubx=ubx / D, lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - t
         st = solver.stats()
-        res = NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                        np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
+        # back to x: x = D x_s; the bound multipliers of x are those of x_s over D
+        res = NLPResult(np.asarray(sol["x"]).ravel() * D, np.asarray(sol["lam_g"]).ravel(),
+                        np.asarray(sol["lam_x"]).ravel() / D, bool(st["success"]),
                         st["return_status"], int(st.get("iter_count", -1)), elapsed,
                         float(sol["f"]), np.asarray(sol["g"]).ravel())
         res.outputs = self.evaluate(res.w, pv)

@@ -17,7 +17,10 @@ The problem, for one speed (docs/design.md, Optimal control of the actuation)::
 with rho the bound on the half-stride eigenvalue moduli (margin 1 - rho^2, the smooth
 formulation of :mod:`hexopt.design.objectives`), C the coxa-femur moment cost, W the
 positive actuator work and D the RMS force deviation (:mod:`~hexopt.design.actuation.terms`);
-C_0, W_0, D_0 are their values at the paper's inputs.
+C_0, W_0, D_0 are their values at the paper's inputs.  Where W is minimised or bounded,
+the positive parts of the six actuator powers at every node are variables u >= max(0, P)
+(``P_l_positive``, ``P_d_positive``).  Ipopt works on the variables over their magnitudes
+(:data:`SCALE_FLOOR`, :meth:`~hexopt.transcription.stack.GaitStack.scale_variables`).
 
 It is built on the opened gait NLP: a :class:`GaitNLP` of the actuation model
 (:func:`~hexopt.design.actuation.model.actuation_model`) whose coefficients, feet and
@@ -49,6 +52,19 @@ from hexopt.transcription.terms import Constraint, Objective, Variable, entry_na
 #: Objective terms that can be weighted.
 TERMS = ("margin", "moment", "work", "force_deviation")
 FEET = entry_names("feet")
+#: Lower bound of the half-stride modulus bound rho.  At rho = 0 the root conditions
+#: (:func:`~hexopt.design.objectives.deflated_root_conditions`) degenerate: they force
+#: lam = b0 = 0 and leave b1, so the third eigenvalue -b1 is free.  With a bound of 0 every
+#: maximum-margin solve ended there (rho ~ -1e-8) and its "margin" was whatever b1 was
+#: (0.26 to 1.0, by start and rounding).
+RHO_MIN = 0.05
+#: The bound when the margin is maximised (rho then ends on it): at 0.05 the optimum is a
+#: near-deadbeat gait (full-stride moduli ~0.002), whose finite-difference radius in the
+#: replay is off by ~1e-3, the re-check's tolerance; at 0.1 by ~2e-4 (measured on
+#: oc_max_margin).  Margins above 1 - 0.1^2 = 0.99 are therefore not told apart.
+RHO_MIN_MAXIMISED = 0.1
+#: Smallest variable scale of the solve (:meth:`GaitStack.scale_variables`), in SI units.
+SCALE_FLOOR = 1e-4
 
 
 @dataclass(frozen=True)
@@ -93,7 +109,8 @@ class ActuationSpec:
     target_speed_mps : float, "initial" or None
         <v> equal to this [m/s]; "initial": the paper's gait's <v> at the same design.
     work_eps_W : float
-        Smoothing of max(0, P) in the work [W].
+        Smoothing of max(0, P) in the work [W] where the work is only reported; where it
+        is minimised or bounded above, max(0, P) are variables instead (docs/design.md).
     liftoff_margin_N : float
         The two legs that do not lift keep at least this force at liftoff [N].
     interior_force_min_N : float
@@ -138,6 +155,9 @@ class ActuationSpec:
             raise ValueError("feet_lower_m and feet_upper_m must be given together")
         if self.independent and self.uses_margin:
             raise ValueError("the margin needs mirrored tripods (independent: false)")
+        if self.min_margin is not None and not self.min_margin <= 1.0 - RHO_MIN_MAXIMISED ** 2:
+            raise ValueError(f"min_margin = {self.min_margin}: at most 1 - RHO_MIN_MAXIMISED^2"
+                             f" = {1.0 - RHO_MIN_MAXIMISED ** 2}")
         if isinstance(self.target_speed_mps, str) and self.target_speed_mps != "initial":
             raise ValueError(f"target_speed_mps = {self.target_speed_mps!r}: a speed or 'initial'")
 
@@ -185,6 +205,8 @@ class ActuationNLP:
         if grid.kink:
             raise ValueError("free actuation needs a stance shorter than pi/Omega (no kink node)")
         self.params, self.design, self.spec = params, design, spec
+        #: lower bound of rho (:data:`RHO_MIN`, :data:`RHO_MIN_MAXIMISED`)
+        self.rho_floor = RHO_MIN_MAXIMISED if dict(spec.weights).get("margin", 0) > 0 else RHO_MIN
         harmonics, convention = params.structure_key()
         mdl = actuation_model(harmonics, convention, spec.n_basis, spec.independent)
         self.mdl = mdl
@@ -199,12 +221,26 @@ class ActuationNLP:
         values = [act.node_values(nlp, k) for k in range(len(grids))]
         self.values = values
         cost = act.moment_cost(nlp, values)
-        work = act.positive_work(nlp, values, spec.work_eps_W)
+        work = work_smooth = act.positive_work(nlp, values, spec.work_eps_W)
+        # Where the work is minimised or bounded above, its positive parts are variables
+        # u >= 0, u >= P (exact at the optimum, no smoothing): the smoothed max has a
+        # curvature of 1/eps at P = 0, and oc_min_work then took 343-393 Ipopt iterations.
+        self.uses_power_slacks = (dict(spec.weights).get("work", 0) > 0
+                                  or spec.max_work is not None)
+        slacks = {}
+        if self.uses_power_slacks:
+            for part in ("P_l", "P_d"):
+                slacks[part] = [ca.MX.sym(f"{part}_pos{k}", *values[k].P_l.shape)
+                                for k in range(len(grids))]
+            work = act._stride_integral(nlp, [
+                replace(v, P_l=slacks["P_l"][k], P_d=slacks["P_d"][k])
+                for k, v in enumerate(values)], lambda v: ca.sum1(v.P_l + v.P_d))
         work_nodes = act._stride_integral(nlp, values, lambda v: ca.sum1(
             ca.fmax(v.P_l, 0) + ca.fmax(v.P_d, 0)))
         dev_ms = act.force_deviation_ms(nlp, values)
         v_mean = mean_speed(nlp)
         outputs = {"moment_cost": cost, "work": work, "work_nodes": work_nodes,
+                   "P_l": act.stacked(values, "P_l"), "P_d": act.stacked(values, "P_d"),
                    "force_deviation_ms": dev_ms, "mean_speed": v_mean,
                    "F_end": ca.vertcat(*[nlp.stance(k).F[:, -1] for k in range(len(grids))]),
                    "dev_max": ca.mmax(ca.fabs(ca.vertcat(act.stacked(values, "dev_x"),
@@ -222,8 +258,10 @@ class ActuationNLP:
         self.q0 = np.asarray(q0)
         w_own0 = np.r_[np.asarray(w_gait, float)[:nlp.w_own.shape[0] - len(q0)], self.q0]
         scale_fn = ca.Function("scales", [nlp.w, nlp.p_par],
-                               [cost, work, dev_ms, v_mean])
+                               [cost, work_smooth, dev_ms, v_mean])
         c0, wk0, d0, v0 = (float(v) for v in scale_fn(w_own0, self.p))
+        if self.uses_power_slacks:  # the scale and the initial value: max(0, P) exactly
+            wk0 = float(ca.Function("work0", [nlp.w, nlp.p_par], [work_nodes])(w_own0, self.p))
         self.scales = {"moment": c0, "work": wk0, "force_deviation_ms": max(d0, 1e-6),
                        "mean_speed": v0}
         self.initial_values = {"moment_cost": c0, "work": wk0, "force_deviation_ms": d0,
@@ -236,6 +274,11 @@ class ActuationNLP:
             variables += [Variable("Y", hsj.Y), Variable("z", z)]
             cons.append(Constraint("sensitivity", hsj.residual, 0.0, 0.0))
             cons += obj.margin_constraints(rho, hsj.DG, "deflated", z)
+        for part, u in slacks.items():
+            u_all = ca.vertcat(*[ca.vec(x) for x in u])
+            variables.append(Variable(f"{part}_positive", u_all, 0.0, math.inf))
+            cons.append(Constraint(f"{part}_positive", u_all - act.stacked(values, part),
+                                   0.0, math.inf))
         lo, hi = spec.hip_bounds_m
         cons.append(Constraint("hip", act.stacked(values, "d"), lo, hi))
         lo, hi = spec.rest_length_bounds_m
@@ -278,8 +321,8 @@ class ActuationNLP:
                            tuple(variables), tuple(cons), outputs, bounds)
         stack_vars = []
         if hsj is not None:
-            stack_vars.append(Variable("rho", rho, 0.0, math.sqrt(1.0 - spec.min_margin)
-                                       if spec.min_margin is not None else math.inf))
+            hi = math.sqrt(1.0 - spec.min_margin) if spec.min_margin is not None else math.inf
+            stack_vars.append(Variable("rho", rho, self.rho_floor, hi))
         w = dict(spec.weights)
         f = 0
         if w.get("margin", 0) > 0:
@@ -293,14 +336,18 @@ class ActuationNLP:
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": spec.tol, "ipopt.max_iter": spec.max_iter,
                 "ipopt.mu_strategy": "adaptive",
-                # SX evaluation of the whole NLP: ~20-35 s more to build the nlpsol, but
-                # Ipopt's iterations 5-8x faster (the exact Hessian of the MX graph costs
-                # ~0.25 s per evaluation at 20 intervals); measured 47 s against 130 s for
-                # oc_max_margin.  Compiling the stack to C is no way out: 171 MB of C.
+                # f, g and grad f evaluate as SX; the Hessian and the constraint Jacobian
+                # are assembled interval by interval (``calls``, docs/design.md)
                 "expand": True}
-        self.stack = GaitStack([block], stack_vars, [Objective("objective", f)], options=opts)
+        calls = nlp.calls + (hsj.calls if hsj is not None else [])
+        self.stack = GaitStack([block], stack_vars, [Objective("objective", f)], options=opts,
+                               calls=calls)
         self.w_index = self.stack.block_index[0]["w"]
         self.x0 = self.initial_guess(w_own0)
+        # Ipopt on x / D, D the magnitudes at the paper's gait: measured on the three
+        # problem files, 39 instead of 205 iterations for oc_min_moment, 343 instead of 393
+        # for oc_min_work; at a floor of 1e-3 oc_min_work no longer converges
+        self.stack.scale_variables(self.x0, SCALE_FLOOR)
         self.build_s = time.perf_counter() - t0
 
     # -- guesses and measures -------------------------------------------------------------
@@ -309,6 +356,11 @@ class ActuationNLP:
         st = self.stack
         x = np.zeros(st.x.shape[0])
         x[self.w_index] = w_own
+        if self.uses_power_slacks:
+            out = st.evaluate(x)
+            for part in ("P_l", "P_d"):
+                x[st.block_index[0][f"{part}_positive"]] = np.maximum(
+                    0.0, np.asarray(out[f"{part}[0]"]).ravel())
         if self.hsj is not None:
             Y = self.hsj.initial_Y(self.nlp, self.nlp.p_par, w_own, self.p)
             x[st.block_index[0]["Y"]] = Y.ravel(order="F")
@@ -316,6 +368,11 @@ class ActuationNLP:
             x[st.block_index[0]["z"]] = obj.deflation_start(DG)
             x[st.index["rho"]] = rho_factor * np.abs(np.linalg.eigvals(DG)).max()
         return x
+
+    def margin_bounds(self, min_margin: float) -> dict:
+        """Per-solve bounds (:meth:`solve`) for margin >= ``min_margin`` (an epsilon
+        constraint of a front)."""
+        return {"rho": (self.rho_floor, math.sqrt(1.0 - min_margin))}
 
     def solve(self, x0=None, bounds=None):
         """Ipopt from ``x0`` (default :attr:`x0`); ``bounds`` replace named bounds for this

@@ -18,6 +18,7 @@ Jacobian's error h, so a 1e-9 error of the Jacobian entries shows as ~1e-3 in th
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -38,28 +39,47 @@ class ScheduleModel:
         self.meta = meta
         self.k, self.m, self.I = meta["k_N_per_m"], meta["m_kg"], meta["I_kg_m2"]
         self.feet = np.asarray(meta["feet_body_m"], float)
-        self.splines = {}
+        self.splines, self._pieces = {}, {}
         for sigma in (1, -1):
             sel = table["stance"] == sigma
-            tau = table["tau_s"][sel]
             legs = range(1, 4) if sigma > 0 else range(4, 7)
-            self.splines[sigma] = [(CubicSpline(tau, table[f"l{i}_m"][sel]),
-                                    CubicSpline(tau, table[f"d{i}_m"][sel])) for i in legs]
+            # one interpolant of the six columns l_1..l_3, d_1..d_3 (each column is fitted
+            # on its own, as six CubicSplines would; one call evaluates all six)
+            cols = [table[f"{c}{i}_m"][sel] for c in "ld" for i in legs]
+            spl = CubicSpline(table["tau_s"][sel], np.column_stack(cols))
+            self.splines[sigma] = spl
+            # its pieces for the integrator's hot path: breakpoints and (4, 6) coefficients
+            pieces = [spl.c[:, i, :] for i in range(spl.c.shape[1])]
+            self._pieces[sigma] = (spl.x.tolist(), pieces)
         self.symmetric = bool(np.allclose(self.feet[3:], self.feet[:3] * [-1, 1]) and all(
             np.allclose(table[f"{c}{i}_m"][table["stance"] == 1],
                         table[f"{c}{i + 3}_m"][table["stance"] == -1], rtol=0, atol=1e-15)
             for c in "ld" for i in range(1, 4)))
 
-    def legs(self, tau, y, sigma, anchor):
-        """Per-leg (axial force F [N], force on the body (2,) [N], d [m], l, q (2,))."""
-        e2 = np.array([-math.sin(y[2]), math.cos(y[2])])
-        out = []
-        for (lf, df), pi in zip(self.splines[sigma], anchor):
-            d, l = float(df(tau)), float(lf(tau))
-            q = y[:2] + d * e2 - pi
-            L = math.hypot(q[0], q[1])
-            F = self.k * (l - L)
-            out.append((F, F * q / L, d, l, q, e2))
+    def legs(self, tau, y, sigma, anchor, rates=False):
+        """The three stance legs at stance time(s) ``tau`` [s] and state(s) ``y``.
+
+        ``tau`` is a number (``y`` shape (6,)) or an array of N times (``y`` shape (6, N)).
+        Returns a dict of arrays, legs along the first axis (shape (3,) or (3, N)): axial
+        force ``F`` [N], force on the body ``Fx``, ``Fy`` [N], hip position ``d`` and rest
+        length ``l`` [m], with ``rates`` also their rates ``d_dot``, ``l_dot`` [m/s]; and
+        ``e2`` (the body axis, shape (2,) or (2, N)).
+        """
+        spl = self.splines[sigma]
+        vals = spl(tau).T
+        l, d = vals[:3], vals[3:]
+        th = y[2]
+        e2 = np.array([-np.sin(th), np.cos(th)])
+        px, py = anchor[:, 0], anchor[:, 1]
+        if np.ndim(tau):
+            px, py = px[:, None], py[:, None]
+        qx, qy = y[0] + d * e2[0] - px, y[1] + d * e2[1] - py
+        L = np.hypot(qx, qy)
+        F = self.k * (l - L)
+        out = {"F": F, "Fx": F * qx / L, "Fy": F * qy / L, "d": d, "l": l, "e2": e2}
+        if rates:
+            dv = spl(tau, 1).T
+            out.update(l_dot=dv[:3], d_dot=dv[3:])
         return out
 
     def anchor(self, s, sigma):
@@ -67,21 +87,43 @@ class ScheduleModel:
         c, sn = math.cos(s[2]), math.sin(s[2])
         return s[:2] + b @ np.array([[c, sn], [-sn, c]])
 
+    def _legs_now(self, tau, y, sigma, anchor):
+        """(axial force F [N], world-frame force on the body Fx, Fy [N], hip position d [m])
+        of each leg at one time, and sin, cos of the heading, in plain floats: :meth:`legs`
+        for the integrator, which calls it ~3000 times per stance.  ``anchor``: the feet
+        as a list of (x, y) [m]."""
+        x, c = self._pieces[sigma]
+        # the piece of tau; beyond the ends the first and last pieces extrapolate
+        i = min(max(bisect.bisect_right(x, tau) - 1, 0), len(x) - 2)
+        dt = tau - x[i]
+        ci = c[i]
+        v = (((ci[0] * dt + ci[1]) * dt + ci[2]) * dt + ci[3]).tolist()
+        px, py, th = float(y[0]), float(y[1]), float(y[2])
+        sn, cs = math.sin(th), math.cos(th)
+        out = []
+        for j in range(3):
+            l, d = v[j], v[3 + j]
+            qx, qy = px - d * sn - anchor[j][0], py + d * cs - anchor[j][1]
+            L = math.hypot(qx, qy)
+            F = self.k * (l - L)
+            out.append((F, F * qx / L, F * qy / L, d))
+        return out, sn, cs
+
     def rhs(self, tau, y, sigma, anchor):
-        Fsum, M = np.zeros(2), 0.0
-        for F, Fb, d, _, _, e2 in self.legs(tau, y, sigma, anchor):
-            Fsum += Fb
-            M += d * (e2[0] * Fb[1] - e2[1] * Fb[0])
-        return [y[3], y[4], y[5], Fsum[0] / self.m, Fsum[1] / self.m, M / self.I]
+        legs, sn, cs = self._legs_now(tau, y, sigma, anchor)
+        fx = fy = M = 0.0
+        for _, Fx, Fy, d in legs:  # moment of each leg force about the COM: (d e2) x F
+            fx, fy, M = fx + Fx, fy + Fy, M - d * (sn * Fy + cs * Fx)
+        return [y[3], y[4], y[5], fx / self.m, fy / self.m, M / self.I]
 
     def stance(self, s0, sigma, dense=False):
         """One stance from touchdown state ``s0``: (liftoff state, duration, lifting leg 0-2, sol)."""
-        anchor = self.anchor(s0, sigma)
+        anchor = self.anchor(s0, sigma).tolist()
         T_max = 2.0 * max(self.meta["stance_durations_s"])
         t_start = 1e-6 * T_max  # forces start from zero at touchdown: step off it first
         events = []
         for j in range(3):
-            ev = (lambda t, y, *args, j=j: self.legs(t, y, sigma, anchor)[j][0])
+            ev = (lambda t, y, *args, j=j: self._legs_now(t, y, sigma, anchor)[0][j][0])
             ev.terminal, ev.direction = True, -1
             events.append(ev)
         first = solve_ivp(self.rhs, (0.0, t_start), s0, method="DOP853", rtol=RTOL, atol=ATOL,
@@ -141,13 +183,15 @@ def cluster_radius(moduli, width=1e-2):
     return float(np.prod(m[:k]) ** (1.0 / k)), k
 
 
-def recheck_schedules(directory, tol=1e-8, max_iter=12, fd_step=1e-4, spectral_step=1e-4) -> dict:
+def recheck_schedules(directory, tol=1e-7, max_iter=12, fd_step=1e-4, spectral_step=1e-4) -> dict:
     """Find the gait of the exported schedules in ``directory`` and its spectral radius.
 
     Parameters
     ----------
     tol : float
-        Newton stops when |G(x) - x| <= tol relative to each unknown (at least 1e-2).
+        Newton stops when |G(x) - x| <= tol relative to each unknown (at least 1e-2): about
+        twice the map's noise (~4e-9) over a small unknown (omega ~ 0.08 rad/s).  At 1e-8
+        a Newton run stalled at 1.4e-8 after 12 iterations and the replay failed.
     fd_step : float
         Relative step of the Newton iteration's central differences.
     spectral_step : float
@@ -231,24 +275,28 @@ def replay_measures(sm: ScheduleModel, s_td, samples=2001) -> dict:
         s_next, T, _, sol = sm.stance(s, sigma, dense=True)
         tau = np.linspace(sol.t[0], T, samples)
         Y = sol.sol(tau)
-        P, dev, M2 = np.zeros(tau.size), np.zeros(tau.size), np.zeros(tau.size)
-        for k, t in enumerate(tau):
-            e1 = np.array([math.cos(Y[2, k]), math.sin(Y[2, k])])
-            for i, ((lf, df), (F, Fb, d, l, q, e2)) in enumerate(zip(
-                    sm.splines[sigma], sm.legs(t, Y[:, k], sigma, anchor))):
-                P[k] += max(0.0, F * float(lf(t, 1))) + max(0.0, -(Fb @ e2) * float(df(t, 1)))
-                if joints is not None:  # moment about the coxa-femur joint: (hip - J) x F
-                    c1, c2 = sigma * joints[i][0], joints[i][1]
-                    r = (d - c2) * e2 - c1 * e1
-                    M2[k] += (r[0] * Fb[1] - r[1] * Fb[0]) ** 2
-            if pattern is not None:
-                Om = 2 * math.pi * pattern["f_hz"]
-                for (ax, ay), (cx, cy), leg in zip(pattern["amplitudes_N"], pattern["harmonics"],
-                                                   sm.legs(t, Y[:, k], sigma, anchor)):
-                    Fb, e2 = leg[1], leg[5]
-                    dx = (Fb @ e1 - sigma * ax * math.sin(cx * Om * t)) / abs(ax)
-                    dy = (Fb @ e2 - ay * math.sin(cy * Om * t)) / abs(ay)
-                    dev[k] += (dx * dx + dy * dy) / 6.0
+        g = sm.legs(tau, Y, sigma, anchor, rates=True)      # every leg, every sample
+        e1 = np.array([np.cos(Y[2]), np.sin(Y[2])])
+        e2 = g["e2"]
+        F_e1 = g["Fx"] * e1[0] + g["Fy"] * e1[1]            # (3, N) body-frame components
+        F_e2 = g["Fx"] * e2[0] + g["Fy"] * e2[1]
+        P = np.sum(np.maximum(0.0, g["F"] * g["l_dot"]) + np.maximum(0.0, -F_e2 * g["d_dot"]),
+                   axis=0)
+        M2 = np.zeros(tau.size)
+        if joints is not None:  # moment about the coxa-femur joint: (hip - J) x F
+            for i in range(3):
+                c1, c2 = sigma * joints[i][0], joints[i][1]
+                rx = (g["d"][i] - c2) * e2[0] - c1 * e1[0]
+                ry = (g["d"][i] - c2) * e2[1] - c1 * e1[1]
+                M2 += (rx * g["Fy"][i] - ry * g["Fx"][i]) ** 2
+        dev = np.zeros(tau.size)
+        if pattern is not None:
+            Om = 2 * math.pi * pattern["f_hz"]
+            for i, ((ax, ay), (cx, cy)) in enumerate(zip(pattern["amplitudes_N"],
+                                                         pattern["harmonics"])):
+                dx = (F_e1[i] - sigma * ax * np.sin(cx * Om * tau)) / abs(ax)
+                dy = (F_e2[i] - ay * np.sin(cy * Om * tau)) / abs(ay)
+                dev += (dx * dx + dy * dy) / 6.0
         work += float(np.trapezoid(P, tau))
         cost += float(np.trapezoid(M2, tau))
         dev_int += float(np.trapezoid(dev, tau))

@@ -44,8 +44,9 @@ class ActuationResult:
         The NLP's measures at the optimum and at the paper's inputs; the replay's.
     solver : dict
         ``status``, ``iterations``, ``time_s`` (Ipopt), ``build_s`` (the paper's gait and
-        the symbolic NLP), ``nlpsol_s`` (CasADi's derivative functions), ``export_s``,
-        ``recheck_s``, ``total_s`` [s].
+        the symbolic NLP), ``nlpsol_s`` (the derivative functions; ``derivatives_build_s``
+        of it the interval-by-interval Hessian and Jacobian), ``export_s``, ``recheck_s``,
+        ``total_s`` [s].
     x : ndarray
     """
 
@@ -115,7 +116,9 @@ def solve_actuation(params, design, spec: ActuationSpec, out_dir, options=None) 
            f"Ipopt: {res.status}" if not res.success else
            f"the replay of the exported schedules disagrees: {check}")
     solver = {"status": res.status, "success": bool(res.success), "iterations": res.iterations,
-              "time_s": res.time_s, "build_s": t1 - t0, "nlpsol_s": t2 - t1,
+              "time_s": res.time_s,
+              "derivatives_build_s": anlp.stack.derivatives_build_s,
+              "build_s": t1 - t0, "nlpsol_s": t2 - t1,
               "export_s": t4 - t3, "recheck_s": t5 - t4, "total_s": t5 - t0,
               "n_variables": int(anlp.stack.x.shape[0]),
               "n_constraints": int(anlp.stack.g.shape[0])}

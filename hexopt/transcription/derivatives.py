@@ -1,0 +1,191 @@
+"""Exact first and second derivatives of an NLP, built interval by interval.
+
+CasADi differentiates an expanded multiple-shooting NLP by sweeping the whole graph once
+per colour, and every global variable (spline coefficients, feet) is a colour of its own:
+for the optimal-control NLP at 20 intervals the Lagrangian Hessian is 18 M SX
+instructions and ~15 s to build, the constraint Jacobian 4.9 M and ~4.5 s.  Here both
+are assembled from pieces.  With Z = Phi(u(x)) the outputs of the mapped calls
+(:class:`~hexopt.transcription.shooting.MappedCall`: the shooting intervals, the
+sensitivity recursion),
+
+    g(x) = G(x, Z),   L(x) = lam_f f(x, Z) + lam_g' G(x, Z).
+
+When G and f are affine in Z and every call's inputs u are affine in x (both checked,
+:class:`NotStructured` otherwise), the chain rule leaves
+
+    dg/dx   = dG/dx |_Z  +  sum_k C_k J_k A_k,
+    d2L/dx2 = d2L/dx2 |_Z  +  sum_k A_k' H_k A_k,
+
+with C = dG/dZ (constant), A_k = du_k/dx (constant), J_k = dPhi/du (u_k) and
+H_k = d2(mu_k' Phi)/du2 (u_k), mu_k = dL/dZ_k.  The first terms come from CasADi on the
+graph without the calls (small); J_k and H_k from one per-interval function per call,
+with respect to the inputs that vary, mapped over the intervals.  The results are the
+same matrices as CasADi's up to rounding (``tests/test_derivatives.py``).  Measured at 20
+intervals: Hessian 1.5 s to build instead of 15 s, 82 ms against 91 ms per evaluation.
+Both evaluate in CasADi's virtual machine: the sensitivity step's per-interval Hessian is
+21 MB of C, which gcc -O2 had not compiled after 10 minutes.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+
+class NotStructured(ValueError):
+    """The NLP does not have the structure the assembly needs (the reason is the text)."""
+
+
+def _block(expr, fn: ca.Function, i: int, n: int, k: int):
+    """Interval k's value of input i of ``fn.map(n)``: its own columns, or the shared input."""
+    width = fn.size2_in(i)
+    if expr.shape[1] == width * n and n > 1:
+        return ca.vec(expr[:, k * width:(k + 1) * width])
+    return ca.vec(expr)
+
+
+def _varying_entries(fn: ca.Function, i: int, expr, x, n: int):
+    """Entries (of the vec of one interval's input i) that depend on x in some interval."""
+    found = set()
+    for k in range(n):
+        J = ca.jacobian(_block(expr, fn, i, n, k), x).sparsity()
+        found.update(J.get_triplet()[0])
+    return sorted(found)
+
+
+def _constant(expr, symbols) -> ca.DM:
+    if ca.depends_on(expr, ca.vertcat(*[ca.vec(s) for s in symbols])):
+        raise NotStructured("a mapped call's inputs are not affine in the variables")
+    return ca.evalf(expr)
+
+
+class _Intervals:
+    """One call's per-interval view: the varying input entries, the constant Jacobians
+    A_k = du_k/dx, and the vec indices of interval k's outputs."""
+
+    def __init__(self, call, x, p):
+        fn, n = call.function, call.n
+        self.call, self.fn, self.n = call, fn, n
+        self.varying = [_varying_entries(fn, i, e, x, n) for i, e in enumerate(call.inputs)]
+        self.A = []
+        for k in range(n):
+            u_k = ca.vertcat(*[_block(e, fn, i, n, k)[rows] for i, (e, rows)
+                               in enumerate(zip(call.inputs, self.varying)) if rows])
+            self.A.append(_constant(ca.jacobian(u_k, x), [x, p]))
+
+    def symbols(self):
+        """SX inputs of one interval and the vector u of their varying entries."""
+        ins = [ca.SX.sym(self.fn.name_in(i), self.fn.sparsity_in(i))
+               for i in range(self.fn.n_in())]
+        u = ca.vertcat(*[ca.vec(ins[i])[rows] for i, rows in enumerate(self.varying) if rows])
+        return ins, u
+
+    def output_block(self, j: int, k: int) -> slice:
+        """Interval k's entries in the vec of the map's output j."""
+        m = self.fn.numel_out(j)
+        return slice(k * m, (k + 1) * m)
+
+
+def _interval_hessian(iv: _Intervals) -> ca.Function:
+    """``(inputs..., mu_outputs...) -> d2(mu' fn)/du2`` of one interval (u: the varying
+    entries of its inputs, in order), dense."""
+    fn = iv.fn
+    ins, u = iv.symbols()
+    mus = [ca.SX.sym(f"mu_{fn.name_out(j)}", fn.sparsity_out(j)) for j in range(fn.n_out())]
+    lag = sum(ca.dot(m, o) for m, o in zip(mus, fn.call(ins)))
+    return ca.Function(f"hess_{fn.name()}", ins + mus, [ca.densify(ca.hessian(lag, u)[0])])
+
+
+def _interval_jacobian(iv: _Intervals) -> ca.Function:
+    """``inputs... -> d(vec outputs)/du`` of one interval, dense."""
+    fn = iv.fn
+    ins, u = iv.symbols()
+    out = ca.vertcat(*[ca.vec(o) for o in fn.call(ins)])
+    return ca.Function(f"jac_{fn.name()}", ins, [ca.densify(ca.jacobian(out, u))])
+
+
+def _without_calls(x, p, exprs, calls):
+    """``exprs`` with the calls' outputs replaced by symbols Z (one per output)."""
+    outs = [o for c in calls for o in c.outputs]
+    Z = [ca.MX.sym(f"Z{i}", o.sparsity()) for i, o in enumerate(outs)]
+    return outs, Z, ca.graph_substitute(list(exprs), outs, Z)
+
+
+def _sx_like(symbols):
+    """SX symbols of the shapes of ``symbols`` (MX symbols or concatenations of them)."""
+    return [ca.SX.sym(f"a{i}", s.sparsity()) for i, s in enumerate(symbols)]
+
+
+def constraint_jacobian(x, p, g, calls) -> ca.Function:
+    """``(x, p) -> (g, dg/dx)``, the signature of nlpsol's ``jac_g``: dg/dx|_Z from the
+    graph without the calls plus sum_k C_k J_k A_k, C = dg/dZ (constant), J_k the
+    interval Jacobians (module docstring).
+
+    Raises
+    ------
+    NotStructured
+        If g is not affine in the calls' outputs or their inputs are not affine in x.
+    """
+    outs, Z, (g_z,) = _without_calls(x, p, [g], calls)
+    rest = ca.Function("g_rest", [x, p, *Z], [g_z]).expand()
+    xs, ps, *Zs = _sx_like([x, p, *Z])
+    gs = rest(xs, ps, *Zs)
+    C = [ca.jacobian(gs, ca.vec(z)) for z in Zs]
+    if any(ca.depends_on(c, ca.vertcat(xs, ps, *[ca.vec(z) for z in Zs])) for c in C):
+        raise NotStructured("the constraints are not affine in the mapped calls' outputs")
+    C = [ca.evalf(c) for c in C]
+    g_val, total = ca.Function("jac_rest", [xs, ps, *Zs], [gs, ca.jacobian(gs, xs)])(x, p, *outs)
+    j = 0
+    for c in calls:
+        iv = _Intervals(c, x, p)
+        J_map = _interval_jacobian(iv).map(c.n)(*c.inputs)
+        d = J_map.shape[1] // c.n
+        Cc = C[j:j + len(c.outputs)]
+        j += len(c.outputs)
+        for k in range(c.n):
+            C_k = ca.horzcat(*[Cj[:, iv.output_block(jj, k)] for jj, Cj in enumerate(Cc)])
+            total = total + ca.mtimes([C_k, J_map[:, k * d:(k + 1) * d], iv.A[k]])
+    return ca.Function("jac_g", [x, p], [g_val, total], ["x", "p"], ["g", "jac_g_x"])
+
+
+def lagrangian_hessian(x, p, f, g, calls) -> ca.Function:
+    """``(x, p, lam_f, lam_g) -> triu(d2L/dx2)``, the signature of nlpsol's ``hess_lag``.
+
+    Parameters
+    ----------
+    x, p : MX symbols
+    f, g : MX
+        Objective and constraints of x and p.
+    calls : sequence of MappedCall
+        Calls whose outputs the graph of f and g uses.
+
+    Raises
+    ------
+    NotStructured
+        If L is not affine in the calls' outputs or their inputs are not affine in x.
+    """
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+    outs, Z, (f_z, g_z) = _without_calls(x, p, [f, g], calls)
+    lag = lam_f * f_z + ca.dot(lam_g, g_z)
+    # the graph without the calls, in SX: its Hessian in x and the multipliers of Z
+    rest = ca.Function("lagrangian_rest", [x, p, lam_f, lam_g, *Z], [lag]).expand()
+    xs, ps, lfs, lgs, *Zs = _sx_like([x, p, lam_f, lam_g, *Z])
+    lag_s = rest(xs, ps, lfs, lgs, *Zs)
+    mus = [ca.reshape(ca.gradient(lag_s, z), z.shape) for z in Zs]
+    if ca.jacobian(ca.vertcat(*[ca.vec(m) for m in mus]),
+                   ca.vertcat(xs, *[ca.vec(z) for z in Zs])).nnz():
+        raise NotStructured("the Lagrangian is not affine in the mapped calls' outputs")
+    H_rest = ca.Function("hess_rest", [xs, ps, lfs, lgs, *Zs],
+                         [ca.hessian(lag_s, xs)[0], *mus])
+    total, *mu = H_rest(x, p, lam_f, lam_g, *outs)
+    j = 0
+    for c in calls:
+        iv = _Intervals(c, x, p)
+        mu_c = mu[j:j + len(c.outputs)]
+        j += len(c.outputs)
+        H_map = _interval_hessian(iv).map(c.n)(*c.inputs, *mu_c)
+        d = H_map.shape[0]
+        for k in range(c.n):
+            A = iv.A[k]
+            total = total + ca.mtimes([A.T, H_map[:, k * d:(k + 1) * d], A])
+    return ca.Function("hess_lag", [x, p, lam_f, lam_g], [ca.triu(total)],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
