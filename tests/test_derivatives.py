@@ -72,6 +72,10 @@ def test_a_lagrangian_nonlinear_in_a_call_is_refused():
         lagrangian_hessian(x, p, ca.sumsqr(z), ca.vec(z) * p, [call])
     with pytest.raises(NotStructured, match="not affine in the mapped calls' outputs"):
         constraint_jacobian(x, p, ca.vec(z) ** 2, [call])
+    # a call recorded with other output nodes than the graph uses: it stays in the graph
+    z2 = fn.map(2)(*inputs)
+    with pytest.raises(NotStructured, match="still in the graph"):
+        lagrangian_hessian(x, p, ca.sum1(ca.vec(z2)), ca.vec(z2), [call])
     # affine in z, but a call input is nonlinear in x
     inputs = (ca.reshape(x ** 2, 2, 2),)
     z = fn.map(2)(*inputs)

@@ -64,7 +64,7 @@ class _Intervals:
 
     def __init__(self, call, x, p):
         fn, n = call.function, call.n
-        self.call, self.fn, self.n = call, fn, n
+        self.fn, self.n = fn, n
         self.varying = [_varying_entries(fn, i, e, x, n) for i, e in enumerate(call.inputs)]
         self.A = []
         for k in range(n):
@@ -104,10 +104,21 @@ def _interval_jacobian(iv: _Intervals) -> ca.Function:
 
 
 def _without_calls(x, p, exprs, calls):
-    """``exprs`` with the calls' outputs replaced by symbols Z (one per output)."""
+    """``exprs`` with the calls' outputs replaced by symbols Z (one per output).
+
+    Raises NotStructured if a call is still in the graph (its outputs were reached through
+    other MX nodes than the recorded ones): its derivatives would then be counted twice.
+    """
     outs = [o for c in calls for o in c.outputs]
     Z = [ca.MX.sym(f"Z{i}", o.sparsity()) for i, o in enumerate(outs)]
-    return outs, Z, ca.graph_substitute(list(exprs), outs, Z)
+    subs = ca.graph_substitute(list(exprs), outs, Z)
+    maps = {f"map{c.n}_{c.function.name()}" for c in calls}
+    graph = ca.Function("without_calls", [x, p, *Z], subs)
+    for k in range(graph.n_instructions()):
+        node = graph.instruction_MX(k)
+        if node.is_call() and node.which_function().name() in maps:
+            raise NotStructured(f"{node.which_function().name()} is still in the graph")
+    return outs, Z, subs
 
 
 def _sx_like(symbols):
