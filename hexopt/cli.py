@@ -515,7 +515,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         hint = " (rerun with --resume to keep the finished points)" if args.command in ("solve", "scan") else ""
         print(f"hexopt: interrupted{hint}", file=sys.stderr)
-        return 130
+        return interrupt.exit_status()
     finally:  # the manifest of what was written, and the output directory's lock
         while _AT_END:
             _AT_END.pop()()

@@ -24,28 +24,37 @@ import signal
 import threading
 
 
-_PENDING = {"remembering": False, "sigint": False}
+_PENDING = {"remembering": False, "sigint": False, "signal": signal.SIGINT}
 
 
 def _remember(signum, frame):
-    _PENDING["sigint"] = True
+    _PENDING.update(sigint=True, signal=signum)
     raise KeyboardInterrupt
+
+
+def exit_status() -> int:
+    """128 + the number of the last interrupting signal inside :func:`remembered` (130 for
+    SIGINT, 143 for SIGTERM): the shell's status of a process that signal ended."""
+    return 128 + int(_PENDING["signal"])
 
 
 @contextlib.contextmanager
 def remembered():
     """Within the block, remember every SIGINT of this process (the command line runs each
     command inside it), so that :func:`check` raises even where the ``KeyboardInterrupt``
-    itself was swallowed.  The previous handler is restored after the block."""
+    itself was swallowed.  A SIGTERM is an interrupt too (``kill``, a batch system's time
+    limit): the run stops the same way, its pool workers with it.  The previous handlers
+    are restored after the block."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, _remember)
-    _PENDING.update(remembering=True, sigint=False)
+    previous = {s: signal.signal(s, _remember) for s in (signal.SIGINT, signal.SIGTERM)}
+    _PENDING.update(remembering=True, sigint=False, signal=signal.SIGINT)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         _PENDING.update(remembering=False, sigint=False)
 
 
@@ -62,13 +71,13 @@ class _Interrupted:
 
     def __call__(self, signum, frame):
         self.seen = True
-        _PENDING["sigint"] = True
+        _PENDING.update(sigint=True, signal=signum)
         raise KeyboardInterrupt  # CasADi's interrupt check sees this and stops Ipopt
 
 
 @contextlib.contextmanager
 def interruptible():
-    """Raise ``KeyboardInterrupt`` after the block if SIGINT arrived during it.
+    """Raise ``KeyboardInterrupt`` after the block if SIGINT (or SIGTERM) arrived during it.
 
     Outside the main thread (where no signal handler can be set) the block runs unchanged.
     """
@@ -76,7 +85,7 @@ def interruptible():
         yield
         return
     handler = _Interrupted()
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     except Exception as exc:
@@ -86,6 +95,7 @@ def interruptible():
             raise KeyboardInterrupt from exc
         raise
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
     if handler.seen:
         raise KeyboardInterrupt

@@ -126,6 +126,40 @@ def test_ctrl_c_stops_a_solve_with_status_130(tmp_path):
     assert "Traceback" not in err and "--resume" in err
 
 
+def test_sigterm_stops_a_parallel_run_and_its_workers(tmp_path):
+    """``kill`` (SIGTERM) of ``hexopt reproduce --workers 2`` while both workers compute
+    optimal-control solves of a minute or more: the command ends within 10 s with status
+    143, and no process of its group (the spawned workers) is left running."""
+    import signal
+    import time
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "hexopt.cli", "reproduce", "--only",
+                             "optimal_control", "--workers", "2", "--out", str(tmp_path)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    seen = []
+    for line in proc.stdout:  # a task's first solve is done: the workers are computing
+        seen.append(line)
+        if "[optimal_control" in line:
+            break
+    else:
+        raise AssertionError("no task started:\n" + "".join(seen[-20:]))
+    sent = time.perf_counter()
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert time.perf_counter() - sent < 10.0
+    assert proc.returncode == 143, out
+    assert "Traceback" not in out and "interrupted" in out
+    deadline = time.perf_counter() + 10.0
+    while time.perf_counter() < deadline:
+        try:
+            os.killpg(proc.pid, 0)  # any process of the group still there?
+        except ProcessLookupError:
+            return
+        time.sleep(0.2)
+    raise AssertionError("worker processes survived the SIGTERM")
+
+
 def test_moving_old_results_aside_touches_only_hexopt_outputs(tmp_path):
     """``--out`` on a folder with a .git, notes and the problem file: a second run moves
     only what the first one wrote (its manifest) to previous/; nothing else moves."""

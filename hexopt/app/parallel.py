@@ -165,8 +165,9 @@ def map_all(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence, wh
 
 def _run_pool(fn, items, todo, workers, record, warm):
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(warm,)) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                               initargs=(warm,))
+    try:
         pending = {pool.submit(_call, fn, items[i]): i for i in todo}
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -180,6 +181,18 @@ def _run_pool(fn, items, todo, workers, record, warm):
                     record(i, failed_point(f"worker process died: {exc}"), save=False)
                 except Exception as exc:  # e.g. the result could not be unpickled
                     record(i, _exception_point(exc))
+    except BaseException:
+        # an interrupt (Ctrl-C, or SIGTERM: interrupt.remembered): stop the workers now.
+        # Shutting down normally would wait for each to finish its point (minutes), and a
+        # SIGTERM that only kills this process leaves them computing on their own.  They
+        # are killed, not terminated: a worker inside a solve turns SIGTERM into an
+        # interrupt of that point and would take the next one.  Their results are lost
+        # anyway, and they write files atomically.
+        for proc in list(getattr(pool, "_processes", {}).values()):  # no public API < 3.14
+            proc.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 #: Seconds to wait for a dask scheduler before giving up (``HEXOPT_SCHEDULER_TIMEOUT``).
