@@ -24,11 +24,11 @@ import signal
 import threading
 
 
-_PENDING = {"remembering": False, "sigint": False, "signal": signal.SIGINT}
+_PENDING = {"remembering": False, "interrupted": False, "signal": signal.SIGINT}
 
 
 def _remember(signum, frame):
-    _PENDING.update(sigint=True, signal=signum)
+    _PENDING.update(interrupted=True, signal=signum)
     raise KeyboardInterrupt
 
 
@@ -49,19 +49,19 @@ def remembered():
         yield
         return
     previous = {s: signal.signal(s, _remember) for s in (signal.SIGINT, signal.SIGTERM)}
-    _PENDING.update(remembering=True, sigint=False, signal=signal.SIGINT)
+    _PENDING.update(remembering=True, interrupted=False, signal=signal.SIGINT)
     try:
         yield
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-        _PENDING.update(remembering=False, sigint=False)
+        _PENDING.update(remembering=False, interrupted=False)
 
 
 def check():
     """Raise ``KeyboardInterrupt`` if a SIGINT arrived inside :func:`remembered` (a no-op
     outside it, e.g. for library callers that handle their own interrupts)."""
-    if _PENDING["remembering"] and _PENDING["sigint"]:
+    if _PENDING["remembering"] and _PENDING["interrupted"]:
         raise KeyboardInterrupt
 
 
@@ -71,7 +71,7 @@ class _Interrupted:
 
     def __call__(self, signum, frame):
         self.seen = True
-        _PENDING.update(sigint=True, signal=signum)
+        _PENDING.update(interrupted=True, signal=signum)
         raise KeyboardInterrupt  # CasADi's interrupt check sees this and stops Ipopt
 
 

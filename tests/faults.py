@@ -3,6 +3,7 @@
 Every helper acts on real processes and real files, as a user would meet the fault:
 
 - :func:`hexopt` / :func:`start_hexopt`: the real command in a fresh process;
+- :func:`read_until`: read a running command's output up to a line that marks a phase;
 - :func:`read_only`: a directory nothing can write into, even root (a read-only bind mount
   for root, ``chmod`` otherwise);
 - :func:`corrupt`: a file cut off mid-write or overwritten with garbage;
@@ -38,11 +39,23 @@ def hexopt(*args, env=None, timeout=300) -> subprocess.CompletedProcess:
                           env=_env(env), capture_output=True, text=True, timeout=timeout)
 
 
-def start_hexopt(*args, env=None) -> subprocess.Popen:
-    """Start ``hexopt ARGS`` in a fresh process and return at once (text pipes)."""
+def start_hexopt(*args, env=None, **popen) -> subprocess.Popen:
+    """Start ``hexopt ARGS`` in a fresh process and return at once (text pipes; ``popen``
+    adds or replaces ``subprocess.Popen`` arguments, e.g. ``stderr=subprocess.STDOUT``)."""
+    kwargs = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, **popen}
     return subprocess.Popen([sys.executable, "-m", "hexopt.cli", *map(str, args)], cwd=ROOT,
-                            env=_env(env), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            env=_env(env), text=True, **kwargs)
+
+
+def read_until(stream, marker: str) -> list[str]:
+    """Lines of a running process's ``stream`` up to the first containing ``marker``; fails
+    the test (with the last lines read) if the stream ends first."""
+    seen = []
+    for line in stream:
+        seen.append(line)
+        if marker in line:
+            return seen
+    pytest.fail(f"no line with {marker!r}:\n" + "".join(seen[-20:]))
 
 
 def wait_for(condition, timeout=120.0, every=0.02, what="the condition"):

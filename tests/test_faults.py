@@ -11,15 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from faults import read_only
+from faults import hexopt, read_only, read_until, start_hexopt, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def hexopt(*args, env=None, timeout=300):
-    full_env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT), **(env or {}))
-    return subprocess.run([sys.executable, "-m", "hexopt.cli", *args], cwd=ROOT, env=full_env,
-                          capture_output=True, text=True, timeout=timeout)
 
 
 def test_an_unwritable_cache_falls_back_to_uncompiled_code(tmp_path):
@@ -105,17 +99,8 @@ def test_ctrl_c_stops_a_solve_with_status_130(tmp_path):
     so a slow start-up on a loaded machine cannot move the signal out of the solve."""
     import signal
     import time
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-m", "hexopt.cli", "solve", "problems/max_margin.yaml",
-                             "--out", str(tmp_path / "out"), "-v"], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    seen = []
-    for line in proc.stderr:                 # the -v log: "... optimum: design optimisation"
-        seen.append(line)
-        if "optimum:" in line:
-            break
-    else:
-        raise AssertionError("no optimum phase in the log:\n" + "".join(seen[-20:]))
+    proc = start_hexopt("solve", "problems/max_margin.yaml", "--out", tmp_path / "out", "-v")
+    read_until(proc.stderr, "optimum:")      # the -v log: "... optimum: design optimisation"
     time.sleep(0.5)
     assert proc.poll() is None, "finished before the interrupt: the test needs a longer solve"
     sent = time.perf_counter()
@@ -132,32 +117,23 @@ def test_sigterm_stops_a_parallel_run_and_its_workers(tmp_path):
     143, and no process of its group (the spawned workers) is left running."""
     import signal
     import time
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-m", "hexopt.cli", "reproduce", "--only",
-                             "optimal_control", "--workers", "2", "--out", str(tmp_path)],
-                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)
-    seen = []
-    for line in proc.stdout:  # a task's first solve is done: the workers are computing
-        seen.append(line)
-        if "[optimal_control" in line:
-            break
-    else:
-        raise AssertionError("no task started:\n" + "".join(seen[-20:]))
+    proc = start_hexopt("reproduce", "--only", "optimal_control", "--workers", "2", "--out",
+                        tmp_path, stderr=subprocess.STDOUT, start_new_session=True)
+    read_until(proc.stdout, "[optimal_control")  # a task's first solve is done
     sent = time.perf_counter()
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=60)
     assert time.perf_counter() - sent < 10.0
     assert proc.returncode == 143, out
     assert "Traceback" not in out and "interrupted" in out
-    deadline = time.perf_counter() + 10.0
-    while time.perf_counter() < deadline:
+
+    def group_gone():  # no process of its group (the spawned workers) is left
         try:
-            os.killpg(proc.pid, 0)  # any process of the group still there?
+            os.killpg(proc.pid, 0)
         except ProcessLookupError:
-            return
-        time.sleep(0.2)
-    raise AssertionError("worker processes survived the SIGTERM")
+            return True
+        return False
+    wait_for(group_gone, timeout=10.0, every=0.2, what="the workers to end")
 
 
 def test_moving_old_results_aside_touches_only_hexopt_outputs(tmp_path):
@@ -195,10 +171,7 @@ def test_a_second_run_on_a_locked_directory_is_refused(tmp_path):
     result is complete.  A lock left by a dead process is taken over."""
     import time
     out = tmp_path / "out"
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-    first = subprocess.Popen([sys.executable, "-m", "hexopt.cli", "solve",
-                              "problems/max_margin.yaml", "--out", str(out), "-q"], cwd=ROOT,
-                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = start_hexopt("solve", "problems/max_margin.yaml", "--out", out, "-q")
     for _ in range(100):                     # wait until the first run holds the lock
         if (out / ".hexopt.lock").exists():
             break

@@ -134,7 +134,6 @@ def shoot_stance(mdl: Model, grid: StanceGrid, s0, nodes, T, sigma, p, calls=Non
         States at the end of each interval; the last column is the liftoff state.
     T : casadi expression
         Stance duration [s].
-
     calls : list or None
         Receives the :class:`MappedCall` of the intervals.
 

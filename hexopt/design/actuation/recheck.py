@@ -57,22 +57,20 @@ class ScheduleModel:
             for c in "ld" for i in range(1, 4)))
 
     def legs(self, tau, y, sigma, anchor, rates=False):
-        """The three stance legs at stance time(s) ``tau`` [s] and state(s) ``y``.
+        """The three stance legs at N stance times ``tau`` [s] (array) and states ``y``
+        (shape (6, N)), for the stride measures (the integrator uses :meth:`_legs_now`).
 
-        ``tau`` is a number (``y`` shape (6,)) or an array of N times (``y`` shape (6, N)).
-        Returns a dict of arrays, legs along the first axis (shape (3,) or (3, N)): axial
-        force ``F`` [N], force on the body ``Fx``, ``Fy`` [N], hip position ``d`` and rest
-        length ``l`` [m], with ``rates`` also their rates ``d_dot``, ``l_dot`` [m/s]; and
-        ``e2`` (the body axis, shape (2,) or (2, N)).
+        Returns a dict of arrays, legs along the first axis (shape (3, N)): axial force
+        ``F`` [N], force on the body ``Fx``, ``Fy`` [N], hip position ``d`` and rest length
+        ``l`` [m], with ``rates`` also their rates ``d_dot``, ``l_dot`` [m/s]; and ``e2``
+        (the body axis, shape (2, N)).  ``anchor``: the feet, shape (3, 2) [m].
         """
         spl = self.splines[sigma]
         vals = spl(tau).T
         l, d = vals[:3], vals[3:]
         th = y[2]
         e2 = np.array([-np.sin(th), np.cos(th)])
-        px, py = anchor[:, 0], anchor[:, 1]
-        if np.ndim(tau):
-            px, py = px[:, None], py[:, None]
+        px, py = anchor[:, :1], anchor[:, 1:]
         qx, qy = y[0] + d * e2[0] - px, y[1] + d * e2[1] - py
         L = np.hypot(qx, qy)
         F = self.k * (l - L)
@@ -90,7 +88,7 @@ class ScheduleModel:
     def _legs_now(self, tau, y, sigma, anchor):
         """(axial force F [N], world-frame force on the body Fx, Fy [N], hip position d [m])
         of each leg at one time, and sin, cos of the heading, in plain floats: :meth:`legs`
-        for the integrator, which calls it ~3000 times per stance.  ``anchor``: the feet
+        at one time, for the integrator, which calls it ~3000 times per stance.  ``anchor``: the feet
         as a list of (x, y) [m]."""
         x, c = self._pieces[sigma]
         # the piece of tau; beyond the ends the first and last pieces extrapolate
