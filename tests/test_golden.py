@@ -23,7 +23,8 @@ pytestmark = pytest.mark.slow
 def test_outputs_match_the_golden_files(name, tmp_path):
     cmd, out_file = golden.QUICK[name]
     doc = golden.run_case(name, cmd, out_file, tmp_path)
-    res = golden.compare(json.loads(golden.golden_path(name).read_text()), doc)
+    res = golden.compare(json.loads(golden.golden_path(name).read_text()), doc,
+                         golden.CASE_LOOSE.get(name))
     assert res["n_numbers"] > 50
     assert not res["failures"], "\n".join(map(str, res["failures"][:20]))
 
@@ -44,3 +45,19 @@ def test_the_comparison_fails_on_a_changed_number():
     same["gaits"][0]["solver"]["time_s"] = 123.0        # a time is not an answer
     same["schema_version"] = 2                          # an added key is allowed
     assert not golden.compare(doc, same)["failures"]
+
+
+def test_a_cases_own_exceptions_still_fail():
+    """max_margin's looser eigenvalue rule (1e-5) catches a cluster moved by 1e-4, and its
+    feet stay held to 1e-9."""
+    doc = json.loads(golden.golden_path("max_margin").read_text())
+    loose = golden.CASE_LOOSE["max_margin"]
+    moved = json.loads(json.dumps(doc))
+    moved["optimum"]["recheck"][0]["spectral_radius"] *= 1 + 1e-4
+    assert any("spectral_radius" in f[0] for f in golden.compare(doc, moved, loose)["failures"])
+    within = json.loads(json.dumps(doc))
+    within["optimum"]["recheck"][0]["spectral_radius"] *= 1 + 1e-6
+    assert not golden.compare(doc, within, loose)["failures"]
+    feet = json.loads(json.dumps(doc))
+    feet["optimum"]["variables"][0]["value"] *= 1 + 1e-8
+    assert any("variables" in f[0] for f in golden.compare(doc, feet, loose)["failures"])

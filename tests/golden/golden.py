@@ -41,6 +41,13 @@ Comparison rules (see :func:`compare`):
   against ...3232, 2.7e-15), but one knot frequency moves by 3.0e-7 Hz, the slopes by up to
   2.6e-8 m/(m/s), and the per-speed eigenvalues and re-checks by up to 2.2e-6 relative.
   Those are held to 1e-5; the objective value itself stays at 1e-9;
+- one case's own exceptions (``CASE_LOOSE``): the maximum-margin design (``max_margin``)
+  is an Ipopt optimum at ``tol`` 1e-9 whose three nontrivial eigenvalues form a near-triple
+  cluster (moduli 0.010793-0.010834), and a cluster spreads a perturbation of the gait as
+  about its cube root.  On an AMD EPYC machine (2026-12-18; the files were frozen on
+  another) the same code reached the same feet to 1e-9, the objective and margins within
+  6.4e-9 and the cluster's moduli within 1.2e-6 relative.  Those are held to 1e-8 and 1e-5;
+  every other number of the case to 1e-9 as before;
 - heading changes (``ZERO_BY_SYMMETRY``) are exactly zero on a straight gait, where their
   value is rounding noise (1e-16 rad); differences below 1e-12 rad pass.  The mean turn of
   a kicked long run is one of them: where the run settles on a non-turning period-1 orbit
@@ -82,6 +89,9 @@ DIAGNOSTICS = {"residual", "return_error", "duration_error",
                "rho_error", "rho_curve_error", "abs_diff_hz", "state_error",
                "duration_error_s", "invariance_error", "max_residual", "return_error_m"}
 LOOSE = {".touchdown.optimised_touchdown_frequency": 1e-5, ".touchdown.curves": 1e-5}
+#: Exceptions of one case only (see the module docstring).
+CASE_LOOSE = {"max_margin": {".optimum.value": 1e-8, ".optimum.margin": 1e-8,
+                             ".optimum.nlp": 1e-5, ".optimum.recheck": 1e-5}}
 STRICT = {".touchdown.optimised_touchdown_frequency.value"}
 ZERO_BY_SYMMETRY = {"delta_theta_per_stride", "delta_theta_per_period", "mean_turn_rad_per_stride"}
 SYMMETRY_ATOL = 1e-12
@@ -132,8 +142,11 @@ def _scales(doc, path=(), scales=None) -> dict:
     return scales
 
 
-def compare(golden, new) -> dict:
+def compare(golden, new, loose=None) -> dict:
     """Differences of ``new`` from ``golden``.
+
+    ``loose`` adds path prefixes -> relative tolerances to :data:`LOOSE` (a case's own
+    exceptions, :data:`CASE_LOOSE`).
 
     Returns
     -------
@@ -143,6 +156,7 @@ def compare(golden, new) -> dict:
         path), ``n_numbers`` (numbers compared).
     """
     scales = _scales(golden)
+    loose = {**LOOSE, **(loose or {})}
     out = {"failures": [], "notes": [], "worst": (0.0, ""), "n_numbers": 0}
 
     def fail(path, g, n, what):
@@ -205,7 +219,7 @@ def compare(golden, new) -> dict:
             if rel > out["worst"][0]:
                 out["worst"] = (rel, path)
             tol = RTOL if path in STRICT else next(
-                (t for prefix, t in LOOSE.items() if path.startswith(prefix)), RTOL)
+                (t for prefix, t in loose.items() if path.startswith(prefix)), RTOL)
             if rel > tol:
                 fail(path, g, n, f"relative difference {rel:.2e}")
 
@@ -241,7 +255,7 @@ def main(argv=None) -> int:
                 golden_path(name).write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
                 print(f"froze {golden_path(name).relative_to(ROOT)}")
                 continue
-            res = compare(json.loads(golden_path(name).read_text()), doc)
+            res = compare(json.loads(golden_path(name).read_text()), doc, CASE_LOOSE.get(name))
             bad += bool(res["failures"])
             rel, where = res["worst"]
             rows.append((name, res, rel, where))
