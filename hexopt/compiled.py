@@ -16,8 +16,9 @@ Where the cache lives, and switches:
                             ``HEXOPT_COMPILE_AFTER`` calls and switches to the library
                             when it is ready; ``eager``: compile at the first call and
                             wait; ``0``: never compile
-``HEXOPT_COMPILE_AFTER``    calls before ``auto`` compiles (default 100: a few gait solves
-                            never pay gcc's seconds, a sweep does once)
+``HEXOPT_COMPILE_AFTER``    calls before ``auto`` compiles (default 20: a few gait solves
+                            never start gcc; a sweep of 20 gaits, such as the main job's,
+                            does, so its next run finds the library)
 ``CC``                      C compiler (default ``gcc``, then ``cc``)
 =========================  =================================================================
 
@@ -129,6 +130,10 @@ def _which(cc):
 
 _policy = {"mode": None, "after": None}
 
+#: Default calls before policy ``auto`` starts gcc.  At 100 the main job never compiled its
+#: stride map (73 calls a run), so a new machine stayed uncompiled run after run.
+COMPILE_AFTER = 20
+
 
 def configure(mode: str | None = None, after: int | None = None):
     """Override ``HEXOPT_COMPILE`` and ``HEXOPT_COMPILE_AFTER`` for this process.
@@ -162,9 +167,9 @@ def compile_after() -> int:
     if _policy["after"] is not None:
         return _policy["after"]
     try:
-        return max(1, int(os.environ.get("HEXOPT_COMPILE_AFTER", "100")))
+        return max(1, int(os.environ.get("HEXOPT_COMPILE_AFTER", str(COMPILE_AFTER))))
     except ValueError:
-        return 100
+        return COMPILE_AFTER
 
 
 def enabled() -> bool:

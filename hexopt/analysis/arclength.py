@@ -34,7 +34,7 @@ import numpy as np
 from hexopt.compiled import LazyFunction
 from hexopt.model.dynamics import Model
 from hexopt.numerics.newton import arclength_correct
-from hexopt.transcription.periodic import condensed_function
+from hexopt.transcription.periodic import condensed_expressions, condensed_symbols
 
 
 @dataclass(frozen=True)
@@ -165,9 +165,8 @@ def gait_equations(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
     ``r_p = dr/dp`` (shape (len(r), mdl.layout.size)) exact.  A continuation parameter c enters
     through p(c), so dr/dc = r_p @ dp/dc.
     """
-    cf = condensed_function(mdl, formulation, grids)
-    z, p, e = (ca.MX.sym(n, *cf.size_in(n)) for n in ("z", "p", "e"))
-    r, J, _, F = cf(z, p, e)
+    z, p, e = condensed_symbols(mdl, formulation, grids)
+    r, _, F = condensed_expressions(mdl, formulation, grids, z, p, e)
     return LazyFunction(ca.Function(f"gait_equations_{formulation}", [z, p, e],
-                                    [r, J, ca.jacobian(r, p), F],
+                                    [r, ca.jacobian(r, z), ca.jacobian(r, p), F],
                                     ["z", "p", "e"], ["r", "r_z", "r_p", "F"]))

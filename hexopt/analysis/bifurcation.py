@@ -266,22 +266,22 @@ def _asymmetry_equations(mdl: Model, grids: tuple) -> ca.Function:
     derivatives; r_V, A_V are the directional derivatives along dp = dp/dV_des (forward
     mode: far cheaper than the full parameter Jacobian).
     """
-    from hexopt.transcription.periodic import condensed_function
-    cf = condensed_function(mdl, "full", grids)
-    z, p, dp, e = (ca.MX.sym("z", 5), mdl.layout.sym("p", "MX"), mdl.layout.sym("dp", "MX"),
-                   ca.MX.sym("e", 6))
-    r, J, nodes, _ = cf(z, p, e)
+    from hexopt.transcription.periodic import condensed_expressions, condensed_symbols
+    z, p, e = condensed_symbols(mdl, "full", grids)
+    dp = mdl.layout.sym("dp", "MX")
+    r, nodes, _ = condensed_expressions(mdl, "full", grids, z, p, e)
     A = nodes[5, grids[0].n_intervals - 1] + z[2]
     return ca.Function("asymmetry_equations", [z, p, dp, e],
-                       [r, J, ca.jtimes(r, p, dp), A, ca.jacobian(A, z), ca.jtimes(A, p, dp)])
+                       [r, ca.jacobian(r, z), ca.jtimes(r, p, dp), A, ca.jacobian(A, z),
+                        ca.jtimes(A, p, dp)])
 
 
 @functools.lru_cache(maxsize=None)
 def _asymmetry_numeric(mdl: Model, grids: tuple) -> LazyFunction:
     """:func:`_asymmetry_equations` for numeric use: a family takes hundreds of Newton
-    steps, so it is compiled (``-O1``: gcc spends a minute on ``-O2`` for this graph) once
-    its call count says a sweep is under way, and loaded from the cache afterwards."""
-    return LazyFunction(_asymmetry_equations(mdl, grids), ("-O1",))
+    steps, so it is compiled once its call count says a sweep is under way (gcc ~4 s),
+    and loaded from the cache afterwards."""
+    return LazyFunction(_asymmetry_equations(mdl, grids))
 
 
 def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points=200,

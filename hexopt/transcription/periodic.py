@@ -179,6 +179,36 @@ def _touchdown(formulation, z0):
     return ca.vertcat(0, 0, z0) if formulation == "symmetric" else ca.vertcat(0, 0, 0, z0)
 
 
+def condensed_expressions(mdl: Model, formulation: str, grids: tuple, z, p, e):
+    """The residual ``r``, ``nodes`` and ``F`` of :func:`condensed_function` as expressions
+    of the symbols ``z``, ``p``, ``e`` (shapes as there).
+
+    Functions that differentiate the gait equations further (in p, or another output)
+    build on these expressions, not on a call of :func:`condensed_function`: a call node
+    is differentiated as a whole, all its outputs and their derivatives (J's: second
+    derivatives of the flow), which made such a function five times the C code and eight
+    times slower to evaluate, with the same numbers.
+    """
+    nz = 4 if formulation == "symmetric" else 3
+    s0 = _touchdown(formulation, z[:nz])
+    s, sigma, nodes, forces, guards = s0, 1.0, [], [], []
+    for k, grid in enumerate(grids):
+        nk, Fk = shoot_forward(mdl, grid, s, z[nz + k], sigma, p)
+        nodes.append(nk)
+        forces.append(Fk)
+        guards.append(ca.dot(e[3 * k:3 * k + 3], Fk[:, -1]))
+        s, sigma = nk[:, -1], -sigma
+    r = ca.vertcat(periodicity(formulation, s0, s), *guards)
+    return r, ca.horzcat(*nodes), ca.horzcat(*forces)
+
+
+def condensed_symbols(mdl: Model, formulation: str, grids: tuple):
+    """Fresh MX symbols ``(z, p, e)`` of the condensed equations of ``grids``."""
+    nz = 4 if formulation == "symmetric" else 3
+    ns = len(grids)
+    return ca.MX.sym("z", nz + ns), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3 * ns)
+
+
 @functools.lru_cache(maxsize=None)
 def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Function:
     """The gait equations with the nodes eliminated by single shooting.
@@ -189,20 +219,10 @@ def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Functio
     system), ``J = dr/dz`` exact, ``nodes`` (6, total intervals) and ``F`` (3, total RK4
     steps) of all stances side by side, laid out as in :func:`shoot_stance`.
     """
-    nz = 4 if formulation == "symmetric" else 3
-    ns = len(grids)
-    z, p, e = ca.MX.sym("z", nz + ns), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3 * ns)
-    s0 = _touchdown(formulation, z[:nz])
-    s, sigma, nodes, forces, guards = s0, 1.0, [], [], []
-    for k, grid in enumerate(grids):
-        nk, Fk = shoot_forward(mdl, grid, s, z[nz + k], sigma, p)
-        nodes.append(nk)
-        forces.append(Fk)
-        guards.append(ca.dot(e[3 * k:3 * k + 3], Fk[:, -1]))
-        s, sigma = nk[:, -1], -sigma
-    r = ca.vertcat(periodicity(formulation, s0, s), *guards)
+    z, p, e = condensed_symbols(mdl, formulation, grids)
+    r, nodes, forces = condensed_expressions(mdl, formulation, grids, z, p, e)
     return ca.Function(f"gait_newton_{formulation}", [z, p, e],
-                       [r, ca.jacobian(r, z), ca.horzcat(*nodes), ca.horzcat(*forces)],
+                       [r, ca.jacobian(r, z), nodes, forces],
                        ["z", "p", "e"], ["r", "J", "nodes", "F"])
 
 
