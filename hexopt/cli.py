@@ -96,8 +96,15 @@ def cmd_solve(args) -> int:
     out = _out_dir(args, problem)
     _prepare(out, args)
     from hexopt.app.runner import run_solve
-    doc = run_solve(problem, out, workers=args.workers, scheduler=args.scheduler,
-                    resume=args.resume, progress=not args.quiet, verbose=args.verbose)
+    # By default the independent pieces (circling search, basins) use every core and the
+    # sweep stays one continuation (the same numbers as one process); an explicit
+    # --workers N (or a --scheduler) also splits the sweep into chunks (agreeing to solver
+    # tolerance).
+    workers = _cores() if args.workers is None else args.workers
+    split = args.workers is not None or args.scheduler is not None
+    doc = run_solve(problem, out, workers=workers, scheduler=args.scheduler,
+                    resume=args.resume, progress=not args.quiet, verbose=args.verbose,
+                    split_sweep=split)
     # With --json, stdout carries only the document; the table goes to stderr.
     if args.json:
         print(json.dumps(_jsonable(doc), indent=2, allow_nan=False))
@@ -374,7 +381,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true",
                    help="also print the solution document (solution.json) to stdout")
     _parallel_options(p, "the sweep's chunks, the circling search and the basins",
-                      "the sweep's chunks and the circling search")
+                      "the sweep's chunks and the circling search",
+                      default_help=f"default: the circling search and the basins on every core, "
+                                   f"here {_cores()}, and the sweep one continuation; N also "
+                                   f"splits the sweep into N chunks")
 
     p = _command(sub, "scan", cmd_scan, "solve the gait at every sample of a parameter scan "
                  "(grid, Sobol' or Latin hypercube over named parameters), stream the rows to "
@@ -465,10 +475,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _parallel_options(p, local: str, remote: str):
-    """``--workers`` (local processes for ``local``) and ``--scheduler`` (``remote`` on dask)."""
-    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                   help=f"local worker processes for {local} (default 1)")
+def _parallel_options(p, local: str, remote: str, default_help: str | None = None):
+    """``--workers`` (local processes for ``local``) and ``--scheduler`` (``remote`` on dask).
+
+    With ``default_help`` the default is None (the command decides, as that text says),
+    else 1."""
+    p.add_argument("--workers", type=_positive_int, default=None if default_help else 1,
+                   metavar="N", help=f"local worker processes for {local} "
+                                     f"({default_help or 'default 1'})")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help=f"run {remote} on this dask.distributed scheduler, e.g. tcp://host:8786")
 

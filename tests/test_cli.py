@@ -48,9 +48,21 @@ def test_solve_writes_to_results_name_and_prints_table(runner, problem_file, cap
     (kind, problem, out, kw), = runner.calls
     assert str(out) == "results/pref" and problem.solver.intervals == 8
     assert kw == {"workers": 3, "scheduler": None, "resume": False, "progress": True,
-                  "verbose": False}
+                  "verbose": False, "split_sweep": True}
     out_text = capsys.readouterr().out
     assert "spectral radius" in out_text and "0.6300" in out_text and "Solve_Succeeded" in out_text
+
+
+def test_solve_uses_every_core_but_one_continuation_by_default(runner, problem_file):
+    """Without --workers the pieces that give the same numbers in any process use every
+    core, and the sweep is not split (its chunks would agree only to solver tolerance)."""
+    from hexopt.cli import _cores
+    assert main(["solve", str(problem_file)]) == 0
+    (_, _, _, kw), = runner.calls
+    assert kw["workers"] == _cores() and kw["split_sweep"] is False
+    runner.calls.clear()
+    assert main(["solve", str(problem_file), "--workers", "1"]) == 0
+    assert runner.calls[0][3]["workers"] == 1
 
 
 def test_solve_json_keeps_stdout_clean(runner, problem_file, capsys):
