@@ -50,6 +50,10 @@ COMMANDS = {
     "p1_26_gaits": ("protocol I, 26 speeds, gaits and eigenvalues only",
                     ["-m", "hexopt.cli", "solve", "problems/protocol1.yaml", "--set",
                      f"protocol.speeds={SPEEDS_26}", *GAITS_ONLY], None, "baseline_26"),
+    "p1_1_gait": ("protocol I, 1 speed (0.10 m/s), gaits and eigenvalues only: start-up and "
+                  "writing without the sweep",
+                  ["-m", "hexopt.cli", "solve", "problems/protocol1.yaml", "--set",
+                   "protocol.speeds=[0.1]", *GAITS_ONLY], None, None),
     "baseline_26": ("the paper's method (scipy events + FD Newton), the same 26 gaits",
                     [str(HERE / "baseline.py"), "--sweep-protocol1", "26"], None, None),
     "max_margin": ("hexopt solve problems/max_margin.yaml",
@@ -176,6 +180,15 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
             "repeat": repeat, "commands": results}
 
 
+def cli_seconds_per_gait(doc: dict) -> float | None:
+    """Wall seconds one more gait costs in the CLI: the 26-speed gaits-only run less the
+    1-speed run (start-up, problem loading, writing), over 25; None if either is missing."""
+    res = doc["commands"]
+    if "p1_26_gaits" not in res or "p1_1_gait" not in res:
+        return None
+    return (res["p1_26_gaits"]["median_s"] - res["p1_1_gait"]["median_s"]) / 25
+
+
 def markdown(doc: dict) -> str:
     """The table of :func:`measure`'s document, and the profiles of missed targets."""
     results = doc["commands"]
@@ -195,6 +208,11 @@ def markdown(doc: dict) -> str:
         met = {None: "", True: "yes", False: "no"}[res["met"]]
         lines.append(f"| {res['description']} | {res['median_s']:.2f} s | "
                      f"{res['median_cpu_s']:.2f} s | {target} | {base} | {ratio} | {met} |")
+    per_gait = cli_seconds_per_gait(doc)
+    if per_gait is not None:
+        lines += ["", f"CLI time per gait: {1e3 * per_gait:.1f} ms wall ((26-speed run - "
+                  "1-speed run) / 25: solve, verification, records and point files of one "
+                  "more gait)."]
     for name, res in results.items():
         if "parts_s" in res:
             lines += ["", f"`hexopt reproduce` by part ({res.get('workers')} workers, wall time "

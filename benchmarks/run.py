@@ -476,6 +476,15 @@ def main(argv=None):
         r["commands"] = commands.measure(names, args.repeat or (1 if q else 3), profile=True,
                                          reproduce=args.reproduce)
         parts += ["Commands (issue 13), whole processes:", commands.markdown(r["commands"])]
+        cli = commands.cli_seconds_per_gait(r["commands"])
+        lib = r.get("protocol1", {}).get("hexopt", {}).get(40)
+        if cli is not None and lib is not None:
+            per = lib["hexopt_s"] / r["protocol1"]["points"]
+            r["cli_over_library_per_gait"] = cli / per
+            parts.append(f"Per gait, CLI against library (issue 13 asks for at most 2x): "
+                         f"{1e3 * cli:.1f} ms in the CLI, {1e3 * per:.1f} ms in the library "
+                         f"(workload B, the same 26 speeds, 40 intervals, verified): "
+                         f"{cli / per:.2f}x.")
     md = "\n\n".join(p for p in parts if p)
     print("\n" + md)
     out = Path(args.out)

@@ -5,6 +5,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from hexopt import Design, Params
 from hexopt.analysis import gait as gait_module
@@ -63,3 +64,25 @@ def test_the_warning_is_in_the_solution_and_on_the_console(tmp_path, caplog):
     stride = g["mean_speed"] * g["stride_period"]          # from the record's own numbers
     leg = max(math.hypot(*b) for b in g["feet_body_m"])
     assert f"({stride:.3g} m)" in w["message"] and stride / leg < 0.01
+
+
+def test_eigenvalue_condition_numbers_match_scipys_left_eigenvectors():
+    """kappa_i from the rows of inv(X) equals 1 / |y_i^H x_i| with scipy's unit left and
+    right eigenvectors (an independent computation); the non-normal [[1, 1], [0, 2]] has
+    kappa = sqrt(2) for both eigenvalues (error estimate kappa n E = 2 sqrt(2) at E = 1)."""
+    import scipy.linalg
+    from hexopt.analysis.numerical_warnings import eigenvalue_errors
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        A = rng.normal(size=(4, 4))
+        lam, err = eigenvalue_errors(A, 1.0)
+        w, vl, vr = scipy.linalg.eig(A, left=True, right=True)
+        dots = np.abs(np.einsum("ij,ij->j", vl.conj(), vr)) / (
+            np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0))
+        ref = {complex(z): 4.0 / d for z, d in zip(w, dots)}
+        for z, e in zip(lam, err):
+            near = min(ref, key=lambda r: abs(r - z))
+            assert abs(near - z) < 1e-12 * max(1.0, abs(z))
+            assert e == pytest.approx(ref[near], rel=1e-9)
+    lam, err = eigenvalue_errors(np.array([[1.0, 1.0], [0.0, 2.0]]), 1.0)
+    assert np.allclose(err, 2 * np.sqrt(2.0), rtol=1e-12)

@@ -36,7 +36,6 @@ with a message, run on every found gait (``Gait.warnings``, ``warnings`` in
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from hexopt.results.records import GaitWarning
 
@@ -63,10 +62,15 @@ def eigenvalue_errors(DP, jacobian_error: float):
         kappa_i * n * jacobian_error per eigenvalue (module docstring).
     """
     DP = np.asarray(DP, float)
-    w, vl, vr = scipy.linalg.eig(DP, left=True, right=True)
-    dots = np.abs(np.einsum("ij,ij->j", vl.conj(), vr)) / (
-        np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0))
-    kappa = 1.0 / np.maximum(dots, np.finfo(float).tiny)
+    w, vr = np.linalg.eig(DP)
+    # The rows of inv(X) are the left eigenvectors scaled so that y_i^H x_i = 1, so
+    # kappa_i = ||x_i|| ||y_i|| / |y_i^H x_i| = ||x_i|| ||row i of inv(X)|| (numpy's eig,
+    # not scipy.linalg's left=True: scipy.linalg costs 0.2 s of every process's start).
+    try:
+        yh = np.linalg.inv(vr)
+    except np.linalg.LinAlgError:  # a defective matrix: no basis of eigenvectors
+        return w, np.full(len(w), np.inf)
+    kappa = np.linalg.norm(vr, axis=0) * np.linalg.norm(yh, axis=1)
     floor = np.finfo(float).eps * float(np.max(np.abs(DP)))  # rounding, at the least
     return w, kappa * DP.shape[0] * max(float(jacobian_error), floor)
 
