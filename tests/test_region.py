@@ -134,3 +134,19 @@ def test_continued_points_are_verified_on_the_boundary(upper, lower):
     assert all(p["pair_complex"] for p in ns["points"])
     doc = json.loads(json.dumps(to_jsonable(upper.to_dict())))
     assert doc["continued_curves"][0]["V_des"] == upper.continued[0]["V_des"]
+
+
+def test_run_region_continues_the_laws_on_the_workers_with_the_same_curves(upper, tmp_path):
+    """run_region traces each law's curves as a task on its workers: the curves equal
+    those traced in this process after the columns (stability_region's own continuation)."""
+    import json
+    from hexopt.paper.region import run_region
+    run_region(tmp_path, P, [0.25, 0.30], [10.0, 10.5, 11.0, 11.5, 12.0],
+               touchdown_laws=("nominal",), workers=2, progress=False)
+    doc = json.loads((tmp_path / "region.json").read_text())
+    curves = doc["regions"]["nominal"]["continued_curves"]
+    assert upper.continued and len(curves) == len(upper.continued)
+    for a, b in zip(curves, upper.continued):
+        assert a["status"] == b["status"] and a["n_points"] == b["n_points"]
+        for p, q in zip(a["points"], b["points"]):  # the same arithmetic: bit for bit
+            assert (p["V_des"], p["f_hz"], p["z"]) == (q["V_des"], q["f_hz"], q["z"])

@@ -567,6 +567,14 @@ def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", 
                         workers if scheduler is None else str(scheduler), meta, continued)
 
 
+def _continued_law(task) -> dict:
+    """Worker: :func:`continue_boundaries` of one touchdown law (picklable, JSON-able)."""
+    params, law, speeds, freqs, columns, options = task
+    t0 = time.perf_counter()
+    curves = continue_boundaries(params, law, speeds, freqs, columns, options or SolverOptions())
+    return {"status": "ok", "curves": curves, "time_s": time.perf_counter() - t0}
+
+
 # --- the paper's figure --------------------------------------------------------------------
 
 DEFAULT_SPEEDS = np.round(np.arange(0.10, 0.6001, 0.025), 6)
@@ -624,7 +632,17 @@ def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *
         sp = speeds if law == "nominal" else speeds[speeds >= 0.25 - 1e-12]
         if sp.size:
             regions[law] = stability_region(params, sp, freqs, law, workers, scheduler, store,
-                                            progress, options=options, xtol=xtol)
+                                            progress, options=options, xtol=xtol,
+                                            continuation=False)
+    # The laws' curve continuations are independent: one task each, on the same workers
+    # (serially in this process they were a quarter of the figure's time).
+    tasks = [(params, law, r.speeds, freqs, r.columns, options) for law, r in regions.items()]
+    done = map_points(_continued_law, tasks, keys=list(regions), workers=workers,
+                      scheduler=scheduler, progress=progress, desc="boundary curves")
+    for (law, r), res in zip(regions.items(), done):
+        r.continued = res["curves"] if res.get("status") == "ok" else \
+            [{"status": "failed", "message": f"continuation failed: {res.get('message')}"}]
+        r.meta["continuation_time_s"] = res.get("time_s", float("nan"))
     doc = {"figure": "Fig. 14", "description": "stability region of symmetric straight gaits "
            "in the (V_des, f) plane; boundaries located where the spectral radius is 1 (Brent "
            "per column) and continued in (V_des, f) as bifurcation curves (continued_curves)",
