@@ -482,6 +482,100 @@ class LazyFunction:
         return self._impl.call(args)
 
 
+# --- Ipopt NLPs built from an oracle, compiled in a detached process ----------------------
+
+#: Flags of the NLP libraries: -O1 (a design stack's 28 MB of C takes minutes at -O2).
+NLP_FLAGS = ("-O1",)
+
+
+def nlp_key(oracle: ca.Function, opts: dict, flags=NLP_FLAGS) -> str:
+    """Cache key of the Ipopt NLP of ``oracle`` (``(x, p) -> (f, g)``) under ``opts``.
+
+    CasADi derives the NLP's derivative functions from the oracle deterministically, so
+    the oracle's serialization (milliseconds; the derivatives' own take seconds), the
+    options, the flags and the toolchain name the library.
+    """
+    return _key(oracle.serialize(), repr(sorted(opts.items())), *flags, compiler() or "",
+                ca.__version__)
+
+
+def nlp_functions(solver) -> list:
+    """The functions an nlpsol evaluates (its oracle first), as a library must hold them."""
+    return [solver.oracle()] + [solver.get_function(n) for n in solver.get_function()]
+
+
+def cached_nlp(name: str, key: str, opts: dict):
+    """The Ipopt nlpsol of a cached NLP library, or None (not cached, or compilation off)."""
+    if not enabled() or not is_cached(name, key):
+        return None
+    STATS.hits += 1
+    return ca.nlpsol(name, "ipopt", str(_library_path(name, key)), opts)
+
+
+def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
+                    flags=NLP_FLAGS) -> bool:
+    """Compile the NLP of ``oracle`` in a detached, low-priority process; return whether
+    one was started.
+
+    Generating the C code takes seconds for a large NLP, so it is done by the detached
+    process too (``python -m hexopt.compiled``): it rebuilds the nlpsol from the oracle's
+    serialization (the same derivatives), writes the C, runs the compiler under ``nice``
+    and installs the library atomically.  A ``.building`` marker keeps other processes
+    from starting the same build (stale after :data:`BUILD_STALE_S`).
+    """
+    import json
+    import sys
+    if not enabled():
+        return False
+    lib = _library_path(name, key)
+    marker = lib.with_suffix(".building")
+    if lib.exists():
+        return False
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        try:
+            if time.time() - marker.stat().st_mtime < BUILD_STALE_S:
+                return False
+        except FileNotFoundError:
+            return False
+        marker.touch()
+    tmpdir = Path(tempfile.mkdtemp(prefix=f"{name}_", dir=cache_dir()))
+    (tmpdir / "oracle.casadi").write_text(oracle.serialize())
+    (tmpdir / "job.json").write_text(json.dumps({
+        "name": name, "lib": str(lib), "marker": str(marker), "opts": opts,
+        "command": _cc_command(compiler(), flags, tmpdir / f"{name}.c", tmpdir / f"{name}.so")}))
+    nice = ["nice", "-n", "19"] if shutil.which("nice") else []  # never slow a run down
+    try:
+        subprocess.Popen([*nice, sys.executable, "-m", "hexopt.compiled", str(tmpdir)],
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL, start_new_session=True)
+    except OSError as exc:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+        marker.unlink(missing_ok=True)
+        _warn_once(("nlp", name), f"hexopt: background compile of {name} not started ({exc})")
+        return False
+    return True
+
+
+def _build_nlp(tmpdir: Path) -> int:
+    """The detached process of :func:`start_nlp_build` (always cleans up after itself)."""
+    import json
+    job = json.loads((tmpdir / "job.json").read_text())
+    try:
+        oracle = ca.Function.deserialize((tmpdir / "oracle.casadi").read_text())
+        solver = ca.nlpsol(job["name"], "ipopt", oracle, job["opts"])
+        source = generate_c(nlp_functions(solver), f"{job['name']}_gen")
+        c_file, out = Path(job["command"][-4]), Path(job["command"][-2])
+        c_file.write_text(source)
+        if subprocess.run(job["command"], capture_output=True).returncode == 0:
+            os.replace(out, job["lib"])
+        return 0
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+        Path(job["marker"]).unlink(missing_ok=True)
+
+
 def clear_cache() -> int:
     """Delete every cached library; return how many files were removed."""
     n = 0
@@ -489,3 +583,8 @@ def clear_cache() -> int:
         path.unlink(missing_ok=True)
         n += 1
     return n
+
+
+if __name__ == "__main__":  # the detached NLP build of start_nlp_build
+    import sys
+    sys.exit(_build_nlp(Path(sys.argv[1])))

@@ -214,3 +214,48 @@ def test_no_compiled_twin_for_a_simulator_that_changes_the_scheme():
     assert compiled_simulator(Other(P, PREF)) is None
     with pytest.raises(ValueError):
         verify_gait(Simulator(P, PREF), np.zeros(4), [0, 0], [3, 6], np.eye(4), method="fast")
+
+
+def _small_stack():
+    """A one-block GaitStack (8 intervals) with a free stiffness and an objective, and a
+    start from the gait solve_gait finds."""
+    from hexopt.transcription.periodic import mean_speed
+    from hexopt.transcription.stack import GaitStack, StackBlock
+    from hexopt.transcription.terms import Objective, Variable
+    g = solve_gait(P, PREF, SolverOptions(intervals=8, verify=False))
+    assert g.success
+    theta = ca.MX.sym("theta", 1)
+    nlp = GaitNLP(model(P), "symmetric", g.grids[:1], free=("k_N_per_m",), design_symbol=theta)
+    lift = ((g.liftoff_legs[0] - 1) % 3,)
+    block = StackBlock(nlp, LAYOUT.pack(P, PREF), lift, PREF.omega)
+    stack = GaitStack([block], [Variable("theta", theta, 0.5, 2.0)],
+                      [Objective("speed", (mean_speed(nlp) - 0.9 * g.mean_speed) ** 2)],
+                      options={"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                               "ipopt.tol": 1e-10})
+    return stack, np.r_[g.nlp_result.w, 1.0]
+
+
+@needs_cc
+def test_a_stack_nlp_compiled_in_the_background_gives_the_uncompiled_iterates(tmp_path,
+                                                                                monkeypatch):
+    """start_nlp_build compiles the stack's Ipopt functions in its own low-priority
+    process: the library appears in the cache, its marker and build folder go, a second
+    start meanwhile is refused, and a stack built afterwards loads it; Ipopt then takes the
+    same steps as on CasADi's virtual machine (the same operations in the same order): the
+    same iterations and the solution to 1e-13."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    slow, x0 = _small_stack()
+    ref = slow.solve(x0)  # uncompiled (policy auto, not cached; 2 s not reached)
+    assert ref.success and not slow.compiled
+    assert compiled.start_nlp_build(slow._oracle, slow._oracle_opts, "stack_nlp", slow._nlp_key)
+    assert not compiled.start_nlp_build(slow._oracle, slow._oracle_opts, "stack_nlp",
+                                        slow._nlp_key)  # the marker: already building
+    deadline = time.time() + 240
+    while time.time() < deadline and list(tmp_path.glob("*.building")):
+        time.sleep(0.5)
+    assert list(tmp_path.glob("stack_nlp_*.so"))
+    assert not [p for p in tmp_path.iterdir() if p.is_dir()]  # the build folder is gone
+    fast, _ = _small_stack()
+    res = fast.solve(x0)
+    assert fast.compiled and res.success and res.iterations == ref.iterations
+    np.testing.assert_allclose(res.w, ref.w, rtol=0, atol=1e-13 * np.abs(ref.w).max())

@@ -13,10 +13,16 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from hexopt import compiled
 from hexopt.interrupt import interruptible
 from hexopt.transcription.derivatives import constraint_jacobian, lagrangian_hessian
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.terms import INF, Outputs
+
+
+#: Seconds of one uncompiled Ipopt solve after which the stack's NLP is compiled in the
+#: background for later runs (a 5-speed design stack: 4 s uncompiled, 0.8 s compiled).
+COMPILE_AFTER_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -141,6 +147,9 @@ class GaitStack:
         self._scale = None
         self.calls = tuple(calls)
         self.derivatives_build_s = 0.0
+        #: Whether Ipopt evaluates compiled code (a cached library of this NLP)
+        self.compiled = False
+        self._nlp_key, self._build_started = None, False
 
     def scale_variables(self, x_typical, floor: float):
         """Solve in x / D with D_i = max(|x_typical_i|, floor); a variable whose typical
@@ -176,9 +185,40 @@ class GaitStack:
                 f, g = ca.Function("fg", [self.x, self.p], [self.f, self.g])(D * x, self.p)
             if self.calls:
                 opts.update(self._assembled_derivatives(x, D))
-            self._solver = ca.nlpsol("stack", "ipopt", {"x": x, "p": self.p, "f": f, "g": g},
-                                     opts)
+                self._solver = ca.nlpsol("stack", "ipopt",
+                                         {"x": x, "p": self.p, "f": f, "g": g}, opts)
+                return self._solver
+            # CasADi's own derivatives: compiled once (in the background) and cached; the
+            # library does the VM's operations in its order (the same iterates).
+            self._oracle = ca.Function("nlp", [x, self.p], [f, g], ["x", "p"], ["f", "g"])
+            self._oracle_opts = opts
+            self._nlp_key = compiled.nlp_key(self._oracle, opts) if compiled.enabled() else None
+            lib = compiled.cached_nlp("stack_nlp", self._nlp_key, opts) if self._nlp_key else None
+            if lib is None and self._nlp_key and compiled.mode() == "eager":
+                lib = self._compile_now()
+            self.compiled = lib is not None
+            self._solver = lib if lib is not None else ca.nlpsol("stack", "ipopt", self._oracle,
+                                                                  opts)
         return self._solver
+
+    def _compile_now(self):
+        """Generate, compile and load the NLP library here (policy ``eager``)."""
+        sol = ca.nlpsol("stack", "ipopt", self._oracle, self._oracle_opts)
+        fns = compiled.nlp_functions(sol)
+        path = compiled.compile_source(None, "stack_nlp", compiled.NLP_FLAGS, key=self._nlp_key,
+                                       make_source=lambda: compiled.generate_c(fns, "stack_nlp_gen"))
+        return None if path is None else compiled.cached_nlp("stack_nlp", self._nlp_key,
+                                                             self._oracle_opts)
+
+    def _after_solve(self, elapsed: float):
+        """The lazy-compile policy for the stack's Ipopt functions: an NLP whose solve took
+        :data:`COMPILE_AFTER_S` or more uncompiled is compiled in a detached process for
+        the next run (policy ``auto``)."""
+        if self.compiled or self._nlp_key is None or self._build_started:
+            return
+        if compiled.mode() == "auto" and elapsed >= COMPILE_AFTER_S:
+            self._build_started = compiled.start_nlp_build(self._oracle, self._oracle_opts,
+                                                           "stack_nlp", self._nlp_key)
 
     def _assembled_derivatives(self, xs, D) -> dict:
         """nlpsol's ``hess_lag`` and ``jac_g`` from :mod:`~hexopt.transcription.derivatives`,
@@ -255,6 +295,7 @@ class GaitStack:
             sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx) / D, p=pv, lbx=lbx / D,
                          ubx=ubx / D, lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - t
+        self._after_solve(elapsed)
         st = solver.stats()
         # back to x: x = D x_s; the bound multipliers of x are those of x_s over D
         res = NLPResult(np.asarray(sol["x"]).ravel() * D, np.asarray(sol["lam_g"]).ravel(),

@@ -16,6 +16,18 @@ patterns and stances past the kink, and 0.46 m/s is ``breaks_down`` where it was
 ``no_verified_gait`` (a "period-1 orbit" of zero-length stances).  Every other number of the
 file agreed to 3.75e-11 relative.
 
+**The files hold one machine's numbers.**  On an AMD EPYC machine (2026-12-18) the full
+check of the unchanged code (3dda7a0) failed in dshift, protocol1-4 and upright_fold, while
+the same code's outputs there agreed bit for bit with this stop's (protocol2, protocol4 and
+upright_fold compared whole).  What moves is what amplifies a last-bit difference of the
+machine's arithmetic (its libm, BLAS kernels): the kicked long runs that do not settle
+(chaotic: their mean turn and stances past the kink after 3000 strides), which of a mirror
+pair of circling gaits a run settles to first (their order in ``gaits``), and the
+arclength continuation's step sequence near upright_fold's fold (Ipopt iterations,
+distances to the trace at 1e-16, the fold's speed at 1e-8).  So compare with files
+frozen on the same machine; the quick cases (the test suite's) hold no such quantity
+and pass on both machines.
+
 ``check`` runs the same commands with today's code and compares (the test suite runs the
 quick cases, tests/test_golden.py; the full check takes about 8 minutes on two cores):
 
