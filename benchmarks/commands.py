@@ -75,6 +75,36 @@ REPRODUCE = ("hexopt reproduce (every part; default: every core)", ["-m", "hexop
 RATIO_TARGET = 50.0
 
 
+#: Where the time of a command that misses its target goes, and why it stays (the
+#: profile printed with it shows the numbers of the run).
+WHY = {
+    "main": "Most of it is the circling search: 35 kicked long runs, of which the ones that "
+            "never settle (chaotic, 0.26-0.32 and 0.41-0.44 m/s) need all 3000 strides of "
+            "the event-detecting DOP853 integrator (rtol 1e-12, in C), shared among the cores "
+            "by default. A looser tolerance or events from the dense output would change "
+            "every chaotic run's numbers (they amplify last-bit changes). The rest is the "
+            "sweep, the compiled circling families, the figures and the imports.",
+    "main_w2": "As the main job; the split sweep saves little against the search.",
+    "p1_51": "The circling families of two pitchforks (compiled), the circling search and "
+             "the imports and figures.",
+    "p1_26_gaits": "Start-up is a fixed cost (Python, CasADi, numpy, pydantic, writing "
+                   "solution.json, the schedules and the .mat file: the 1-speed run), next "
+                   "to which the 26 gaits add little (the CLI time per gait below). 50x would "
+                   "need the whole process in about a third of a second.",
+    "max_margin": "Ipopt on the 5-speed design stack (compiled: the first run on a machine "
+                  "compiles it in the background), the imports, the figure and the moment "
+                  "summary of the optimum (a scipy simulation).",
+    "fig14": "2474 gait solves. The grid points where no gait exists cost most of it: each "
+             "tries up to three lifting legs with Ipopt at 60 iterations, with and without "
+             "the neighbour's guess. A smaller budget or fewer legs changes which points are "
+             "found (two points need 44 and 50 iterations, four succeed only with a second "
+             "leg), so they stay.",
+    "fig14_w1": "As Fig. 14, on one core.",
+    "reproduce": "The sum of its parts, each shared among the cores by its independent pieces "
+                 "(per part below); the optimal-control study and the Sect. 4.3 optimisation "
+                 "are Ipopt on uncompiled or assembled derivatives.",
+}
+
 #: Commands timed with an empty compile cache of their own (no warm-up run).
 COLD = ("main_cold",)
 
@@ -222,6 +252,8 @@ def markdown(doc: dict) -> str:
             lines += ["", f"Profile of `{name}` (cumulative time, one run):", "",
                       "| function | where | calls | cumulative |", "|---|---|---|---|",
                       *res["profile"]]
+        if res.get("met") is False and name in WHY:
+            lines += ["", f"Why `{name}` misses its target: {WHY[name]}"]
     return "\n".join(lines)
 
 

@@ -368,7 +368,8 @@ class BackgroundBuild:
         script = (f"{compile_cmd} && mv -f {shlex.quote(str(out))} {shlex.quote(str(self.lib))}; "
                   f"rm -rf {shlex.quote(tmpdir)}; rm -f {shlex.quote(str(marker))}")
         self.started = time.perf_counter()
-        self.proc = subprocess.Popen(["sh", "-c", script], stdin=subprocess.DEVNULL,
+        nice = ["nice", "-n", "19"] if shutil.which("nice") else []  # the run goes first
+        self.proc = subprocess.Popen([*nice, "sh", "-c", script], stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                      start_new_session=True)
 
