@@ -38,7 +38,7 @@ GAITS_ONLY = ["--set", "analysis.bifurcations=false", "--set", "analysis.circlin
 
 #: name -> (description, argv after ``python``, target [s] or None, compared with)
 COMMANDS = {
-    "main": ("main job: hexopt solve problems/protocol4.yaml (every analysis on)",
+    "main": ("main job: hexopt solve problems/protocol4.yaml (every analysis on; by default the circling search on every core)",
              ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml"], 5.0, None),
     "main_cold": ("main job on a fresh machine: an empty compile cache, compilation included",
                   ["-m", "hexopt.cli", "solve", "problems/protocol4.yaml"], 30.0, None),
