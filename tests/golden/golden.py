@@ -18,8 +18,8 @@ file agreed to 3.75e-11 relative.
 
 **The files hold one machine's numbers.**  On an AMD EPYC machine (2026-12-18) the full
 check of the unchanged code (3dda7a0) failed in dshift, protocol1-4 and upright_fold, while
-the same code's outputs there agreed bit for bit with this stop's (protocol2, protocol4 and
-upright_fold compared whole).  What moves is what amplifies a last-bit difference of the
+the same code's outputs there agreed bit for bit with this stop's (dshift, protocol1-4 and
+upright_fold compared whole; ``last_check.md``).  What moves is what amplifies a last-bit difference of the
 machine's arithmetic (its libm, BLAS kernels): the kicked long runs that do not settle
 (chaotic: their mean turn and stances past the kink after 3000 strides), which of a mirror
 pair of circling gaits a run settles to first (their order in ``gaits``), and the
