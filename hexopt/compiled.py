@@ -522,7 +522,8 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
     process too (``python -m hexopt.compiled``): it rebuilds the nlpsol from the oracle's
     serialization (the same derivatives), writes the C, runs the compiler under ``nice``
     and installs the library atomically.  A ``.building`` marker keeps other processes
-    from starting the same build (stale after :data:`BUILD_STALE_S`).
+    from starting the same build (stale after :data:`BUILD_STALE_S`), and while one NLP
+    build runs no other starts (:func:`_nlp_build_running`).
     """
     import json
     import sys
@@ -530,7 +531,7 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
         return False
     lib = _library_path(name, key)
     marker = lib.with_suffix(".building")
-    if lib.exists():
+    if lib.exists() or _nlp_build_running(name):
         return False
     try:
         os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
@@ -557,6 +558,23 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
         _warn_once(("nlp", name), f"hexopt: background compile of {name} not started ({exc})")
         return False
     return True
+
+
+def _nlp_build_running(name: str) -> bool:
+    """Whether an NLP library of ``name`` is being built already (a fresh marker).
+
+    One at a time per cache: gcc takes 2-4 GB on a design stack's C, and the Sect. 4.3
+    study alone has a dozen stack structures (twelve builds at once filled 20 of 24 GB).
+    The others are built by later runs, one after another.
+    """
+    now = time.time()
+    for m in cache_dir().glob(f"{name}_*.building"):
+        try:
+            if now - m.stat().st_mtime < BUILD_STALE_S:
+                return True
+        except FileNotFoundError:
+            continue
+    return False
 
 
 def _build_nlp(tmpdir: Path) -> int:

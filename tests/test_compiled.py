@@ -250,6 +250,8 @@ def test_a_stack_nlp_compiled_in_the_background_gives_the_uncompiled_iterates(tm
     assert compiled.start_nlp_build(slow._oracle, slow._oracle_opts, "stack_nlp", slow._nlp_key)
     assert not compiled.start_nlp_build(slow._oracle, slow._oracle_opts, "stack_nlp",
                                         slow._nlp_key)  # the marker: already building
+    assert not compiled.start_nlp_build(slow._oracle, {**slow._oracle_opts, "ipopt.tol": 1e-9},
+                                        "stack_nlp", "another")  # one NLP build at a time
     deadline = time.time() + 240
     while time.time() < deadline and list(tmp_path.glob("*.building")):
         time.sleep(0.5)
