@@ -332,6 +332,31 @@ class BuildRunning(Exception):
     """Another process is already compiling this library."""
 
 
+def _claim(marker: Path) -> bool:
+    """Create the build marker ``marker``; False if another process's fresh one is there.
+
+    A marker older than :data:`BUILD_STALE_S` is an abandoned build (a killed machine):
+    it is taken over.
+    """
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        return True
+    except FileExistsError:
+        try:
+            if time.time() - marker.stat().st_mtime < BUILD_STALE_S:
+                return False
+        except FileNotFoundError:  # it just finished
+            return False
+        marker.touch()
+        return True
+
+
+def _nice() -> list:
+    """The command prefix that runs a background build at the lowest priority (the run
+    goes first), where ``nice`` exists."""
+    return ["nice", "-n", "19"] if shutil.which("nice") else []
+
+
 class BackgroundBuild:
     """gcc on a function's C code in a detached process that installs the library itself.
 
@@ -349,16 +374,8 @@ class BackgroundBuild:
             raise RuntimeError("no C compiler")
         self.name, self.lib = fn.name(), _library_path(fn.name(), key)
         marker = self.lib.with_suffix(".building")
-        try:
-            os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-        except FileExistsError:
-            try:
-                fresh = time.time() - marker.stat().st_mtime < BUILD_STALE_S
-            except FileNotFoundError:  # it just finished
-                fresh = True
-            if fresh:
-                raise BuildRunning(str(marker)) from None
-            marker.touch()  # an abandoned build (killed machine): take it over
+        if not _claim(marker):
+            raise BuildRunning(str(marker))
         t = time.perf_counter()
         tmpdir = tempfile.mkdtemp(prefix=f"{self.name}_", dir=cache_dir())
         c_file, out = Path(tmpdir) / f"{self.name}.c", Path(tmpdir) / f"{self.name}.so"
@@ -368,8 +385,7 @@ class BackgroundBuild:
         script = (f"{compile_cmd} && mv -f {shlex.quote(str(out))} {shlex.quote(str(self.lib))}; "
                   f"rm -rf {shlex.quote(tmpdir)}; rm -f {shlex.quote(str(marker))}")
         self.started = time.perf_counter()
-        nice = ["nice", "-n", "19"] if shutil.which("nice") else []  # the run goes first
-        self.proc = subprocess.Popen([*nice, "sh", "-c", script], stdin=subprocess.DEVNULL,
+        self.proc = subprocess.Popen([*_nice(), "sh", "-c", script], stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                      start_new_session=True)
 
@@ -531,25 +547,15 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
         return False
     lib = _library_path(name, key)
     marker = lib.with_suffix(".building")
-    if lib.exists() or _nlp_build_running(name):
+    if lib.exists() or _nlp_build_running(name) or not _claim(marker):
         return False
-    try:
-        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-    except FileExistsError:
-        try:
-            if time.time() - marker.stat().st_mtime < BUILD_STALE_S:
-                return False
-        except FileNotFoundError:
-            return False
-        marker.touch()
     tmpdir = Path(tempfile.mkdtemp(prefix=f"{name}_", dir=cache_dir()))
     (tmpdir / "oracle.casadi").write_text(oracle.serialize())
     (tmpdir / "job.json").write_text(json.dumps({
         "name": name, "lib": str(lib), "marker": str(marker), "opts": opts,
         "command": _cc_command(compiler(), flags, tmpdir / f"{name}.c", tmpdir / f"{name}.so")}))
-    nice = ["nice", "-n", "19"] if shutil.which("nice") else []  # never slow a run down
     try:
-        subprocess.Popen([*nice, sys.executable, "-m", "hexopt.compiled", str(tmpdir)],
+        subprocess.Popen([*_nice(), sys.executable, "-m", "hexopt.compiled", str(tmpdir)],
                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL, start_new_session=True)
     except OSError as exc:

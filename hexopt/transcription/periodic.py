@@ -751,8 +751,7 @@ class GaitNLP:
     # -- compiled NLP functions ------------------------------------------------------------
     def _functions(self):
         """The oracle ``nlp`` and its derivative functions, as nlpsol loads them from C."""
-        sol = self._uncompiled
-        return [sol.oracle()] + [sol.get_function(n) for n in sol.get_function()]
+        return compiled.nlp_functions(self._uncompiled)
 
     def compile(self) -> bool:
         """Let Ipopt use C code of the NLP's functions (compiled once, then cached).
