@@ -521,6 +521,15 @@ def nlp_functions(solver) -> list:
     return [solver.oracle()] + [solver.get_function(n) for n in solver.get_function()]
 
 
+def compile_nlp(functions, library: str, key: str, opts: dict, flags=NLP_FLAGS,
+                solver_name: str | None = None):
+    """Compile an nlpsol's ``functions`` (:func:`nlp_functions`) into the cached library
+    ``library`` (here, waiting for gcc) and return the Ipopt nlpsol on it, or None."""
+    path = compile_source(None, library, flags, key=key,
+                          make_source=lambda: generate_c(functions, f"{library}_gen"))
+    return None if path is None else ca.nlpsol(solver_name or library, "ipopt", str(path), opts)
+
+
 def cached_nlp(name: str, key: str, opts: dict):
     """The Ipopt nlpsol of a cached NLP library, or None (not cached, or compilation off)."""
     if not enabled() or not is_cached(name, key):

@@ -762,12 +762,10 @@ class GaitNLP:
         if not self.compiled and compiled.enabled():
             fns = self._functions()
             self._nlp_key = self._nlp_key or compiled.function_key(fns)
-            lib = compiled.compile_source(
-                None, "gait_nlp", key=self._nlp_key,
-                make_source=lambda: compiled.generate_c(fns, "gait_nlp_gen"))
-            if lib is not None:
-                self.solver = ca.nlpsol("gait", "ipopt", str(lib), self._opts)
-                self.compiled = True
+            sol = compiled.compile_nlp(fns, "gait_nlp", self._nlp_key, self._opts,
+                                       compiled.DEFAULT_FLAGS, solver_name="gait")
+            if sol is not None:
+                self.solver, self.compiled = sol, True
         return self.compiled
 
     def _maybe_compile(self):

@@ -204,11 +204,8 @@ class GaitStack:
     def _compile_now(self):
         """Generate, compile and load the NLP library here (policy ``eager``)."""
         sol = ca.nlpsol("stack", "ipopt", self._oracle, self._oracle_opts)
-        fns = compiled.nlp_functions(sol)
-        path = compiled.compile_source(None, "stack_nlp", compiled.NLP_FLAGS, key=self._nlp_key,
-                                       make_source=lambda: compiled.generate_c(fns, "stack_nlp_gen"))
-        return None if path is None else compiled.cached_nlp("stack_nlp", self._nlp_key,
-                                                             self._oracle_opts)
+        return compiled.compile_nlp(compiled.nlp_functions(sol), "stack_nlp", self._nlp_key,
+                                    self._oracle_opts)
 
     def _after_solve(self, elapsed: float):
         """The lazy-compile policy for the stack's Ipopt functions: an NLP whose solve took
