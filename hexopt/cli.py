@@ -535,5 +535,32 @@ def main(argv=None) -> int:
             _AT_END.pop()()
 
 
+def entry() -> None:
+    """The ``hexopt`` console script: :func:`main`, then an exit without the interpreter's
+    teardown.
+
+    Freeing every loaded module at exit cost a short command about a quarter of a second
+    (matplotlib's alone 0.13 s), and nothing of it matters once the command has returned:
+    its files are written and closed.  The exit handlers still run (logging, dask,
+    multiprocessing, temporary directories) and both streams are flushed.  While a
+    non-daemon thread is alive the ordinary exit waits for it, as Python's does.
+    """
+    import atexit
+    import threading
+    code = main()
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate()
+           if t is not threading.main_thread()):
+        sys.exit(code)
+    try:
+        atexit._run_exitfuncs()  # what the interpreter runs first at exit
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: the reader is gone
+                pass
+        os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -138,3 +138,25 @@ def test_validate_prints_summary(problem_file, capsys):
     assert main(["validate", str(problem_file)]) == 0
     out = capsys.readouterr().out
     assert out.startswith(f"{problem_file}: valid") and "V_des = 0.25 m/s" in out
+
+
+def test_console_entry_runs_exit_handlers_flushes_and_keeps_the_status(tmp_path):
+    """``entry`` ends the process with os._exit: the exit handlers must still run, a piped
+    stdout must arrive whole, and the exit status must be main's."""
+    import subprocess
+    from hexopt.cli import build_parser
+    marker = tmp_path / "atexit_ran"
+    code = ("import atexit, sys; path = sys.argv[1]; "
+            "atexit.register(lambda: open(path, 'w').write('ran')); "
+            "sys.argv = ['hexopt'] + sys.argv[2:]; from hexopt.cli import entry; entry()")
+    proc = subprocess.run([sys.executable, "-c", code, str(marker), "--help"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert marker.read_text() == "ran"
+    help_text = build_parser().format_help()
+    assert proc.stdout.strip().splitlines()[-1] == help_text.strip().splitlines()[-1]
+    assert len(proc.stdout) >= len(help_text) - 40  # the program name may differ
+    bad = subprocess.run([sys.executable, "-c", code, str(marker), "validate",
+                          str(tmp_path / "missing.yaml")], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "hexopt: error" in bad.stderr

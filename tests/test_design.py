@@ -67,6 +67,31 @@ def test_joint_moments_equal_com_moments_with_joints_at_the_com(preferred):
     assert m["cost_N2m2s"] == pytest.approx(m["cost_com_N2m2s"], rel=1e-12)
 
 
+def test_moments_of_the_compiled_simulation_match_scipys(preferred, monkeypatch):
+    """moment_summary on the compiled simulator's samples against the scipy reference
+    simulator's (the two differ by their integration error, about 1e-12 in the states);
+    tolerance 1e-9 relative on every measure."""
+    import hexopt.design.moments as moments
+    fast = moment_summary(preferred)
+    monkeypatch.setattr(moments, "compiled_simulator", lambda sim: None)
+    ref = moment_summary(preferred)
+    for key, value in ref.items():
+        np.testing.assert_allclose(fast[key], value, rtol=1e-9, atol=0, err_msg=key)
+
+
+def test_simpson_is_scipys_on_even_and_uneven_grids():
+    from scipy.integrate import simpson as scipy_simpson
+    from hexopt.design.moments import simpson
+    rng = np.random.default_rng(3)
+    for x in (np.linspace(0.0, 0.037, 401), np.linspace(1.0, 2.0, 3),
+              np.linspace(0.0, 1.0, 10), np.sort(rng.uniform(0, 1, 21))):
+        y = rng.normal(size=x.size)
+        assert simpson(y, x) == pytest.approx(scipy_simpson(y, x=x), rel=1e-13, abs=1e-15)
+    # exact for cubics on the composite rule
+    x = np.linspace(0.0, 2.0, 11)
+    assert simpson(x ** 3 - x, x) == pytest.approx(2.0 ** 4 / 4 - 2.0, rel=1e-14)
+
+
 def test_charpoly_and_jury_conditions_against_numpy_roots():
     rng = np.random.default_rng(0)
     A, rho = ca.SX.sym("A", 3, 3), ca.SX.sym("rho")

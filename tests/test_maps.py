@@ -123,6 +123,25 @@ def test_jacobian_matches_finite_differences_of_the_event_detecting_simulator(ga
     assert np.max(np.abs(J - DP)) < 1e-5
 
 
+def test_compiled_sample_states_match_scipys_dense_output(gait):
+    """The compiled simulator's sampled stance states (steps ending on each sample time)
+    against scipy's DOP853 dense output at the same times: two integrations at rtol 1e-12
+    of one stance differ by their own error, measured at 1.4e-12 relative; tolerance
+    1e-10.  The stance ends agree to 1e-14 s, and the last sample is the liftoff state."""
+    sim = Simulator(gait.params, gait.design)
+    fast = compiled_simulator(sim)
+    if fast is None:
+        pytest.skip("no C compiler")
+    ref = sim.run(gait.touchdown_state(), strides=1, samples=101)
+    got = fast.run(gait.touchdown_state(), strides=1, samples=101)
+    for a, b in zip(ref, got):
+        assert b.s.shape == (101, 6) and abs(a.duration - b.duration) < 1e-14
+        np.testing.assert_allclose(b.t, a.t, rtol=0, atol=1e-14)
+        assert np.max(np.abs(b.s - a.s) / (1 + np.abs(a.s))) < 1e-10
+        assert np.max(np.abs(b.s[-1] - b.s1) / (1 + np.abs(b.s1))) < 1e-10
+        assert np.array_equal(b.s[0], b.s0)
+
+
 def test_heading_eigenvalue_is_one(gait):
     """Rotation invariance: DP has the eigenvalue 1 (heading), DR the eigenvalue -1, and
     the theta column of DP vanishes off the diagonal."""

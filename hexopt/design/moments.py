@@ -15,6 +15,7 @@ import numpy as np
 
 from hexopt.model.dynamics import model
 from hexopt.sim.simulator import Simulator
+from hexopt.sim.verify import compiled_simulator
 
 
 @dataclass(frozen=True)
@@ -57,8 +58,19 @@ class MomentSeries:
 
 
 def simpson(y, x):
-    """Simpson's rule of samples ``y`` at ``x`` (``scipy.integrate.simpson``, imported
-    only when a moment is integrated: scipy.integrate costs half a second of imports)."""
+    """Simpson's rule of samples ``y`` at ``x``.
+
+    An odd number of evenly spaced samples (what :func:`stance_moments` records) takes the
+    composite rule h/3 (y0 + 4 y1 + 2 y2 + ... + yn) here; any other grid goes to
+    ``scipy.integrate.simpson``, imported only then (scipy.integrate costs half a second
+    of imports).
+    """
+    y, x = np.asarray(y, float), np.asarray(x, float)
+    n = x.size
+    if n >= 3 and n % 2 == 1:
+        h = (x[-1] - x[0]) / (n - 1)
+        if np.allclose(np.diff(x), h, rtol=1e-9, atol=0.0):
+            return h / 3.0 * (y[0] + y[-1] + 4.0 * y[1:-1:2].sum() + 2.0 * y[2:-1:2].sum())
     from scipy.integrate import simpson as _simpson
     return _simpson(y, x=x)
 
@@ -76,7 +88,10 @@ def stance_moments(gait, samples: int = 201) -> list[MomentSeries]:
     if not gait.success:
         raise ValueError(f"gait at V_des = {gait.design.V_des} was not found: {gait.message}")
     params = gait.params
+    # the C twin of the reference simulator where gcc is there (the same DOP853 scheme and
+    # tolerances; sample states agree to about 1e-12), else scipy's
     sim = Simulator(params, gait.design)
+    sim = compiled_simulator(sim) or sim
     mdl = model(params)
     p = mdl.layout.pack(params, gait.design)  # its joints entries are params.joints
     out = []

@@ -189,8 +189,13 @@ class CompiledSimulator:
         #: right-hand-side evaluations so far (work counter, as solve_ivp's nfev)
         self.nfev = 0
 
-    def stance(self, s0, sigma, t0=0.0, min_tau=1e-9):
-        """One stance from touchdown state ``s0`` until the first liftoff (no samples)."""
+    def stance(self, s0, sigma, t0=0.0, samples=0, min_tau=1e-9):
+        """One stance from touchdown state ``s0`` until the first liftoff.
+
+        As :meth:`Simulator.stance`; with ``samples`` > 0 the states at that many times
+        evenly spaced over the stance are integrated again, without events, each step
+        ending on a sample time (:meth:`states`).
+        """
         self._s0[:] = s0
         dp = ctypes.POINTER(ctypes.c_double)
         status = self._lib.hx_stance(
@@ -205,14 +210,33 @@ class CompiledSimulator:
         if status != 0:
             raise RuntimeError("compiled simulator: step size underflow")
         leg = self._leg.value
-        return Stance(int(sigma), t0, float(self._out[0]), leg + 1 + (0 if sigma > 0 else 3),
-                      np.array(s0, float), self._s1.copy())
+        stance = Stance(int(sigma), t0, float(self._out[0]), leg + 1 + (0 if sigma > 0 else 3),
+                        np.array(s0, float), self._s1.copy())
+        if samples:
+            ts = np.linspace(0.0, stance.duration, samples)
+            stance.t, stance.s = t0 + ts, self.states(s0, sigma, ts)
+        return stance
+
+    def states(self, s0, sigma, taus):
+        """States at stance times ``taus`` [s] (ascending, from 0 to at most the stance's
+        end) of the stance from touchdown state ``s0``, shape (len(taus), 6)."""
+        s0 = np.ascontiguousarray(s0, float)
+        ts = np.ascontiguousarray(taus, float)
+        Y = np.zeros((ts.size, 6))
+        dp = ctypes.POINTER(ctypes.c_double)
+        status = self._lib.hx_states(
+            s0.ctypes.data_as(dp), ctypes.c_double(sigma), self.p.ctypes.data_as(dp),
+            ctypes.c_double(self.half), ctypes.c_double(self.rtol), ctypes.c_double(self.atol),
+            ts.ctypes.data_as(dp), ctypes.c_long(ts.size), Y.ctypes.data_as(dp),
+            ctypes.byref(self._nfev))
+        self.nfev += self._nfev.value
+        if status != 0:
+            raise RuntimeError("compiled simulator: step size underflow")
+        return Y
 
     def run(self, s0, strides=1, samples=0, perturb=None):
         """``strides`` full strides from left touchdown, as :meth:`Simulator.run`."""
-        if samples:
-            raise ValueError("the compiled simulator records no samples; use Simulator")
-        if perturb is None:
+        if perturb is None and not samples:
             arr = self.run_arrays(s0, strides)
             out, t = [], 0.0
             for n in range(len(arr.durations)):
@@ -227,11 +251,10 @@ class CompiledSimulator:
             if perturb is not None:
                 s = np.asarray(perturb(k, s.copy()), float)
             for sigma in (1, -1):
-                st = self.stance(s, sigma, t)
+                st = self.stance(s, sigma, t, samples)
                 out.append(st)
                 s, t = st.s1, t + st.duration
         return out
-
 
     def run_arrays(self, s0, strides: int) -> "StrideArrays":
         """``strides`` strides from left touchdown state ``s0`` in one C call, as arrays.
@@ -329,6 +352,7 @@ def _library(mdl):
         return None
     lib.hx_stance.restype = ctypes.c_int
     lib.hx_run.restype = ctypes.c_int
+    lib.hx_states.restype = ctypes.c_int
     return lib
 
 
@@ -533,6 +557,32 @@ CASADI_SYMBOL_EXPORT int hx_stance(const double *s0, double sigma, const double 
   *nfev = c.nfev;
   if (st == 1) { for (int i = 0; i < NX; i++) s1[i] = y[i]; out[0] = te; return 0; }
   return st == 0 ? 1 : 2;
+}
+
+/* The states at stance times ts[0..n) (ascending, in [0, the stance's end]) of the stance
+   from touchdown state s0, into Y (6 per time): the same integrator without events (no
+   force is watched), every step ending on a sample time and on the kink at tau = half.
+   Returns 0, or 2 (step size underflow). */
+CASADI_SYMBOL_EXPORT int hx_states(const double *s0, double sigma, const double *p,
+                                   double half, double rtol, double atol, const double *ts,
+                                   long n, double *Y, long *nfev) {
+  hx_ctx c; double y[NX], td[3] = {s0[0], s0[1], s0[2]}, t = 0, te = 0;
+  int leg = 0;
+  c.td = td; c.p = p; c.sigma = sigma; c.min_tau = INFINITY; c.nfev = 0;
+  for (int i = 0; i < NX; i++) y[i] = s0[i];
+  for (long k = 0; k < n; k++) {
+    if (t < half && ts[k] > half) {
+      if (hx_segment(&c, t, half, y, rtol, atol, &te, &leg) != 0) { *nfev = c.nfev; return 2; }
+      t = half;
+    }
+    if (ts[k] > t) {
+      if (hx_segment(&c, t, ts[k], y, rtol, atol, &te, &leg) != 0) { *nfev = c.nfev; return 2; }
+      t = ts[k];
+    }
+    for (int i = 0; i < NX; i++) Y[NX * k + i] = y[i];
+  }
+  *nfev = c.nfev;
+  return 0;
 }
 
 /* `strides` strides (left then right stance) from left touchdown state s0: the touchdown
