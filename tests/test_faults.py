@@ -93,14 +93,17 @@ def test_ctrl_c_stops_ipopt_within_a_second(tmp_path):
 
 
 def test_ctrl_c_stops_a_solve_with_status_130(tmp_path):
-    """``hexopt solve problems/max_margin.yaml`` spends most of its seconds in its optimum
-    phase (the NLP and Ipopt); a SIGINT half a second into that phase ends the process within
-    two seconds, exit 130, with the resume hint.  The phase start is read from the ``-v`` log,
-    so a slow start-up on a loaded machine cannot move the signal out of the solve."""
+    """``hexopt solve problems/max_margin.yaml`` spends most of its seconds in Ipopt when
+    its NLP is not compiled (about 4 s; HEXOPT_COMPILE=0 keeps it so whatever the cache
+    holds); a SIGINT half a second into Ipopt's iterations ends the process within two
+    seconds, exit 130, with the resume hint.  Ipopt's start is read from the ``-v`` log, so
+    neither a slow start-up nor the seconds CasADi takes to build the solver (one C++
+    call, which no signal handler interrupts) can move the signal out of the solve."""
     import signal
     import time
-    proc = start_hexopt("solve", "problems/max_margin.yaml", "--out", tmp_path / "out", "-v")
-    read_until(proc.stderr, "optimum:")      # the -v log: "... optimum: design optimisation"
+    proc = start_hexopt("solve", "problems/max_margin.yaml", "--out", tmp_path / "out", "-v",
+                        env={"HEXOPT_COMPILE": "0"})
+    read_until(proc.stderr, "Ipopt starts")  # the -v log of GaitStack.solve
     time.sleep(0.5)
     assert proc.poll() is None, "finished before the interrupt: the test needs a longer solve"
     sent = time.perf_counter()

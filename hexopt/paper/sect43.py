@@ -501,7 +501,16 @@ def report(doc) -> str:
         L.append(f"- {label}: {r['message']}; worst NLP margin {_fmt(r['value'])}; variables "
                  + ", ".join(f"{v['name']} = {v['value']:.4g} {v['unit']}" for v in r["variables"])
                  + f"; Ipopt {r['solver'].get('time_s', float('nan')):.1f} s")
-    L += ["", _touchdown_summary(td)]
+    L += ["", _touchdown_summary(td),
+          "",
+          "Caveat (measured 2026-12-18): the touchdown-slopes NLP is hard for Ipopt ("
+          f"{td['optimised_touchdown']['solver'].get('iterations', '?')} iterations in this "
+          "run, several slopes at their bounds), and its "
+          "path depends on rounding.  The same code on a two-core AMD EPYC machine did not "
+          "converge: from the same start its dual infeasibility grew to 1e17 by iteration 71, "
+          "at several seconds an iteration, and the study was stopped after 16 minutes.  A "
+          "monotone barrier or a limited-memory Hessian did not help there.  The optimum "
+          "above is a verified local optimum, not a robust one."]
     # (vi)
     L += ["", "## (vi) Fixed hips with hip torques (end of Sect. 3.2)", "",
           "V_des = 0.25 m/s, f = 10 Hz; the same design path and foot forces; liftoff at the "

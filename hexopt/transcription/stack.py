@@ -7,6 +7,7 @@ substituting into their graphs; the blocks' own nlpsols are never built.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
@@ -18,6 +19,8 @@ from hexopt.interrupt import interruptible
 from hexopt.transcription.derivatives import constraint_jacobian, lagrangian_hessian
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.terms import INF, Outputs
+
+log = logging.getLogger(__name__)
 
 
 #: Seconds of one uncompiled Ipopt solve after which the stack's NLP is compiled in the
@@ -287,6 +290,8 @@ class GaitStack:
         pv = self.p_value if p is None else np.asarray(p, float)
         solver = self.solver
         D = np.ones(lbx.size) if self._scale is None else self._scale
+        log.debug("Ipopt starts: %d variables, %d constraints (%s)", lbx.size, lbg.size,
+                  "compiled" if self.compiled else "uncompiled")
         t = time.perf_counter()
         with interruptible():  # Ctrl-C stops Ipopt and the run, not just this solve
             sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx) / D, p=pv, lbx=lbx / D,
