@@ -351,10 +351,20 @@ def _claim(marker: Path) -> bool:
         return True
 
 
+#: Lowest priority for a detached build, in two steps.  Where the kernel groups processes
+#: by session for scheduling (Linux's autogroup), a detached build's new session is a
+#: group of its own with a full group's share, and a process's nice value weighs only
+#: within its group: ``nice -n 19`` alone left a build a whole core beside the run (seen
+#: as the run going at half speed on two cores).  So the session's group is lowered
+#: first (``/proc/self/autogroup``, where it exists), then the process.
+_LOW_PRIORITY = ('echo 19 > /proc/self/autogroup 2>/dev/null; '
+                 'command -v nice >/dev/null 2>&1 && exec nice -n 19 "$@"; exec "$@"')
+
+
 def _nice() -> list:
     """The command prefix that runs a background build at the lowest priority (the run
-    goes first), where ``nice`` exists."""
-    return ["nice", "-n", "19"] if shutil.which("nice") else []
+    goes first): :data:`_LOW_PRIORITY` where ``sh`` exists."""
+    return ["sh", "-c", _LOW_PRIORITY, "sh"] if shutil.which("sh") else []
 
 
 class BackgroundBuild:

@@ -261,3 +261,19 @@ def test_a_stack_nlp_compiled_in_the_background_gives_the_uncompiled_iterates(tm
     res = fast.solve(x0)
     assert fast.compiled and res.success and res.iterations == ref.iterations
     np.testing.assert_allclose(res.w, ref.w, rtol=0, atol=1e-13 * np.abs(ref.w).max())
+
+
+def test_a_detached_build_runs_at_the_lowest_priority_of_its_own_session():
+    """A detached build gets a new session, which Linux's autogroup schedules as a group
+    with a full share of its own: the prefix must lower that group and the process to
+    nice 19 (read back from /proc by the child itself)."""
+    prefix = compiled._nice()
+    if not prefix:
+        pytest.skip("no sh")
+    probe = ("import os, pathlib; g = pathlib.Path('/proc/self/autogroup'); "
+             "print(os.nice(0), g.read_text().split()[-1] if g.exists() else 'none')")
+    out = subprocess.run([*prefix, sys.executable, "-c", probe], capture_output=True,
+                         text=True, start_new_session=True, timeout=60).stdout.split()
+    assert int(out[0]) == 19
+    if out[1] != "none":  # a kernel with autogroup: the session's group is lowered too
+        assert int(out[1]) == 19
