@@ -91,10 +91,12 @@ WHY = {
                    "solution.json, the schedules and the .mat file: the 1-speed run), next "
                    "to which the 26 gaits add little (the CLI time per gait below). 50x would "
                    "need the whole process in about a third of a second.",
-    "max_margin": "Ipopt on the 5-speed design stack (compiled: the first run on a machine "
-                  "compiles it in the background), the imports, the figure and the moment "
-                  "summary of the optimum (a scipy simulation).",
-    "fig14": "2474 gait solves. The grid points where no gait exists cost most of it: each "
+    "max_margin": "The imports (about 1.2 s: matplotlib 0.5 s, pydantic and the problem "
+                  "models, scipy.io for the .mat file), Ipopt on the one-speed design NLP "
+                  "(about 0.5 s compiled; the first run on a machine compiles it in the "
+                  "background) and the figure (0.2-0.4 s).",
+    "fig14": "About 2100 gait solves. The grid points where no gait exists cost most of it "
+             "(85 % of the column at 0.575 m/s, 1.2-1.9 s a point against 0.01 s): each "
              "tries up to three lifting legs with Ipopt at 60 iterations, with and without "
              "the neighbour's guess. A smaller budget or fewer legs changes which points are "
              "found (two points need 44 and 50 iterations, four succeed only with a second "
