@@ -542,14 +542,17 @@ def entry() -> None:
     Freeing every loaded module at exit cost a short command about a quarter of a second
     (matplotlib's alone 0.13 s), and nothing of it matters once the command has returned:
     its files are written and closed.  The exit handlers still run (logging, dask,
-    multiprocessing, temporary directories) and both streams are flushed.  While a
-    non-daemon thread is alive the ordinary exit waits for it, as Python's does.
+    multiprocessing, temporary directories) and both streams are flushed.  The ordinary
+    exit is kept while a non-daemon thread is alive (Python's waits for it) and under a
+    profiler or tracer (``python -m cProfile -m hexopt.cli``, coverage), which write their
+    data after this function returns.
     """
     import atexit
     import threading
     code = main()
-    if any(t.is_alive() and not t.daemon for t in threading.enumerate()
-           if t is not threading.main_thread()):
+    if sys.getprofile() is not None or sys.gettrace() is not None or any(
+            t.is_alive() and not t.daemon for t in threading.enumerate()
+            if t is not threading.main_thread()):
         sys.exit(code)
     try:
         atexit._run_exitfuncs()  # what the interpreter runs first at exit

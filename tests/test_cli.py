@@ -160,3 +160,8 @@ def test_console_entry_runs_exit_handlers_flushes_and_keeps_the_status(tmp_path)
                           str(tmp_path / "missing.yaml")], capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode == 2 and "hexopt: error" in bad.stderr
+    # under a profiler the ordinary exit is kept, so the profile is written
+    prof = tmp_path / "cli.prof"
+    run = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(prof), "-m", "hexopt.cli",
+                          "--help"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0 and prof.stat().st_size > 0
