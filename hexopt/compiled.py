@@ -357,7 +357,7 @@ def _claim(marker: Path) -> bool:
 #: within its group: ``nice -n 19`` alone left a build a whole core beside the run (seen
 #: as the run going at half speed on two cores).  So the session's group is lowered
 #: first (``/proc/self/autogroup``, where it exists), then the process.
-_LOW_PRIORITY = ('echo 19 > /proc/self/autogroup 2>/dev/null; '
+_LOW_PRIORITY = ('{ echo 19 > /proc/self/autogroup; } 2>/dev/null; '
                  'command -v nice >/dev/null 2>&1 && exec nice -n 19 "$@"; exec "$@"')
 
 
