@@ -550,12 +550,16 @@ def entry() -> None:
     import atexit
     import threading
     code = main()
-    if sys.getprofile() is not None or sys.gettrace() is not None or any(
-            t.is_alive() and not t.daemon for t in threading.enumerate()
-            if t is not threading.main_thread()):
+    # what the interpreter runs first at exit (private CPython API: without it, the
+    # ordinary exit)
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is None or sys.getprofile() is not None or \
+            sys.gettrace() is not None or any(
+                t.is_alive() and not t.daemon for t in threading.enumerate()
+                if t is not threading.main_thread()):
         sys.exit(code)
     try:
-        atexit._run_exitfuncs()  # what the interpreter runs first at exit
+        run_exit_handlers()
     finally:
         for stream in (sys.stdout, sys.stderr):
             try:
