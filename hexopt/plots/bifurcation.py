@@ -54,7 +54,10 @@ def _column(axes, doc, law, title):
 
 def protocol_figure(doc, law, path, title=None):
     """Three-panel figure of one branch (one column of Fig. 11) saved to ``path``."""
-    fig, axes = plt.subplots(3, 1, figsize=(4, 8), constrained_layout=True)
+    # fixed margins, not a layout engine: the labels are the same for every problem, and
+    # constrained layout's extra drawing passes cost 0.1-0.2 s of every solve
+    fig, axes = plt.subplots(3, 1, figsize=(4, 8))
+    fig.subplots_adjust(left=0.2, right=0.96, bottom=0.06, top=0.96, hspace=0.32)
     _column(axes, doc, law, title or doc.get("problem", ""))
     fig.savefig(path, dpi=120)
     plt.close(fig)
