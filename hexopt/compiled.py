@@ -342,13 +342,19 @@ def _claim(marker: Path) -> bool:
         os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
         return True
     except FileExistsError:
-        try:
-            if time.time() - marker.stat().st_mtime < BUILD_STALE_S:
-                return False
-        except FileNotFoundError:  # it just finished
+        age = _age(marker)
+        if age is None or age < BUILD_STALE_S:  # running, or it just finished
             return False
         marker.touch()
         return True
+
+
+def _age(marker: Path) -> float | None:
+    """Seconds since build marker ``marker`` was made, or None if it is gone."""
+    try:
+        return time.time() - marker.stat().st_mtime
+    except FileNotFoundError:
+        return None
 
 
 #: Lowest priority for a detached build, in two steps.  Where the kernel groups processes
@@ -592,14 +598,8 @@ def _nlp_build_running(name: str) -> bool:
     study alone has a dozen stack structures (twelve builds at once filled 20 of 24 GB).
     The others are built by later runs, one after another.
     """
-    now = time.time()
-    for m in cache_dir().glob(f"{name}_*.building"):
-        try:
-            if now - m.stat().st_mtime < BUILD_STALE_S:
-                return True
-        except FileNotFoundError:
-            continue
-    return False
+    return any(age is not None and age < BUILD_STALE_S
+               for age in map(_age, cache_dir().glob(f"{name}_*.building")))
 
 
 def _build_nlp(tmpdir: Path) -> int:
