@@ -111,14 +111,33 @@ WHY = {
 COLD = ("main_cold",)
 
 
+#: Whether this environment stops Python from writing bytecode caches (this sandbox sets
+#: ``PYTHONDONTWRITEBYTECODE=1``).  A user's Python writes them at the first import, and an
+#: editable install has no other: left set, every timed process would byte-compile
+#: hexopt's own modules again (about 0.3 s a command), which no user waits for twice.
+NO_BYTECODE_ENV = bool(os.environ.get("PYTHONDONTWRITEBYTECODE"))
+
+
+def clear_bytecode() -> int:
+    """Delete hexopt's own bytecode caches (a fresh clone has none); the number removed."""
+    n = 0
+    for d in (ROOT / "hexopt").rglob("__pycache__"):
+        for f in d.glob("*.pyc"):
+            f.unlink()
+            n += 1
+    return n
+
+
 def run(argv, out_dir: Path, profile: Path | None = None,
         cache: Path | None = None) -> tuple[float, int, str, float]:
     """Wall time [s], exit status, stderr tail and CPU time [s] (user + system, summed over
     the process and its worker processes) of one fresh process.
 
     On a shared machine the wall time grows with the load; the CPU time much less, so the
-    table gives both."""
+    table gives both.  Python writes its bytecode caches as it does by default
+    (:data:`NO_BYTECODE_ENV`), so a warm-up run leaves them as a user's first run would."""
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     if cache is not None:
         env["HEXOPT_CACHE"] = str(cache)
     cmd = [sys.executable]
@@ -173,6 +192,8 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
             times, cpus, status, err = [], [], warm[1], warm[2]
             for k in range(n):
                 cache = Path(tmp) / f"{name}_cache_{k}" if cold else None  # empty each time
+                if cold:  # a fresh machine: no compiled libraries and no bytecode of hexopt
+                    clear_bytecode()
                 t, status, err, cpu = run(argv_, out, cache=cache)
                 times.append(t)
                 cpus.append(cpu)
@@ -209,7 +230,7 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
     return {"run": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.machine()} "
             f"{os.cpu_count()} cores, Python {platform.python_version()}",
             "load_average_at_start": load, "load_average_at_end": os.getloadavg()[0],
-            "repeat": repeat, "commands": results}
+            "repeat": repeat, "bytecode_env_lifted": NO_BYTECODE_ENV, "commands": results}
 
 
 def cli_seconds_per_gait(doc: dict) -> float | None:
@@ -227,7 +248,11 @@ def markdown(doc: dict) -> str:
     lines = [f"Run: {doc['run']}, {doc['machine']}, load average {doc['load_average_at_start']:.2f} "
              f"at start, {doc['load_average_at_end']:.2f} at end (a shared machine: compare "
              f"ratios within one run); median of {doc['repeat']} fresh processes after a "
-             "warm-up run (warm cache).", "",
+             "warm-up run (warm cache)." + (
+                 " PYTHONDONTWRITEBYTECODE was set here and is lifted for the timed "
+                 "processes: Python writes hexopt's bytecode caches at the first import, as "
+                 "it does for a user (the fresh-machine run starts without them)."
+                 if doc.get("bytecode_env_lifted") else ""), "",
              "| command | wall time | CPU time | target | baseline (wall; CPU) | ratio (wall; CPU) "
              "| met |", "|---|---|---|---|---|---|---|"]
     for name, res in results.items():

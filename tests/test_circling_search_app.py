@@ -6,10 +6,12 @@ serial search, in the same order (protocol III at 0.34 and 0.35 m/s: straight ga
 a real eigenvalue above 1 that settle onto circling gaits); protocol IV at 0.46 m/s settles
 to a period-1 "orbit" of stances that last nothing (the motion breaks down and repeats),
 reported without gait solves; and a gait NLP under policy ``auto`` switches Ipopt to
-compiled code once it has cost IPOPT_COMPILE_AFTER_S, with the same solution.
+compiled code once it has cost IPOPT_COMPILE_AFTER_S (a detached build the solves do not
+wait for), with the same solution.
 """
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -83,7 +85,15 @@ def test_ipopt_switches_to_compiled_code_once_it_has_cost_enough(tmp_path, monke
         w0 = _guess(nlp, mdl, design_touchdown_state(P, d), [0.95 * math.pi / d.omega], p)
         a = nlp.solve(p, [2], w0)
         assert not nlp.compiled and a.method == "ipopt" and nlp.ipopt_seconds > 0
-        b = nlp.solve(p, [2], w0)
+        # the next solve starts the detached build and does not wait for it ...
+        t = time.perf_counter()
+        nlp.solve(p, [2], w0)
+        assert not nlp.compiled and time.perf_counter() - t < 20
+        lib = tmp_path / f"gait_nlp_{nlp._nlp_key}.so"
+        while not lib.exists():  # ... which installs the library under the NLP's key
+            assert time.perf_counter() - t < 900, "the detached gait_nlp build did not finish"
+            time.sleep(1)
+        b = nlp.solve(p, [2], w0)  # the first solve after the build loads it
         assert nlp.compiled
         assert a.success and b.success
         np.testing.assert_allclose(b.w, a.w, rtol=0, atol=1e-10)

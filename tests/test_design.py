@@ -277,7 +277,9 @@ def test_stacked_speeds_share_a_touchdown_law():
     from hexopt.model.laws import APPENDIX_SLOPES, PROTOCOL_FREQUENCY
     P, law = Params(), PROTOCOL_FREQUENCY[3]
     speeds = (0.3, 0.4)
-    term = TouchdownLawTerm(P.feet, speeds, APPENDIX_SLOPES, 0.06)
+    # Slopes bounded by +-0.02 m/(m/s): Ipopt stops in seconds, several slopes on a bound
+    # (at +-0.06 it took 131 iterations, 105 s uncompiled, for the same checks of the law).
+    term = TouchdownLawTerm(P.feet, speeds, APPENDIX_SLOPES, 0.02)
     r = optimize_design(P, [Design(V, float(law(V))) for V in speeds], DesignSpec("max_margin"),
                         terms=[term])
     assert r.success, r.message

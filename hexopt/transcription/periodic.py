@@ -475,6 +475,8 @@ class GaitNLP:
         self._opts = _ipopt_options(GAIT_IPOPT, ipopt, hessian)
         self._solver = self._uncompiled_solver = None
         self.compiled, self._compile_tried, self._nlp_key = False, False, None
+        #: whether this NLP's library is awaited from a detached build (see _maybe_compile)
+        self._awaiting_build = False
         #: Ipopt's wall time on this NLP so far [s] (the lazy-compile counter)
         self.ipopt_seconds = 0.0
         self._layout()
@@ -773,18 +775,36 @@ class GaitNLP:
 
         The NLP's library is loaded if cached; else compiled before the first Ipopt solve
         (``eager``) or, under ``auto``, once Ipopt has spent :data:`IPOPT_COMPILE_AFTER_S`
-        on this NLP in this process (gcc takes 30-60 s for a full-stride NLP, so only an
-        NLP that is already costing that much is compiled; later processes load it).
+        on this NLP in this process: then a detached, low-priority process compiles it
+        (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for a full-stride NLP,
+        which the run would otherwise wait for) and the solves go on uncompiled until the
+        library is there, from the first solve after that (a file check per solve).  The
+        library does the oracle's operations in their order, so the iterates are the same
+        either way.
         """
-        if self.compiled or self._compile_tried or not compiled.enabled():
+        if self.compiled or not compiled.enabled():
             return
         if self._nlp_key is None:
             self._nlp_key = compiled.function_key(self._functions())
             if compiled.is_cached("gait_nlp", self._nlp_key):
                 self.compile()
                 return
-        if compiled.mode() == "eager" or self.ipopt_seconds >= IPOPT_COMPILE_AFTER_S:
+        if self._awaiting_build:
+            if compiled.is_cached("gait_nlp", self._nlp_key):
+                self._awaiting_build = False
+                self.compile()  # loads the detached build's library
+            return
+        if self._compile_tried:
+            return
+        if compiled.mode() == "eager":
             self.compile()
+        elif self.ipopt_seconds >= IPOPT_COMPILE_AFTER_S:
+            # Started here, or already running in another process: either way the library
+            # appears in the cache (a failed build leaves none, and the solves stay as
+            # they are).
+            self._compile_tried = self._awaiting_build = True
+            compiled.start_nlp_build(self._uncompiled.oracle(), self._opts, "gait_nlp",
+                                     self._nlp_key, compiled.DEFAULT_FLAGS)
 
     # -- Newton on the condensed equations --------------------------------------------------
     def _z_index(self):
