@@ -295,6 +295,29 @@ def function_key(functions, flags=DEFAULT_FLAGS) -> str:
     return _key(*(fn.serialize() for fn in functions), *flags, compiler() or "", ca.__version__)
 
 
+@functools.lru_cache(maxsize=None)
+def source_digest() -> str:
+    """Hash of every source file of the hexopt package (a few milliseconds, once)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def recipe_key(name: str, *parts, flags=DEFAULT_FLAGS) -> str:
+    """Cache key of a function named by how hexopt builds it, without building it.
+
+    ``parts`` (strings) name the builder's arguments; with the hash of hexopt's own
+    sources (:func:`source_digest`: any change of the code that builds the function
+    changes the key), the flags and the toolchain they decide the function.  For the
+    functions that take seconds to build and to serialize (:func:`function_key`), whose
+    cached library a run can then load without either.
+    """
+    return _key("recipe", name, source_digest(), *parts, *flags, compiler() or "",
+                ca.__version__)
+
+
 def _library_path(name, key) -> Path:
     return cache_dir() / f"{name}_{key}.so"
 
@@ -435,17 +458,36 @@ class LazyFunction:
 
     Parameters
     ----------
-    fn : casadi.Function
+    fn : casadi.Function, optional
     flags : sequence of str
         Compiler flags.
+    build : callable, optional
+        ``build() -> casadi.Function``, instead of ``fn``: the function is only built when
+        it is needed (a call before its library is there, or the compile), not when the
+        cached library can be loaded.  Needs ``name`` and ``key`` (:func:`recipe_key`).
+    name : str, optional
+        The function's name (with ``build``).
+    key : str, optional
+        Cache key (with ``build``; default for ``fn``: :func:`function_key`).
     """
 
-    def __init__(self, fn: ca.Function, flags=DEFAULT_FLAGS):
-        self.function, self.flags = fn, tuple(flags)
+    def __init__(self, fn: ca.Function | None = None, flags=DEFAULT_FLAGS, *, build=None,
+                 name: str | None = None, key: str | None = None):
+        if fn is None and (build is None or name is None or key is None):
+            raise ValueError("LazyFunction needs fn, or build with name and key")
+        self._function, self._builder, self.flags = fn, build, tuple(flags)
+        self.name = fn.name() if fn is not None else name
         self.calls, self.compiled, self._tried = 0, False, False
-        self._impl, self._key, self._build, self._elsewhere = fn, None, None, False
-        if enabled() and mode() == "auto" and is_cached(fn.name(), self.key):
+        self._impl, self._key, self._build, self._elsewhere = fn, key, None, False
+        if enabled() and mode() == "auto" and is_cached(self.name, self.key):
             self.compile()
+
+    @property
+    def function(self) -> ca.Function:
+        """The CasADi function (built now if it was given by ``build``)."""
+        if self._function is None:
+            self._function = self._builder()
+        return self._function
 
     @property
     def key(self) -> str:
@@ -466,8 +508,11 @@ class LazyFunction:
             self._build.wait()
             self._finish_build()
         if not self.compiled and enabled():
-            impl = compile_function(self.function, self.flags, key=self.key)
-            self.compiled = impl is not self.function
+            impl = _load(self.name, _library_path(self.name, self.key)) \
+                if is_cached(self.name, self.key) else None  # without building the function
+            if impl is None:
+                impl = compile_function(self.function, self.flags, key=self.key)
+            self.compiled = impl is not self._function
             self._impl = impl
         return self.compiled
 
@@ -475,7 +520,7 @@ class LazyFunction:
         self._tried = True  # tried once: a failure falls back for good
         if not enabled():
             return
-        if is_cached(self.function.name(), self.key):
+        if is_cached(self.name, self.key):
             self.compile()
             return
         try:
@@ -483,8 +528,8 @@ class LazyFunction:
         except BuildRunning:  # another process compiles it: load it when it is there
             self._elsewhere = True
         except (OSError, RuntimeError) as exc:  # no sh, no compiler, unwritable cache
-            _warn_once(("bg", self.function.name()), f"hexopt: background compile of "
-                       f"{self.function.name()} not started ({exc}); compiling now")
+            _warn_once(("bg", self.name), f"hexopt: background compile of "
+                       f"{self.name} not started ({exc}); compiling now")
             self.compile()
 
     def _finish_build(self):
@@ -496,7 +541,7 @@ class LazyFunction:
         self.calls += 1
         if self._build is not None and self._build.done():
             self._finish_build()
-        elif self._elsewhere and self.calls % 50 == 0 and is_cached(self.function.name(), self.key):
+        elif self._elsewhere and self.calls % 50 == 0 and is_cached(self.name, self.key):
             self._elsewhere = False
             self.compile()  # loads the other process's library
         if not self._tried and self.calls >= (1 if mode() == "eager" else compile_after()):
@@ -505,14 +550,40 @@ class LazyFunction:
             else:
                 self._start_build()
 
+    def _callable(self):
+        if self._impl is None:  # neither loaded nor built yet
+            self._impl = self.function
+        return self._impl
+
     def __call__(self, *args):
         self._count()
-        return self._impl(*args)
+        return self._callable()(*args)
 
     def call(self, args):
         """``casadi.Function.call`` on a list of inputs (fewer conversions than ``__call__``)."""
         self._count()
-        return self._impl.call(args)
+        return self._callable().call(args)
+
+
+def lazy_function(build, name: str, recipe, flags=DEFAULT_FLAGS) -> LazyFunction:
+    """The :class:`LazyFunction` of ``build()`` (a function named ``name``).
+
+    With ``recipe`` (strings that, with hexopt's sources, decide what ``build`` returns:
+    :func:`recipe_key`) the function is only built if its library is not cached; with
+    ``recipe`` None (e.g. a model with its own physics) it is built now and keyed by its
+    serialization.
+    """
+    if recipe is None:
+        return LazyFunction(build(), flags)
+
+    def checked():
+        fn = build()
+        if fn.name() != name:  # the library's symbol is the function's name
+            raise ValueError(f"lazy_function: built {fn.name()!r}, expected {name!r}")
+        return fn
+
+    return LazyFunction(build=checked, name=name, key=recipe_key(name, *recipe, flags=flags),
+                        flags=flags)
 
 
 # --- Ipopt NLPs built from an oracle, compiled in a detached process ----------------------
@@ -546,12 +617,13 @@ def compile_nlp(functions, library: str, key: str, opts: dict, flags=NLP_FLAGS,
     return None if path is None else ca.nlpsol(solver_name or library, "ipopt", str(path), opts)
 
 
-def cached_nlp(name: str, key: str, opts: dict):
-    """The Ipopt nlpsol of a cached NLP library, or None (not cached, or compilation off)."""
+def cached_nlp(name: str, key: str, opts: dict, solver_name: str | None = None):
+    """The Ipopt nlpsol (named ``solver_name``, default ``name``) of a cached NLP library,
+    or None (not cached, or compilation off)."""
     if not enabled() or not is_cached(name, key):
         return None
     STATS.hits += 1
-    return ca.nlpsol(name, "ipopt", str(_library_path(name, key)), opts)
+    return ca.nlpsol(solver_name or name, "ipopt", str(_library_path(name, key)), opts)
 
 
 def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,

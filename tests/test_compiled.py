@@ -87,6 +87,56 @@ def test_lazy_function_compiles_after_the_threshold(tmp_path, monkeypatch):
 
 
 @needs_cc
+def test_a_recipe_keyed_function_loads_its_library_without_being_built(tmp_path, monkeypatch):
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    built = []
+
+    def build():
+        built.append(1)
+        return _toy()
+
+    key = compiled.recipe_key("hx_test_toy", "toy", "v1")
+    first = compiled.lazy_function(build, "hx_test_toy", ("toy", "v1"))
+    assert first.key == key and not built  # named by its recipe: nothing built yet
+    x, y = np.array([0.3, -1.2, 2.0]), 0.7
+    ref = [np.asarray(v) for v in _toy()(x, y)]
+    out = [np.asarray(v) for v in first(x, y)]  # the first call builds it (no library yet)
+    assert len(built) == 1 and not first.compiled
+    assert first.compile() and len(built) == 1
+    # a new process: the cached library is loaded at construction, never built
+    again = compiled.lazy_function(lambda: pytest.fail("built although cached"),
+                                   "hx_test_toy", ("toy", "v1"))
+    assert again.compiled
+    for a, b, c in zip(ref, out, again(x, y)):
+        np.testing.assert_array_equal(b, a)
+        np.testing.assert_allclose(np.asarray(c), a, rtol=1e-14, atol=1e-15)
+    # another recipe, other sources or other flags name another library
+    assert len({key, compiled.recipe_key("hx_test_toy", "toy", "v2"),
+                compiled.recipe_key("hx_test_toy", "toy", "v1", flags=("-O0",))}) == 3
+    monkeypatch.setattr(compiled, "source_digest", lambda: "edited sources")
+    assert compiled.recipe_key("hx_test_toy", "toy", "v1") != key
+    # a builder that returns another function than named is a bug, not a silent miss
+    wrong = compiled.lazy_function(_toy, "hx_other_name", ("toy", "v1"))
+    with pytest.raises(ValueError, match="expected 'hx_other_name'"):
+        wrong(x, y)
+
+
+def test_only_the_papers_model_has_a_recipe():
+    from hexopt.design.actuation.model import actuation_model
+    from hexopt.design.alternatives import AltModel
+    from hexopt.model.dynamics import recipe_of
+    mdl = model(P)
+    assert recipe_of(mdl, "full", "g") == mdl.recipe("full", "g") == (repr((mdl.harmonics, mdl.convention)), "full", "g")
+    assert actuation_model(*P.structure_key(), 6).recipe("full") is None  # its own inputs
+    assert recipe_of(AltModel(*P.structure_key(), "torque", 0.0), "full") is None
+    # the plain gait NLP is named by its recipe without building Ipopt's functions
+    nlp = GaitNLP(mdl, "symmetric", (StanceGrid(8, False),))
+    assert nlp._key() == compiled.recipe_key("gait_nlp", *mdl.recipe(
+        "symmetric", repr((StanceGrid(8, False),)), repr("exact")))
+    assert nlp._uncompiled_solver is None
+
+
+@needs_cc
 def test_a_second_process_waits_for_a_running_build_instead_of_compiling_again(tmp_path,
                                                                               monkeypatch):
     """While one build runs (its marker is there), another LazyFunction of the same function

@@ -31,8 +31,8 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from hexopt.compiled import LazyFunction
-from hexopt.model.dynamics import Model
+from hexopt.compiled import LazyFunction, lazy_function
+from hexopt.model.dynamics import Model, recipe_of
 from hexopt.numerics.newton import arclength_correct
 from hexopt.transcription.periodic import condensed_expressions, condensed_symbols
 
@@ -165,8 +165,12 @@ def gait_equations(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
     ``r_p = dr/dp`` (shape (len(r), mdl.layout.size)) exact.  A continuation parameter c enters
     through p(c), so dr/dc = r_p @ dp/dc.
     """
-    z, p, e = condensed_symbols(mdl, formulation, grids)
-    r, _, F = condensed_expressions(mdl, formulation, grids, z, p, e)
-    return LazyFunction(ca.Function(f"gait_equations_{formulation}", [z, p, e],
-                                    [r, ca.jacobian(r, z), ca.jacobian(r, p), F],
-                                    ["z", "p", "e"], ["r", "r_z", "r_p", "F"]))
+    def build():
+        z, p, e = condensed_symbols(mdl, formulation, grids)
+        r, _, F = condensed_expressions(mdl, formulation, grids, z, p, e)
+        return ca.Function(f"gait_equations_{formulation}", [z, p, e],
+                           [r, ca.jacobian(r, z), ca.jacobian(r, p), F],
+                           ["z", "p", "e"], ["r", "r_z", "r_p", "F"])
+
+    return lazy_function(build, f"gait_equations_{formulation}",
+                         recipe_of(mdl, formulation, repr(tuple(grids))))

@@ -18,9 +18,9 @@ import casadi as ca
 import numpy as np
 
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
-from hexopt.compiled import LazyFunction
+from hexopt.compiled import LazyFunction, lazy_function
 from hexopt.maps.poincare import half_stride_multipliers
-from hexopt.model.dynamics import Model
+from hexopt.model.dynamics import Model, recipe_of
 from hexopt.numerics.newton import Converged, newton
 from hexopt.results.records import BifurcationKind, Crossing, CurveEnd, Stop
 from hexopt.sim.simulator import section_to_state
@@ -281,7 +281,8 @@ def _asymmetry_numeric(mdl: Model, grids: tuple) -> LazyFunction:
     """:func:`_asymmetry_equations` for numeric use: a family takes hundreds of Newton
     steps, so it is compiled once its call count says a sweep is under way (gcc ~4 s),
     and loaded from the cache afterwards."""
-    return LazyFunction(_asymmetry_equations(mdl, grids))
+    return lazy_function(lambda: _asymmetry_equations(mdl, grids), "asymmetry_equations",
+                         recipe_of(mdl, repr(tuple(grids))))
 
 
 def circling_family_law(pitchfork: Gait, design_at, v_range, da=0.05, max_points=200,

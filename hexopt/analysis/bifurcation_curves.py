@@ -53,9 +53,9 @@ from hexopt.analysis.arclength import gait_equations, tangent, trace
 from hexopt.analysis.bifurcation import half_multipliers
 from hexopt.analysis.gait import Gait, SolverOptions, solve_gait
 from hexopt.maps.poincare import half_stride_jacobian, state_to_section_sym
-from hexopt.compiled import LazyFunction
+from hexopt.compiled import LazyFunction, lazy_function
 from hexopt.errors import ParameterError
-from hexopt.model.dynamics import Model, model
+from hexopt.model.dynamics import Model, model, recipe_of
 from hexopt.numerics.newton import augmented, newton
 from hexopt.results.records import CurveEnd, GaitStatus, Stop, stop_end
 from hexopt.transcription.shooting import StanceGrid
@@ -110,13 +110,16 @@ def tau_function(mdl: Model, grid: StanceGrid) -> LazyFunction:
     duration T = z[4] and lifting leg selector ``e``; ``tau_z``, ``tau_p`` their exact
     gradients.
     """
-    z, p, e = ca.MX.sym("z", 5), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3)
-    x = state_to_section_sym(ca.vertcat(0, 0, z[:4]))
-    DR = half_stride_jacobian(mdl, grid)(x, z[4], p, e)
-    tau = ca.vertcat(*tau_values(DR[BLOCK, BLOCK]))
-    return LazyFunction(ca.Function("bifurcation_tests", [z, p, e],
-                                    [tau, ca.jacobian(tau, z), ca.jacobian(tau, p), DR],
-                                    ["z", "p", "e"], ["tau", "tau_z", "tau_p", "DR"]), FLAGS)
+    def build():
+        z, p, e = ca.MX.sym("z", 5), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3)
+        x = state_to_section_sym(ca.vertcat(0, 0, z[:4]))
+        DR = half_stride_jacobian(mdl, grid)(x, z[4], p, e)
+        tau = ca.vertcat(*tau_values(DR[BLOCK, BLOCK]))
+        return ca.Function("bifurcation_tests", [z, p, e],
+                           [tau, ca.jacobian(tau, z), ca.jacobian(tau, p), DR],
+                           ["z", "p", "e"], ["tau", "tau_z", "tau_p", "DR"])
+
+    return lazy_function(build, "bifurcation_tests", recipe_of(mdl, repr(grid)), FLAGS)
 
 
 def seed_kind(multipliers) -> str:

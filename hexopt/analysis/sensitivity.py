@@ -53,16 +53,17 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
+from hexopt.compiled import LazyFunction, lazy_function
 from hexopt.errors import ParameterError
-from hexopt.maps.poincare import REDUCED, full_stride_function, state_to_section_sym
-from hexopt.model.dynamics import Model
+from hexopt.maps.poincare import REDUCED, map_expressions, state_to_section_sym
+from hexopt.model.dynamics import Model, recipe_of
 from hexopt.model.dynamics import model as standard_model
 from hexopt.params import Design, Params
 from hexopt.results.records import DerivativeStatus, SensitivityDetails
-from hexopt.transcription.periodic import condensed_function
+from hexopt.transcription.periodic import condensed_expressions, condensed_symbols
 
 __all__ = ["CONTRACT_RESULTS", "FIXED_POINT_RESULTS", "Sensitivity", "gait_sensitivity",
-           "sensitivity_function", "eigenvalue_derivatives", "with_entry", "RESULT_UNITS"]
+           "sensitivity_function", "sensitivity_numeric", "eigenvalue_derivatives", "with_entry", "RESULT_UNITS"]
 
 #: The results of the ``sensitivity`` contract of solution.json.
 CONTRACT_RESULTS = ("spectral_radius", "margin", "mean_speed", "stride_period")
@@ -103,8 +104,10 @@ def sensitivity_function(mdl: Model, formulation: str, grids: tuple) -> ca.Funct
     """
     symmetric = formulation == "symmetric"
     nz, ns = (4 if symmetric else 3), len(grids)
-    z, p, e = ca.MX.sym("z", nz + ns), mdl.layout.sym("p", "MX"), ca.MX.sym("e", 3 * ns)
-    r, _, nodes, _ = condensed_function(mdl, formulation, grids)(z, p, e)
+    z, p, e = condensed_symbols(mdl, formulation, grids)
+    # expressions, not calls of the Newton and stride-map functions: CasADi differentiates
+    # a call with all its outputs (their second derivatives too)
+    r, nodes, _ = condensed_expressions(mdl, formulation, grids, z, p, e)
     head = ca.vertcat(*([0.0, 0.0] if symmetric else [0.0, 0.0, 0.0]))
     s0 = ca.vertcat(head, z[:nz])
     cost = moment_cost_expression(mdl, grids, s0, nodes, [z[nz + k] for k in range(ns)], p)
@@ -115,8 +118,11 @@ def sensitivity_function(mdl: Model, formulation: str, grids: tuple) -> ca.Funct
         durations, stance_grids, sel = [z[4], z[4]], tuple(grids) * 2, [e, e]
     else:
         durations, stance_grids, sel = [z[3], z[4]], tuple(grids), [e[:3], e[3:]]
-    # the very stride map the gait's spectrum comes from, called on expressions of z
-    _, DP, _, _, _, end = full_stride_function(mdl, *stance_grids)(x, *durations, p, *sel)
+    # the stride map the gait's spectrum comes from (full_stride_function's expressions,
+    # built on symbols, as its event correction differentiates in them, then substituted)
+    xs, Ts = ca.MX.sym("x", 4), [ca.MX.sym("TL"), ca.MX.sym("TR")]
+    stride = map_expressions(mdl, stance_grids, xs, Ts, p, sel)
+    DP, end = ca.substitute([stride.DP, stride.ends[1]], [xs, *Ts], [x, *durations])
     period = durations[0] + durations[1]
     mean = ca.sqrt(end[0] ** 2 + end[1] ** 2) / period
     idx = list(REDUCED)
@@ -126,6 +132,27 @@ def sensitivity_function(mdl: Model, formulation: str, grids: tuple) -> ca.Funct
                        [r, ca.jacobian(r, z), ca.jacobian(r, p), y, ca.jacobian(y, z),
                         ca.jacobian(y, p)],
                        ["z", "p", "e"], ["r", "r_z", "r_p", "y", "y_z", "y_p"])
+
+
+#: gcc flags of the sensitivity functions: their 16-18 MB of C take gcc -O0 about 40 s (-O1
+#: had not finished after 5 minutes); the -O0 code runs at 0.06 s a call, the virtual
+#: machine at 0.29 s, with the same numbers.
+FLAGS = ("-O0",)
+
+
+@functools.lru_cache(maxsize=None)
+def sensitivity_numeric(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
+    """:func:`sensitivity_function` for numeric use: compiled once a sweep has called it
+    :func:`~hexopt.compiled.compile_after` times (in the background), loaded from the
+    cache in later runs.
+
+    For the paper's model the library is keyed by its recipe (:func:`Model.recipe
+    <hexopt.model.dynamics.Model.recipe>`), so a run that finds it cached neither builds
+    the function (0.8 s) nor serializes it for a key (1 s).
+    """
+    return lazy_function(lambda: sensitivity_function(mdl, formulation, grids),
+                         f"gait_sensitivity_{formulation}",
+                         recipe_of(mdl, formulation, repr(tuple(grids))), FLAGS)
 
 
 def simpson_weights(grid, hs) -> list:
@@ -371,7 +398,7 @@ def gait_sensitivity(gait, model: Model | None = None) -> Sensitivity:
     for k, leg in enumerate(gait.liftoff_legs[:len(grids)]):
         e[3 * k + (leg - 1) % 3] = 1.0
     z = _unknowns(gait)
-    fn = sensitivity_function(mdl, form, grids)
+    fn = sensitivity_numeric(mdl, form, grids)
     r, r_z, r_p, y, y_z, y_p = (np.asarray(v) for v in fn(z, p, e))
     cond = np.linalg.cond(r_z)
     if not np.isfinite(cond) or cond > 1e14:

@@ -47,8 +47,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from hexopt.compiled import LazyFunction
-from hexopt.model.dynamics import Model
+from hexopt.compiled import LazyFunction, lazy_function
+from hexopt.model.dynamics import Model, recipe_of
 from hexopt.transcription.shooting import (MappedCall, StanceGrid, interval_function,
                                             propagate_stance)
 
@@ -201,7 +201,10 @@ def map_function(mdl: Model, grids: tuple, reflect: bool = False) -> ca.Function
 @functools.lru_cache(maxsize=None)
 def map_numeric(mdl: Model, grids: tuple, reflect: bool = False) -> LazyFunction:
     """:func:`map_function` for numeric use, compiled to C when worthwhile."""
-    return LazyFunction(map_function(mdl, tuple(grids), reflect))
+    grids = tuple(grids)
+    name = f"map_{len(grids)}_stances" + ("_reflected" if reflect else "")
+    return lazy_function(lambda: map_function(mdl, grids, reflect), name,
+                         recipe_of(mdl, repr(grids), repr(bool(reflect))))
 
 
 @functools.lru_cache(maxsize=None)
@@ -228,7 +231,8 @@ def full_stride_function(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> 
 def full_stride_numeric(mdl: Model, grid_l: StanceGrid, grid_r: StanceGrid) -> LazyFunction:
     """:func:`full_stride_function` compiled to C when worthwhile (about 0.5 ms per call
     compiled, 7 ms uncompiled)."""
-    return LazyFunction(full_stride_function(mdl, grid_l, grid_r))
+    return lazy_function(lambda: full_stride_function(mdl, grid_l, grid_r), "stride_map",
+                         recipe_of(mdl, repr(grid_l), repr(grid_r)))
 
 
 @functools.lru_cache(maxsize=None)

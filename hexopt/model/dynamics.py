@@ -223,6 +223,25 @@ class Model:
         """Stride angular frequency Omega = 2 pi f [rad/s] of ``p`` (symbolic or numeric)."""
         return omega(self.layout.view(p))
 
+    def recipe(self, *parts) -> tuple | None:
+        """Strings naming a function hexopt builds from this model and ``parts`` (its other
+        arguments, as strings), for :func:`hexopt.compiled.recipe_key`; None for a model
+        with its own physics or parameters, which may be built from code outside hexopt.
+
+        The paper's model is decided by its harmonics and convention (and hexopt's code).
+        """
+        if not self.standard:
+            return None
+        return (repr((self.harmonics, self.convention)), *parts)
+
+
+def recipe_of(mdl, *parts) -> tuple | None:
+    """:meth:`Model.recipe` of ``mdl``; None for another object with Model's functions (e.g.
+    :class:`hexopt.design.alternatives.AltModel`), whose functions are named by their
+    serialization."""
+    recipe = getattr(mdl, "recipe", None)
+    return recipe(*parts) if isinstance(mdl, Model) and recipe is not None else None
+
 
 @functools.lru_cache(maxsize=None)
 def _model(harmonics, convention):

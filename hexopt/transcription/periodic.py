@@ -109,7 +109,7 @@ import numpy as np
 from hexopt import compiled
 from hexopt.compiled import LazyFunction
 from hexopt.interrupt import interruptible
-from hexopt.model.dynamics import Model
+from hexopt.model.dynamics import Model, recipe_of
 from hexopt.numerics.newton import Damping, newton
 from hexopt.transcription.shooting import StanceGrid, shoot_forward, shoot_stance
 from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap, Outputs,
@@ -230,7 +230,9 @@ def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Functio
 def newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
     """:func:`condensed_function` for numeric use, compiled to C when worthwhile (one per
     structure and process, so its call count decides when to compile)."""
-    return LazyFunction(condensed_function(mdl, formulation, grids))
+    return compiled.lazy_function(lambda: condensed_function(mdl, formulation, grids),
+                                  f"gait_newton_{formulation}",
+                                  recipe_of(mdl, formulation, repr(tuple(grids))))
 
 
 @dataclass(frozen=True)
@@ -755,6 +757,20 @@ class GaitNLP:
         """The oracle ``nlp`` and its derivative functions, as nlpsol loads them from C."""
         return compiled.nlp_functions(self._uncompiled)
 
+    def _key(self) -> str:
+        """The cache key of the NLP's library: its recipe for the plain gait NLP of the
+        paper's model (:meth:`Model.recipe <hexopt.model.dynamics.Model.recipe>`: nothing
+        is built to name it, where Ipopt's derivative functions take 0.1-0.3 s to build
+        and serialize), else the serialization of those functions."""
+        if self._nlp_key is None:
+            plain = not (self.free or self.design is not None or self.shared or self.controls
+                         or self.objectives or self.constraints)
+            recipe = recipe_of(self.mdl, self.formulation, repr(self.grids),
+                               repr(self._hessian)) if plain else None
+            self._nlp_key = compiled.recipe_key("gait_nlp", *recipe) if recipe is not None \
+                else compiled.function_key(self._functions())
+        return self._nlp_key
+
     def compile(self) -> bool:
         """Let Ipopt use C code of the NLP's functions (compiled once, then cached).
 
@@ -762,10 +778,10 @@ class GaitNLP:
         """
         self._compile_tried = True
         if not self.compiled and compiled.enabled():
-            fns = self._functions()
-            self._nlp_key = self._nlp_key or compiled.function_key(fns)
-            sol = compiled.compile_nlp(fns, "gait_nlp", self._nlp_key, self._opts,
-                                       compiled.DEFAULT_FLAGS, solver_name="gait")
+            key = self._key()
+            sol = compiled.cached_nlp("gait_nlp", key, self._opts, solver_name="gait") or \
+                compiled.compile_nlp(self._functions(), "gait_nlp", key, self._opts,
+                                     compiled.DEFAULT_FLAGS, solver_name="gait")
             if sol is not None:
                 self.solver, self.compiled = sol, True
         return self.compiled
@@ -785,8 +801,7 @@ class GaitNLP:
         if self.compiled or not compiled.enabled():
             return
         if self._nlp_key is None:
-            self._nlp_key = compiled.function_key(self._functions())
-            if compiled.is_cached("gait_nlp", self._nlp_key):
+            if compiled.is_cached("gait_nlp", self._key()):
                 self.compile()
                 return
         if self._awaiting_build:
