@@ -100,7 +100,10 @@ WHY = {
              "tries up to three lifting legs with Ipopt at 60 iterations, with and without "
              "the neighbour's guess. A smaller budget or fewer legs changes which points are "
              "found (two points need 44 and 50 iterations, four succeed only with a second "
-             "leg), so they stay.",
+             "leg), so they stay. Inside those failing solves the time is Ipopt's linear "
+             "algebra, not the compiled functions (MUMPS's factorizations with dense fronts, "
+             "under perf); a METIS ordering took four such points at 0.575 m/s from 3.4 s to "
+             "2.0 s but changed their iterates, so it could change which points are found.",
     "fig14_w1": "As Fig. 14, on one core.",
     "reproduce": "The sum of its parts, each shared among the cores by its independent pieces "
                  "(per part below); the optimal-control study and the Sect. 4.3 optimisation "
