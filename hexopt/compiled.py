@@ -297,12 +297,17 @@ def function_key(functions, flags=DEFAULT_FLAGS) -> str:
 
 @functools.lru_cache(maxsize=None)
 def source_digest() -> str:
-    """Hash of every source file of the hexopt package (a few milliseconds, once)."""
+    """Hash of every source file of the hexopt package (a few milliseconds, once).
+
+    Where no source file can be read (an install without them), a value of this process
+    alone: its libraries are then never taken for another version's.
+    """
     root = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
+    paths = sorted(root.rglob("*.py"))
+    for path in paths:
         h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()
+    return h.hexdigest() if paths else f"unknown sources {os.getpid()} {time.time_ns()}"
 
 
 def recipe_key(name: str, *parts, flags=DEFAULT_FLAGS) -> str:

@@ -63,7 +63,8 @@ from hexopt.results.records import DerivativeStatus, SensitivityDetails
 from hexopt.transcription.periodic import condensed_expressions, condensed_symbols
 
 __all__ = ["CONTRACT_RESULTS", "FIXED_POINT_RESULTS", "Sensitivity", "gait_sensitivity",
-           "sensitivity_function", "sensitivity_numeric", "eigenvalue_derivatives", "with_entry", "RESULT_UNITS"]
+           "sensitivity_function", "sensitivity_numeric", "eigenvalue_derivatives",
+           "with_entry", "RESULT_UNITS"]
 
 #: The results of the ``sensitivity`` contract of solution.json.
 CONTRACT_RESULTS = ("spectral_radius", "margin", "mean_speed", "stride_period")

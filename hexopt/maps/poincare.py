@@ -193,8 +193,8 @@ def map_function(mdl: Model, grids: tuple, reflect: bool = False) -> ca.Function
     T, e = ca.MX.sym("T", n), ca.MX.sym("e", 3 * n)
     Ts = ca.vertsplit(T)
     m = map_expressions(mdl, grids, x, Ts, p, [e[3 * i:3 * i + 3] for i in range(n)], reflect)
-    name = f"map_{n}_stances" + ("_reflected" if reflect else "")
-    return ca.Function(name, [x, T, p, e], [m.x_next, m.DP, m.guards, m.dT_dx, ca.horzcat(*m.ends)],
+    return ca.Function(_map_name(n, reflect), [x, T, p, e],
+                       [m.x_next, m.DP, m.guards, m.dT_dx, ca.horzcat(*m.ends)],
                        ["x", "T", "p", "e"], ["x_next", "DP", "guards", "dT_dx", "ends"])
 
 
@@ -202,9 +202,13 @@ def map_function(mdl: Model, grids: tuple, reflect: bool = False) -> ca.Function
 def map_numeric(mdl: Model, grids: tuple, reflect: bool = False) -> LazyFunction:
     """:func:`map_function` for numeric use, compiled to C when worthwhile."""
     grids = tuple(grids)
-    name = f"map_{len(grids)}_stances" + ("_reflected" if reflect else "")
-    return lazy_function(lambda: map_function(mdl, grids, reflect), name,
+    return lazy_function(lambda: map_function(mdl, grids, reflect),
+                         _map_name(len(grids), reflect),
                          recipe_of(mdl, repr(grids), repr(bool(reflect))))
+
+
+def _map_name(n: int, reflect: bool) -> str:
+    return f"map_{n}_stances" + ("_reflected" if reflect else "")
 
 
 @functools.lru_cache(maxsize=None)
