@@ -136,8 +136,8 @@ def sensitivity_function(mdl: Model, formulation: str, grids: tuple) -> ca.Funct
 
 
 #: gcc flags of the sensitivity functions: their 16-18 MB of C take gcc -O0 about 40 s (-O1
-#: had not finished after 5 minutes); the -O0 code runs at 0.06 s a call, the virtual
-#: machine at 0.29 s, with the same numbers.
+#: had not finished after 4 minutes on the 24 MB of an earlier version); the -O0 code runs
+#: at 0.06 s a call, the virtual machine at 0.29 s, with the same numbers.
 FLAGS = ("-O0",)
 
 
