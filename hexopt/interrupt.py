@@ -58,6 +58,20 @@ def remembered():
         _PENDING.update(remembering=False, interrupted=False)
 
 
+def caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` came from a ``KeyboardInterrupt``: one in its chain of causes and
+    contexts.  A SIGINT that lands inside numpy's conversion of a CasADi ``DM``
+    (``DM.__array__``) surfaces as numpy's ``SystemError`` ("returned a result with an
+    exception set") with the interrupt as its cause, not as the interrupt itself."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def check():
     """Raise ``KeyboardInterrupt`` if a SIGINT arrived inside :func:`remembered` (a no-op
     outside it, e.g. for library callers that handle their own interrupts)."""

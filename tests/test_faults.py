@@ -259,3 +259,31 @@ def test_an_interrupt_inside_a_casadi_call_is_an_interrupt():
     with pytest.raises(RuntimeError):            # other errors pass through unchanged
         with interruptible():
             raise RuntimeError("not an interrupt")
+
+
+def test_an_interrupt_inside_numpys_conversion_of_a_dm_exits_130(monkeypatch, capsys):
+    """A SIGINT inside ``np.asarray(DM)`` (casadi's ``DM.__array__``) comes out of numpy as
+    a SystemError caused by the KeyboardInterrupt; it had ended an interrupted sweep with
+    a traceback and status 1 (1 CI run of the fault-injection test in 4) instead of the
+    interrupt's message and 130."""
+    import signal
+
+    import casadi as ca
+    import numpy as np
+
+    from hexopt import cli
+
+    elements = ca.DM.elements
+
+    def interrupted_elements(self):
+        signal.raise_signal(signal.SIGINT)  # as the signal lands mid-conversion
+        return elements(self)
+
+    def convert(args):
+        np.asarray(ca.DM([1.0, 2.0]))
+        return 0
+
+    monkeypatch.setattr(ca.DM, "elements", interrupted_elements)
+    monkeypatch.setattr(cli, "cmd_validate", convert)
+    assert cli.main(["validate", "problems/preferred.yaml"]) == 130
+    assert "hexopt: interrupted" in capsys.readouterr().err

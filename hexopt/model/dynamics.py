@@ -239,8 +239,7 @@ def recipe_of(mdl, *parts) -> tuple | None:
     """:meth:`Model.recipe` of ``mdl``; None for another object with Model's functions (e.g.
     :class:`hexopt.design.alternatives.AltModel`), whose functions are named by their
     serialization."""
-    recipe = getattr(mdl, "recipe", None)
-    return recipe(*parts) if isinstance(mdl, Model) and recipe is not None else None
+    return mdl.recipe(*parts) if isinstance(mdl, Model) else None
 
 
 @functools.lru_cache(maxsize=None)
