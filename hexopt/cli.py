@@ -527,21 +527,12 @@ def main(argv=None) -> int:
         print(f"hexopt: solve failed: {err}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        return _interrupted(args)
-    except Exception as err:
-        if not interrupt.caused_by_interrupt(err):  # a bug: its traceback is the report
-            raise
-        return _interrupted(args)
+        hint = " (rerun with --resume to keep the finished points)" if args.command in ("solve", "scan") else ""
+        print(f"hexopt: interrupted{hint}", file=sys.stderr)
+        return interrupt.exit_status()
     finally:  # the manifest of what was written, and the output directory's lock
         while _AT_END:
             _AT_END.pop()()
-
-
-def _interrupted(args) -> int:
-    """The message and exit status of a command stopped by SIGINT or SIGTERM."""
-    hint = " (rerun with --resume to keep the finished points)" if args.command in ("solve", "scan") else ""
-    print(f"hexopt: interrupted{hint}", file=sys.stderr)
-    return interrupt.exit_status()
 
 
 def entry() -> None:

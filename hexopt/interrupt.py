@@ -43,8 +43,11 @@ def remembered():
     """Within the block, remember every SIGINT of this process (the command line runs each
     command inside it), so that :func:`check` raises even where the ``KeyboardInterrupt``
     itself was swallowed.  A SIGTERM is an interrupt too (``kill``, a batch system's time
-    limit): the run stops the same way, its pool workers with it.  The previous handlers
-    are restored after the block."""
+    limit): the run stops the same way, its pool workers with it.  An exception that
+    leaves the block after an interrupt arrived is that interrupt, as in
+    :func:`interruptible` (e.g. numpy's ``SystemError`` "returned a result with an
+    exception set" when the signal lands inside its conversion of a CasADi ``DM``).  The
+    previous handlers are restored after the block."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -52,24 +55,14 @@ def remembered():
     _PENDING.update(remembering=True, interrupted=False, signal=signal.SIGINT)
     try:
         yield
+    except Exception as exc:
+        if _PENDING["interrupted"]:
+            raise KeyboardInterrupt from exc
+        raise
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
         _PENDING.update(remembering=False, interrupted=False)
-
-
-def caused_by_interrupt(exc: BaseException) -> bool:
-    """Whether ``exc`` came from a ``KeyboardInterrupt``: one in its chain of causes and
-    contexts.  A SIGINT that lands inside numpy's conversion of a CasADi ``DM``
-    (``DM.__array__``) surfaces as numpy's ``SystemError`` ("returned a result with an
-    exception set") with the interrupt as its cause, not as the interrupt itself."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
 
 
 def check():

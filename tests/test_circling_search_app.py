@@ -89,8 +89,8 @@ def test_ipopt_switches_to_compiled_code_once_it_has_cost_enough(tmp_path, monke
         t = time.perf_counter()
         nlp.solve(p, [2], w0)
         assert not nlp.compiled and time.perf_counter() - t < 20
-        lib = tmp_path / f"gait_nlp_{nlp._nlp_key}.so"
-        while not lib.exists():  # ... which installs the library under the NLP's key
+        while not compiled.is_cached("gait_nlp", nlp._key()):  # ... which installs the
+            # library under the NLP's key
             assert time.perf_counter() - t < 900, "the detached gait_nlp build did not finish"
             time.sleep(1)
         b = nlp.solve(p, [2], w0)  # the first solve after the build loads it

@@ -763,8 +763,7 @@ class GaitNLP:
         is built to name it, where Ipopt's derivative functions take 0.1-0.3 s to build
         and serialize), else the serialization of those functions."""
         if self._nlp_key is None:
-            plain = not (self.free or self.design is not None or self.shared or self.controls
-                         or self.objectives or self.constraints)
+            plain = self.square and self.design is None and not self.shared
             recipe = recipe_of(self.mdl, self.formulation, repr(self.grids),
                                repr(self._hessian)) if plain else None
             self._nlp_key = compiled.recipe_key("gait_nlp", *recipe) if recipe is not None \
