@@ -82,11 +82,15 @@ WHY = {
             "never settle (chaotic, 0.26-0.32 and 0.41-0.44 m/s) need all 3000 strides of "
             "the event-detecting DOP853 integrator (rtol 1e-12, in C), shared among the cores "
             "by default. A looser tolerance or events from the dense output would change "
-            "every chaotic run's numbers (they amplify last-bit changes). The rest is the "
-            "sweep, the compiled circling families, the figures and the imports.",
+            "every chaotic run's numbers (they amplify last-bit changes). Its tasks cost "
+            "about 11 s of CPU on two workers that are already busy 95 % of the time, so "
+            "more overlap cannot make up the rest. The rest is the sweep (which the pool's "
+            "start-up shares the cores with), the circling families (on the workers), the "
+            "figures and the imports.",
     "main_w2": "As the main job; the split sweep saves little against the search.",
-    "p1_51": "The circling families of two pitchforks (compiled), the circling search and "
-             "the imports and figures.",
+    "p1_51": "The circling search (four kicked long runs, one of which settles to a "
+             "period-3 orbit) and the four circling families of two pitchforks, both on the "
+             "workers, then the imports, the sweep and the figures.",
     "p1_26_gaits": "Start-up is a fixed cost (Python, CasADi, numpy, pydantic, writing "
                    "solution.json, the schedules and the .mat file: the 1-speed run), next "
                    "to which the 26 gaits add little (the CLI time per gait below). 50x would "

@@ -13,8 +13,9 @@ Where the cache lives, and switches:
                             ``~/.cache/hexopt``); never inside the repository
 ``HEXOPT_COMPILE``          ``auto`` (default): a :class:`LazyFunction` loads its library
                             if cached, else starts gcc in the background after
-                            ``HEXOPT_COMPILE_AFTER`` calls and switches to the library
-                            when it is ready; ``eager``: compile at the first call and
+                            ``HEXOPT_COMPILE_AFTER`` calls (or :data:`COMPILE_AFTER_S`
+                            uncompiled) and switches to the library when it is
+                            ready; ``eager``: compile at the first call and
                             wait; ``0``: never compile
 ``HEXOPT_COMPILE_AFTER``    calls before ``auto`` compiles (default 20: a few gait solves
                             never start gcc; a sweep of 20 gaits, such as the main job's,
@@ -133,6 +134,12 @@ _policy = {"mode": None, "after": None}
 #: Default calls before policy ``auto`` starts gcc.  At 100 the main job never compiled its
 #: stride map (73 calls a run), so a new machine stayed uncompiled run after run.
 COMPILE_AFTER = 20
+#: ... or seconds a :class:`LazyFunction` has cost uncompiled in this process (its symbolic
+#: build and its calls), whichever comes first.  A function built for a handful of calls
+#: (a period-3 orbit's 6-stance Newton function and map: 0.25-0.35 s each, every run; the
+#: sensitivities of one gait: 1 s) never reaches 20 calls, yet costs every run that much;
+#: compiled once in the background, later runs load it instead.
+COMPILE_AFTER_S = 0.2
 
 
 def configure(mode: str | None = None, after: int | None = None):
@@ -455,9 +462,11 @@ class LazyFunction:
 
     Calls go to ``fn`` until the compiled library is there: at construction if it is
     already cached; else, under policy ``auto``, gcc starts in the background
-    (:class:`BackgroundBuild`) after :func:`compile_after` calls and the calls switch to the
-    library at the first call after it is ready (the calls in between are not held up);
-    under ``eager`` the first call compiles and waits.  The generated C performs the
+    (:class:`BackgroundBuild`) after :func:`compile_after` calls, or once building and
+    calling ``fn`` has cost :data:`COMPILE_AFTER_S`, and the calls switch to the library at
+    the first call after it is ready (the calls in between are not held up; a build that
+    lands after the process ends serves the next run); under ``eager`` the first call
+    compiles and waits.  The generated C performs the
     operations of ``fn`` in its order, so the results are the same either way (the tests
     compare to 1e-14).
 
@@ -483,6 +492,7 @@ class LazyFunction:
         self._function, self._builder, self.flags = fn, build, tuple(flags)
         self.name = fn.name() if fn is not None else name
         self.calls, self.compiled, self._tried = 0, False, False
+        self.uncompiled_s = 0.0  # seconds spent building fn and in its calls, this process
         self._impl, self._key, self._build, self._elsewhere = fn, key, None, False
         if enabled() and mode() == "auto" and is_cached(self.name, self.key):
             self.compile()
@@ -491,7 +501,9 @@ class LazyFunction:
     def function(self) -> ca.Function:
         """The CasADi function (built now if it was given by ``build``)."""
         if self._function is None:
+            t = time.perf_counter()
             self._function = self._builder()
+            self.uncompiled_s += time.perf_counter() - t
         return self._function
 
     @property
@@ -560,14 +572,25 @@ class LazyFunction:
             self._impl = self.function
         return self._impl
 
+    def _timed(self, method, args):
+        impl = self._callable()
+        if self.compiled:
+            return getattr(impl, method)(*args)
+        t = time.perf_counter()
+        out = getattr(impl, method)(*args)
+        self.uncompiled_s += time.perf_counter() - t
+        if not self._tried and mode() == "auto" and self.uncompiled_s >= COMPILE_AFTER_S:
+            self._start_build()  # for the calls to come, or for the next run
+        return out
+
     def __call__(self, *args):
         self._count()
-        return self._callable()(*args)
+        return self._timed("__call__", args)
 
     def call(self, args):
         """``casadi.Function.call`` on a list of inputs (fewer conversions than ``__call__``)."""
         self._count()
-        return self._callable().call(args)
+        return self._timed("call", (args,))
 
 
 def lazy_function(build, name: str, recipe, flags=DEFAULT_FLAGS) -> LazyFunction:

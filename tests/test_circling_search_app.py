@@ -2,7 +2,7 @@
 compile of Ipopt's NLPs.
 
 Checks: the search with two worker processes returns the records, gaits and orbits of the
-serial search, in the same order (protocol III at 0.34 and 0.35 m/s: straight gaits with
+serial search, in the same order, and so do the circling families from a pitchfork (protocol III at 0.34 and 0.35 m/s: straight gaits with
 a real eigenvalue above 1 that settle onto circling gaits); protocol IV at 0.46 m/s settles
 to a period-1 "orbit" of stances that last nothing (the motion breaks down and repeats),
 reported without gait solves; and a gait NLP under policy ``auto`` switches Ipopt to
@@ -20,7 +20,9 @@ from hexopt import compiled
 from hexopt.analysis import circling_search as cs
 from hexopt.analysis.gait import _guess, solve_gait
 from hexopt.app.problem import load_problem
-from hexopt.app.runner import _circling_search, _design_at, solver_options
+from hexopt.analysis.bifurcation import locate_crossings
+from hexopt.app.parallel import LocalPool
+from hexopt.app.runner import _circling, _circling_search, _design_at, solver_options
 from hexopt.model.dynamics import model
 from hexopt.params import LAYOUT, Design, Params
 from hexopt.results.records import SearchStatus
@@ -41,6 +43,23 @@ def test_parallel_search_is_the_serial_search():
     parallel = _circling_search(params, design_at, gaits, opts, False, problem=prob, workers=2)
     assert len(serial[0]) == 2
     assert [r.status for r in serial[0]] == [SearchStatus.CIRCLING] * 2
+    for a, b in zip(serial, parallel):
+        assert [_answer(x.to_dict()) for x in a] == [_answer(x.to_dict()) for x in b]
+
+
+def test_circling_families_on_workers_are_the_serial_families():
+    """The two families from protocol I's pitchfork near 0.207 m/s, each on a worker of a
+    LocalPool, give the serial families and circling gaits, in the same order."""
+    speeds = [0.19, 0.2, 0.21]
+    prob = load_problem("problems/protocol1.yaml", [f"protocol.speeds={speeds}"])
+    params, design_at, opts = prob.params(), _design_at(prob), solver_options(prob)
+    gaits = [solve_gait(params, design_at(V), opts) for V in speeds]
+    located = locate_crossings(params, design_at, gaits, opts)
+    serial = _circling(params, design_at, located, speeds, opts)
+    with LocalPool(2) as pool:
+        parallel = _circling(params, design_at, located, speeds, opts, problem=prob, pool=pool)
+    assert [f.side for f in serial[0]] == ["below", "below"] and len(serial[1]) >= 2
+    assert all(not g.symmetric and g.success for g in serial[1])
     for a, b in zip(serial, parallel):
         assert [_answer(x.to_dict()) for x in a] == [_answer(x.to_dict()) for x in b]
 

@@ -87,6 +87,40 @@ def test_lazy_function_compiles_after_the_threshold(tmp_path, monkeypatch):
 
 
 @needs_cc
+def test_a_function_that_costs_enough_uncompiled_is_compiled_for_later_runs(tmp_path,
+                                                                            monkeypatch):
+    """Called once (far below the call threshold), a function whose build took
+    COMPILE_AFTER_S starts its background build after that call; the next process loads
+    the library without building.  A cheap function called as often starts nothing."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    compiled.configure("auto", after=1000)
+    try:
+        def slow_build():
+            time.sleep(compiled.COMPILE_AFTER_S)  # stands for seconds of symbolic work
+            return _toy()
+
+        x, y = np.array([0.3, -1.2, 2.0]), 0.7
+        ref = [np.asarray(v) for v in _toy()(x, y)]
+        slow = compiled.lazy_function(slow_build, "hx_test_toy", ("slow",))
+        out = [np.asarray(v) for v in slow(x, y)]
+        assert slow.calls == 1 and slow.uncompiled_s >= compiled.COMPILE_AFTER_S
+        assert slow.building and not slow.compiled  # the call did not wait for gcc
+        slow._build.wait()
+        again = compiled.lazy_function(lambda: pytest.fail("built although cached"),
+                                       "hx_test_toy", ("slow",))
+        assert again.compiled
+        for a, b, c in zip(ref, out, again(x, y)):
+            np.testing.assert_array_equal(b, a)
+            np.testing.assert_allclose(np.asarray(c), a, rtol=1e-14, atol=1e-15)
+        cheap = compiled.lazy_function(_toy, "hx_test_toy", ("cheap",))
+        cheap(x, y)
+        assert cheap.uncompiled_s < compiled.COMPILE_AFTER_S
+        assert not cheap.building and not cheap.compiled
+    finally:
+        compiled.configure()
+
+
+@needs_cc
 def test_a_recipe_keyed_function_loads_its_library_without_being_built(tmp_path, monkeypatch):
     monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
     built = []

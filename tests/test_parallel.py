@@ -5,13 +5,15 @@ other processes must give the same spectral radii to 1e-12.
 """
 
 import os
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hexopt.analysis.gait import SolverOptions, solve_gait
 from hexopt.params import Design, Params
-from hexopt.app.parallel import map_all, map_points
+from hexopt.app.parallel import LocalPool, map_all, map_points
 from hexopt.model.laws import PROTOCOL_FREQUENCY
 
 SPEEDS = [0.20, 0.25, 0.30, 0.35]
@@ -103,6 +105,58 @@ def test_resume_skips_finished_keys(serial):
     # running again computes nothing
     again = map_points(gait_point, SPEEDS, keys=keys, store=store, progress=False)
     assert again == out and len(store.saved) == 2
+
+
+def test_a_local_pool_serves_two_maps_with_the_same_workers(serial):
+    """Two map_points calls on one LocalPool give the serial results on the same two worker
+    processes; ``meanwhile`` runs once, in this process."""
+    ran = []
+    with LocalPool(2) as pool:
+        first = map_points(gait_point, SPEEDS, pool=pool, progress=False,
+                           meanwhile=lambda: ran.append(os.getpid()))
+        second = map_points(gait_point, SPEEDS[::-1], pool=pool, progress=False)
+    assert ran == [os.getpid()]
+    for out, speeds in ((first, SPEEDS), (second, SPEEDS[::-1])):
+        assert [r["V_des"] for r in out] == speeds
+    np.testing.assert_allclose([r["spectral_radius"] for r in first], serial, rtol=0, atol=1e-12)
+    np.testing.assert_allclose([r["spectral_radius"] for r in second[::-1]], serial, rtol=0,
+                               atol=1e-12)
+    pids = {r["pid"] for r in first + second}
+    assert len(pids) <= 2 and os.getpid() not in pids
+
+
+def test_a_local_pool_whose_worker_died_gives_the_next_map_fresh_workers():
+    with LocalPool(2) as pool:
+        first = map_points(dying_point, SPEEDS, pool=pool, progress=False)
+        second = map_points(raising_point, [0.2, 0.3], pool=pool, progress=False)
+    assert first[1]["status"] == "failed" and "died" in first[1]["message"]
+    assert [r["status"] for r in second] == ["ok", "ok"]
+
+
+def test_meanwhile_runs_once_without_workers_too():
+    ran = []
+    out = map_points(raising_point, [0.2, 0.3], workers=1, progress=False,
+                     meanwhile=lambda: ran.append(len(ran)))
+    assert ran == [0] and [r["status"] for r in out] == ["ok", "ok"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_an_interrupt_inside_a_local_pool_kills_its_workers():
+    def alive(pid):  # a killed worker may linger as a zombie until it is reaped
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().split()[2] not in ("Z", "X")
+        except (FileNotFoundError, ProcessLookupError):
+            return False
+
+    with pytest.raises(KeyboardInterrupt):
+        with LocalPool(2) as pool:
+            pids = {r["pid"] for r in map_points(gait_point, SPEEDS[:2], pool=pool,
+                                                   progress=False)}
+            raise KeyboardInterrupt
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert pids and not any(alive(p) for p in pids)
 
 
 @pytest.mark.parametrize("workers", [1, 2])

@@ -143,9 +143,9 @@ FLAGS = ("-O0",)
 
 @functools.lru_cache(maxsize=None)
 def sensitivity_numeric(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
-    """:func:`sensitivity_function` for numeric use: compiled once a sweep has called it
-    :func:`~hexopt.compiled.compile_after` times (in the background), loaded from the
-    cache in later runs.
+    """:func:`sensitivity_function` for numeric use: compiled in the background after its
+    first call (its build and one call cost more than
+    :data:`~hexopt.compiled.COMPILE_AFTER_S`), loaded from the cache in later runs.
 
     For the paper's model the library is keyed by its recipe (:func:`Model.recipe
     <hexopt.model.dynamics.Model.recipe>`), so a run that finds it cached neither builds

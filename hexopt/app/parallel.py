@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import traceback
 import uuid
 from collections.abc import Callable, Iterable, Sequence
@@ -63,9 +64,63 @@ def _init_worker(warm):
         warm()
 
 
+class LocalPool:
+    """Spawned worker processes kept for several :func:`map_points` calls.
+
+    The workers start at construction, so their start-up (spawning, imports, ``warm``)
+    overlaps whatever the caller does before its first :func:`map_points`, and a second
+    call finds them warm.  Use it as a context manager: a normal exit waits for the
+    workers to end; an exception (a Ctrl-C) kills them at once, as :func:`map_points` does.
+
+    Parameters
+    ----------
+    workers : int
+        Processes (>= 2).
+    warm : callable, optional
+        Run once in each worker at its start (picklable).
+    """
+
+    def __init__(self, workers: int, warm: Callable[[], None] | None = None):
+        if int(workers) != workers or workers < 2:
+            raise ValueError(f"workers = {workers!r}: a pool needs 2 or more")
+        self.workers = int(workers)
+        self.executor = ProcessPoolExecutor(max_workers=self.workers,
+                                            mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_init_worker, initargs=(warm,))
+        # A Ctrl-C is the parent's to handle (it kills the workers): a worker spawned with
+        # SIGINT blocked keeps it blocked, so a terminal's Ctrl-C, which reaches the whole
+        # process group, prints no traceback of an idle worker.
+        mask = getattr(signal, "pthread_sigmask", None)
+        blocked = mask(signal.SIG_BLOCK, {signal.SIGINT}) if mask else None
+        try:
+            for _ in range(self.workers):  # a task per worker spawns them all now
+                self.executor.submit(_init_worker, None)
+        finally:
+            if mask:
+                mask(signal.SIG_SETMASK, blocked)
+
+    def kill(self):
+        """Stop the workers now (their points are lost; they write files atomically)."""
+        for proc in list(getattr(self.executor, "_processes", {}).values()):  # no public API < 3.14
+            proc.kill()
+        self.executor.shutdown(wait=False, cancel_futures=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.executor.shutdown(wait=True)
+        else:
+            self.kill()
+        return False
+
+
 def map_points(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence | None = None,
                workers: int = 1, scheduler=None, store=None, progress: bool = True,
-               desc: str = "", warm: Callable[[], None] | None = None) -> list[dict]:
+               desc: str = "", warm: Callable[[], None] | None = None,
+               pool: LocalPool | None = None,
+               meanwhile: Callable[[], None] | None = None) -> list[dict]:
     """Evaluate ``fn`` on every item and return the results in input order.
 
     Parameters
@@ -94,6 +149,11 @@ def map_points(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence 
         compiled CasADi functions the points share).  Worker processes live for the
         whole sweep, so per-process caches (``model``, the gait NLPs) are built once per
         worker anyway.
+    pool : LocalPool, optional
+        Workers to use instead of ``workers`` new ones (and to leave running).
+    meanwhile : callable, optional
+        Work of the caller's that does not depend on the points, done in this process
+        while the workers compute them (after the points here, without workers).
 
     Returns
     -------
@@ -136,14 +196,18 @@ def map_points(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence 
             pass
         elif scheduler is not None:
             _run_dask(fn, items, keys, todo, scheduler, record, warm)
-        elif workers > 1 and len(todo) > 1:
-            _run_pool(fn, items, todo, min(int(workers), len(todo)), record, warm)
+        elif pool is not None or (workers > 1 and len(todo) > 1):
+            _run_pool(fn, items, todo, min(int(workers), len(todo)), record, warm, pool,
+                      meanwhile)
+            meanwhile = None
         else:
             _init_worker(warm)
             for i in todo:
                 record(i, _call(fn, items[i]))
     finally:
         bar.close()
+    if meanwhile is not None:
+        meanwhile()
     return results
 
 
@@ -163,12 +227,17 @@ def map_all(fn: Callable[[object], dict], items: Iterable, *, keys: Sequence, wh
     return results
 
 
-def _run_pool(fn, items, todo, workers, record, warm):
-    ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                               initargs=(warm,))
+def _run_pool(fn, items, todo, workers, record, warm, pool=None, meanwhile=None):
+    own = pool is None
+    pool = LocalPool(workers, warm) if own else pool
     try:
-        pending = {pool.submit(_call, fn, items[i]): i for i in todo}
+        try:
+            pending = {pool.executor.submit(_call, fn, items[i]): i for i in todo}
+        except BrokenProcessPool:  # a worker of the shared pool died in an earlier call
+            own, pool = True, LocalPool(pool.workers, warm)
+            pending = {pool.executor.submit(_call, fn, items[i]): i for i in todo}
+        if meanwhile is not None:
+            meanwhile()
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
@@ -188,11 +257,10 @@ def _run_pool(fn, items, todo, workers, record, warm):
         # are killed, not terminated: a worker inside a solve turns SIGTERM into an
         # interrupt of that point and would take the next one.  Their results are lost
         # anyway, and they write files atomically.
-        for proc in list(getattr(pool, "_processes", {}).values()):  # no public API < 3.14
-            proc.kill()
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.kill()
         raise
-    pool.shutdown(wait=True)
+    if own:
+        pool.executor.shutdown(wait=True)
 
 
 #: Seconds to wait for a dask scheduler before giving up (``HEXOPT_SCHEDULER_TIMEOUT``).

@@ -264,13 +264,14 @@ def _solve_chunk(task) -> dict:
 
 
 def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=False, progress=True,
-                   desc=None):
+                   desc=None, pool=None):
     """The sweep split into contiguous chunks, each continued on its own worker.
 
     Chunks run on a process pool (``workers``) or a dask.distributed cluster
     (``scheduler``); finished chunks are saved under ``points/`` so a rerun resumes.
     Returns gait records in order of speed (a failed chunk: a failed record per speed,
-    status ``worker_failed``).
+    status ``worker_failed``).  ``pool``: a :class:`~hexopt.app.parallel.LocalPool` to run
+    the chunks on instead of new workers.
     """
     from hexopt.app.parallel import map_points
     speeds = [float(v) for v in problem.speeds()]
@@ -282,7 +283,7 @@ def parallel_sweep(problem, *, workers=2, scheduler=None, out_dir=None, resume=F
     keys = [point_key(V0=c[0], V1=c[-1], n=len(c)) for c in chunks]
     res = map_points(_solve_chunk, [(problem.to_dict(), c) for c in chunks], keys=keys,
                      workers=workers, scheduler=scheduler, store=store, progress=progress,
-                     desc=desc or problem.name)
+                     desc=desc or problem.name, pool=pool)
     if isinstance(store, PointStore):
         _report_rejected(store)
     gaits, params, design_at = [], problem.params(), _design_at(problem)
@@ -351,8 +352,28 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
         The solution document (``Solution.to_dict()``); ``summary`` has ``n_points``,
         ``n_failed``.
     """
+    with _worker_pool(problem, workers, scheduler) as pool:
+        return _solve(problem, Path(out_dir), workers=workers, scheduler=scheduler,
+                      resume=resume, progress=progress, split_sweep=split_sweep, pool=pool)
+
+
+def _worker_pool(problem, workers, scheduler):
+    """The workers a solve shares among its parallel phases (a
+    :class:`~hexopt.app.parallel.LocalPool`, started now so that their start-up overlaps
+    the sweep), or a null context where it would have nothing to do: one process, a dask
+    scheduler, no circling analysis, or too few speeds for a bifurcation."""
+    import contextlib
+    if workers < 2 or scheduler is not None or not problem.analysis.circling \
+            or len(problem.speeds()) < 3:
+        return contextlib.nullcontext()
+    from functools import partial
+    from hexopt.app.parallel import LocalPool
+    return LocalPool(workers, warm=partial(_warm_worker, problem.to_dict()))
+
+
+def _solve(problem, out, *, workers, scheduler, resume, progress, split_sweep, pool) -> dict:
+    """:func:`run_solve` on the workers of ``pool`` (or None)."""
     t0 = time.perf_counter()
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params, opts = problem.params(), solver_options(problem)
     design_at = _design_at(problem)
@@ -378,7 +399,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
                                                  desc=run.label("sweep"))
         elif (workers > 1 or scheduler is not None) and len(speeds) > 2 and split_sweep:
             gaits = parallel_sweep(problem, workers=workers, scheduler=scheduler, out_dir=out,
-                                   resume=resume, progress=progress, desc=run.label("sweep"))
+                                   resume=resume, progress=progress, desc=run.label("sweep"),
+                                   pool=pool)
         else:
             gaits = sweep(problem, out_dir=out, resume=resume, progress=progress,
                           desc=run.label("sweep"))
@@ -398,11 +420,21 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
             log.debug("%s at V_des = %.6g m/s", lc.crossing.type.value, lc.crossing.V_des)
     bifurcations = [lc.crossing for lc in located] + list(folds)
     all_gaits = list(records)
+    exported = []
+
+    def early_outputs():
+        """What the outputs need from the sweep alone (done while the search runs)."""
+        _export_reference(problem, gaits, out)
+        exported.append(True)
+        if problem.output.figures:
+            import hexopt.plots.bifurcation  # noqa: F401  (matplotlib's import, ~0.5 s)
+
     circling, search, orbits = (), None, None
     if problem.analysis.circling:
         with run.phase("circling families", what="circling families continued in amplitude "
                        "from each pitchfork, both directions"):
-            circling, circ = _circling(params, design_at, located, speeds, opts)
+            circling, circ = _circling(params, design_at, located, speeds, opts,
+                                       problem=problem, pool=pool)
         log.debug("%d circling families, %d circling gaits", len(circling), len(circ))
         all_gaits += circ
         with run.phase("circling search", bar=False, what="kicked long runs from unstable "
@@ -410,7 +442,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
             search, orbits, more = _circling_search(params, design_at, all_gaits, opts,
                                                     progress, desc=run.label("circling search"),
                                                     problem=problem, workers=workers,
-                                                    scheduler=scheduler)
+                                                    scheduler=scheduler, pool=pool,
+                                                    meanwhile=early_outputs)
         log.debug("circling search: %d runs, %d gaits, %d periodic orbits",
                   len(search), len(more), len(orbits))
         all_gaits += more
@@ -446,7 +479,8 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
                         circling_search=search, periodic_orbits=orbits, optimum=optimum,
                         summary=summary)
     with run.phase("outputs", what=f"schedules, solution.json and figures in {out}/"):
-        _export_reference(problem, gaits, out)
+        if not exported:
+            _export_reference(problem, gaits, out)
         solution = replace(solution, summary=replace(summary, time_s=time.perf_counter() - t0))
         doc = solution.to_dict()
         write_json_atomic(out / "solution.json", doc)  # first: a figure never costs the results
@@ -467,68 +501,110 @@ def _warn_meaningless(records):
                         g.f_hz, w["message"], w["kind"])
 
 
-def _circling(params, design_at, located, speeds, opts):
+def _circling(params, design_at, located, speeds, opts, *, problem=None, pool=None):
     """Circling gaits from every pitchfork: the family in amplitude (with the protocol's own
     design law along it), then verified gaits.
 
     ``located`` are the :class:`~hexopt.analysis.bifurcation.LocatedCrossing` of this run;
     a family is continued from the Gait solved at its pitchfork in this process (it needs
-    the gait's shooting grid).  Returns the ``circling`` section (a
-    :class:`~hexopt.results.records.CirclingFamily` per pitchfork and direction) and the
-    verified circling gaits (records with ``symmetric`` false) at the requested speeds
-    inside each family and at the family's far end.
+    the gait's shooting grid).  With ``problem`` and a ``pool``
+    (:class:`~hexopt.app.parallel.LocalPool`) the families run on its workers, one each
+    (each computes what it computes here; one whose worker died is computed here).
+    Returns the ``circling`` section (a :class:`~hexopt.results.records.CirclingFamily`
+    per pitchfork and direction) and the verified circling gaits (records with
+    ``symmetric`` false) at the requested speeds inside each family and at the family's
+    far end.
     """
+    tasks = [(lc.gait, lc.crossing.V_des, da) for lc in located
+             if lc.crossing.type is BifurcationKind.PITCHFORK and lc.gait is not None
+             for da in (0.05, -0.05)]  # the two mirror-image branches
+    speeds = [float(V) for V in speeds]
+    results = [None] * len(tasks)
+    if pool is not None and problem is not None and len(tasks) > 1:
+        from hexopt.app.parallel import map_points
+        doc = problem.to_dict()
+        results = [r if r.get("status") == "ok" else None for r in map_points(
+            _family_point, [(doc, *t, speeds) for t in tasks], pool=pool, progress=False,
+            keys=[point_key(V=V, da=da) for _, V, da in tasks])]
     section, gaits = [], []
-    lo, hi = float(min(speeds)), float(max(speeds))
-    for lc in located:
-        b = lc.crossing
-        if b.type is not BifurcationKind.PITCHFORK or lc.gait is None:
-            continue
-        for da in (0.05, -0.05):  # the two mirror-image branches
-            family, stop = circling_family_law(lc.gait, design_at, (lo, hi), da=da)
-            vs = [m[1] for m in family]
-            found = []
-            if family:
-                inside = [V for V in speeds if min(vs) <= V <= max(vs)] + [family[-1][1]]
-                found = circling_at(family, params, design_at, inside, opts)
-                gaits += [g.record() for g in found]
-            section.append(CirclingFamily(
-                pitchfork_V_des=b.V_des, n_family=len(family), stopped=str(stop),
-                status=stop.end,
-                amplitude_range_rad_s=(family[0][0], family[-1][0]) if family else None,
-                V_des_range=(min(vs), max(vs)) if vs else None,
-                # the side of the pitchfork the family grows into (sub-/supercritical)
-                side=None if not vs else ("above" if vs[-1] > b.V_des else "below"),
-                gaits_found=len(found)))
+    for task, res in zip(tasks, results):
+        if res is None:
+            res = _family_at(params, design_at, *task, speeds, opts)
+        section.append(CirclingFamily.from_dict(res["family"]))
+        gaits += [GaitRecord.from_dict(g) for g in res["gaits"]]
     return section, gaits
 
 
+def _family_at(params, design_at, pitchfork, V_pitchfork, da, speeds, opts) -> dict:
+    """One circling family and its verified gaits, as plain data (a worker's answer)."""
+    lo, hi = min(speeds), max(speeds)
+    family, stop = circling_family_law(pitchfork, design_at, (lo, hi), da=da)
+    vs = [m[1] for m in family]
+    found = []
+    if family:
+        inside = [V for V in speeds if min(vs) <= V <= max(vs)] + [family[-1][1]]
+        found = circling_at(family, params, design_at, inside, opts)
+    record = CirclingFamily(
+        pitchfork_V_des=V_pitchfork, n_family=len(family), stopped=str(stop),
+        status=stop.end,
+        amplitude_range_rad_s=(family[0][0], family[-1][0]) if family else None,
+        V_des_range=(min(vs), max(vs)) if vs else None,
+        # the side of the pitchfork the family grows into (sub-/supercritical)
+        side=None if not vs else ("above" if vs[-1] > V_pitchfork else "below"),
+        gaits_found=len(found))
+    return {"status": "ok", "family": record.to_dict(),
+            "gaits": [g.record().to_dict() for g in found]}
+
+
+def _family_point(task) -> dict:
+    """Worker: one circling family from a pitchfork gait (picklable)."""
+    problem, rest = _worker_problem(task[0]), task[1:]
+    return _family_at(problem.params(), _design_at(problem), *rest, solver_options(problem))
+
+
+def _worker_problem(problem_dict):
+    from hexopt.app.problem import Problem
+    return Problem.model_validate(problem_dict)
+
+
+def _warm_worker(problem_dict):
+    """A pool worker's start: the problem and its model, before the first point."""
+    from hexopt.model.dynamics import model
+    model(_worker_problem(problem_dict).params())
+
+
 def _circling_search(params, design_at, gaits, opts, progress=True, desc="circling search",
-                     *, problem=None, workers=1, scheduler=None):
+                     *, problem=None, workers=1, scheduler=None, pool=None, meanwhile=None):
     """Circling gaits where the families from the pitchforks did not reach.
 
     At every straight gait with a real eigenvalue above 1 and no circling gait yet, the
     kicked gait is simulated and, where it settles, the orbit it settles to is solved
     (:func:`hexopt.analysis.circling_search.circling_from_simulation`): circling gaits with
     other liftoff legs, or period-k orbits.  With ``problem`` and ``workers > 1`` (or a
-    dask ``scheduler``) the searches run in parallel, one point each
-    (:func:`hexopt.app.parallel.map_points`); the results are the same, in the same order.
+    dask ``scheduler``, or a :class:`~hexopt.app.parallel.LocalPool`) the searches run in
+    parallel, one point each (:func:`hexopt.app.parallel.map_points`); the results are the
+    same, in the same order.  ``meanwhile()`` (work that does not depend on the search) is
+    done in this process while the workers search, else after the search.
     Returns the ``circling_search`` records, the ``periodic_orbits`` and the new verified
     circling gaits (records).
     """
     todo = unstable_without_circling([g.to_dict() for g in gaits])[1]
     tasks = [(g["V_des"], [g["fixed_point"][k] for k in ("v", "delta", "theta", "omega")])
              for g in todo]
-    if problem is not None and (workers > 1 or scheduler is not None) and len(tasks) > 1:
+    parallel = workers > 1 or scheduler is not None or pool is not None
+    if problem is not None and parallel and len(tasks) > 1:
         from hexopt.app.parallel import map_points
         doc = problem.to_dict()
         results = map_points(_search_point, [(doc, V, fp) for V, fp in tasks],
                              keys=[point_key(V=V) for V, _ in tasks], workers=workers,
-                             scheduler=scheduler, progress=progress, desc=desc)
+                             scheduler=scheduler, progress=progress, desc=desc, pool=pool,
+                             meanwhile=meanwhile)
     else:
         results = [_search_at(params, design_at, V, fp, opts)
                    for V, fp in show_progress(tasks, desc=desc,
                                               enabled=progress and bool(tasks))]
+        if meanwhile is not None:
+            meanwhile()
     records, orbits, found = [], [], []
     for (V, _), res in zip(tasks, results):
         if res.get("status") != "ok":  # a worker that died: say so, go on
@@ -555,9 +631,8 @@ def _search_at(params, design_at, V, fixed_point, opts) -> dict:
 
 def _search_point(task) -> dict:
     """Worker: the circling search at one unstable straight gait (picklable)."""
-    from hexopt.app.problem import Problem
     problem_dict, V, fixed_point = task
-    problem = Problem.model_validate(problem_dict)
+    problem = _worker_problem(problem_dict)
     return _search_at(problem.params(), _design_at(problem), V, fixed_point,
                       solver_options(problem))
 
