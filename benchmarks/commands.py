@@ -7,7 +7,9 @@
 
 Every entry is one fresh ``python -m hexopt.cli ...`` process (imports, problem loading,
 solving, writing, figures: all a user waits for), run ``--repeat`` times after one warm-up
-run that fills the compile cache; the median is reported.  The baseline is the paper's
+run that fills the compile cache; the median is reported.  Each timed process starts
+once the background compiles of the one before it have ended (they would slow it; a cold
+run's go on for minutes).  The baseline is the paper's
 method (``baseline.py``: scipy events + finite-difference Newton) on the same 26 protocol-I
 gaits, also as a whole process, in the same run, so the ratio compares like with like.
 Writes ``benchmarks/commands.json`` and ``benchmarks/commands.md``.
@@ -162,6 +164,24 @@ def run(argv, out_dir: Path, profile: Path | None = None,
     return wall, proc.returncode, proc.stderr[-500:], cpu
 
 
+def wait_for_builds(cache: Path | None = None, timeout_s: float = 900.0) -> float:
+    """Wait until no background compile started in ``cache`` (default: hexopt's own) is
+    running; return the seconds waited.
+
+    A run's detached builds go on after it (at the lowest priority, but on the same two
+    cores): left running they would slow the next command's timing, which is not theirs.
+    Each command still pays for the builds it starts while it runs.
+    """
+    if cache is None:
+        env = os.environ.get("HEXOPT_CACHE")
+        cache = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME") or
+                                           Path.home() / ".cache") / "hexopt"
+    t = time.perf_counter()
+    while list(Path(cache).glob("*.building")) and time.perf_counter() - t < timeout_s:
+        time.sleep(1.0)
+    return time.perf_counter() - t
+
+
 def profile_summary(path: Path, n: int = 12) -> list[str]:
     """The ``n`` functions with the largest cumulative time, as table rows."""
     stats = pstats.Stats(str(path))
@@ -196,6 +216,7 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
             n = 1 if whole else repeat
             # fills the compile cache; `reproduce` (minutes) runs once, after the others
             warm = (float("nan"), 0, "", 0.0) if whole or cold else run(argv_, out)
+            waited = wait_for_builds()  # the warm-up's builds land before the timed runs
             times, cpus, status, err = [], [], warm[1], warm[2]
             for k in range(n):
                 cache = Path(tmp) / f"{name}_cache_{k}" if cold else None  # empty each time
@@ -204,10 +225,12 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
                 t, status, err, cpu = run(argv_, out, cache=cache)
                 times.append(t)
                 cpus.append(cpu)
+                waited += wait_for_builds(cache)
             med = statistics.median(times)
             res = {"description": desc, "median_s": med, "times_s": times, "status": status,
                    "median_cpu_s": statistics.median(cpus), "cpu_s": cpus,
-                   "warm_up_s": warm[0], "target_s": target, "compared_with": cmds[name][3],
+                   "warm_up_s": warm[0], "builds_waited_s": waited,
+                   "target_s": target, "compared_with": cmds[name][3],
                    "met": None if target is None else med <= target}
             if status != 0:
                 res["stderr"] = err
@@ -255,7 +278,8 @@ def markdown(doc: dict) -> str:
     lines = [f"Run: {doc['run']}, {doc['machine']}, load average {doc['load_average_at_start']:.2f} "
              f"at start, {doc['load_average_at_end']:.2f} at end (a shared machine: compare "
              f"ratios within one run); median of {doc['repeat']} fresh processes after a "
-             "warm-up run (warm cache)." + (
+             "warm-up run (warm cache), each started once the background compiles of the "
+             "one before have landed." + (
                  " PYTHONDONTWRITEBYTECODE was set here and is lifted for the timed "
                  "processes: Python writes hexopt's bytecode caches at the first import, as "
                  "it does for a user (the fresh-machine run starts without them)."
