@@ -173,9 +173,8 @@ def wait_for_builds(cache: Path | None = None, timeout_s: float = 900.0) -> floa
     Each command still pays for the builds it starts while it runs.
     """
     if cache is None:
-        env = os.environ.get("HEXOPT_CACHE")
-        cache = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME") or
-                                           Path.home() / ".cache") / "hexopt"
+        from hexopt.compiled import cache_dir
+        cache = cache_dir()
     t = time.perf_counter()
     while list(Path(cache).glob("*.building")) and time.perf_counter() - t < timeout_s:
         time.sleep(1.0)
