@@ -2,8 +2,9 @@
 compile of Ipopt's NLPs.
 
 Checks: the search with two worker processes returns the records, gaits and orbits of the
-serial search, in the same order, and so do the circling families from a pitchfork (protocol III at 0.34 and 0.35 m/s: straight gaits with
-a real eigenvalue above 1 that settle onto circling gaits); protocol IV at 0.46 m/s settles
+serial search, in the same order (protocol III at 0.34 and 0.35 m/s: straight gaits with
+a real eigenvalue above 1 that settle onto circling gaits), and so do the circling
+families from protocol I's pitchfork near 0.207 m/s; protocol IV at 0.46 m/s settles
 to a period-1 "orbit" of stances that last nothing (the motion breaks down and repeats),
 reported without gait solves; and a gait NLP under policy ``auto`` switches Ipopt to
 compiled code once it has cost IPOPT_COMPILE_AFTER_S (a detached build the solves do not

@@ -248,9 +248,8 @@ def _monotone_runs(gaits):
 
 def _solve_chunk(task) -> dict:
     """Worker: continue the straight branch over one chunk of speeds (picklable)."""
-    from hexopt.app.problem import Problem
     problem_dict, speeds = task
-    problem = Problem.model_validate(problem_dict)
+    problem = _worker_problem(problem_dict)
     params, opts, design_at = problem.params(), solver_options(problem), _design_at(problem)
     out = {}
     for part in _outwards(speeds):
@@ -563,6 +562,7 @@ def _family_point(task) -> dict:
 
 
 def _worker_problem(problem_dict):
+    """The validated problem of a worker's task (sent as the plain dict)."""
     from hexopt.app.problem import Problem
     return Problem.model_validate(problem_dict)
 
