@@ -252,3 +252,24 @@ def test_free_names_follow_the_models_layout():
     assert len(names) == 3 * 4 + 1
     with pytest.raises(KeyError):
         entry_names(("act_l",))  # not in the paper's layout
+
+
+@pytest.mark.slow
+def test_max_margin_problem_solves_and_its_export_replays(tmp_path):
+    """``hexopt solve problems/oc_max_margin.yaml`` as a user runs it (~9 s): exit 0, and the
+    replay of the exported files finds the NLP's nearly deadbeat gait.  Its three moduli
+    (~0.008) are small against entries of the Jacobian up to ~30: at one fixed relative
+    step of 1e-4 the map's noise put the replay's largest modulus at 0.0127 against the
+    NLP's 0.0082 (cluster difference 3.9e-3) and the solve exited 1 (found 2026-12-23)."""
+    import json
+    from hexopt.cli import main
+    from hexopt.design.actuation.solve import RADIUS_TOL
+    assert main(["solve", str(ROOT / "problems" / "oc_max_margin.yaml"), "--out",
+                 str(tmp_path), "-q"]) == 0
+    opt = json.loads((tmp_path / "solution.json").read_text())["optimum"]
+    assert opt["success"] and opt["status"] == "Solve_Succeeded"
+    (check,) = opt["recheck"]
+    assert check["converged"] and check["cluster_size"] == 3
+    assert check["cluster_difference"] <= RADIUS_TOL
+    # the margin the replay measures, against the NLP's to the re-check's tolerance
+    assert check["margin"] == pytest.approx(1 - check["nlp_spectral_radius"], abs=RADIUS_TOL)

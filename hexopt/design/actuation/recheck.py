@@ -9,7 +9,8 @@ downward zero ends the stance).  The gait is the fixed point of the half-stride 
 followed by the reflection S (straight gaits; both stances and no reflection when the
 tripods differ) in (v, delta, omega), found by Newton's method with a finite-difference
 Jacobian; its spectral radius is that of the central-difference Jacobian of the
-full-stride map (the squares of the half-stride map's eigenvalues).
+full-stride map (the squares of the half-stride map's eigenvalues), each column at the
+step where it agrees best with a smaller one (:func:`spectral_jacobian`).
 
 At a margin optimum the three eigenvalues sit on one circle (often a triple or
 defective eigenvalue): their finite-difference estimates then move like h^(1/3) of the
@@ -146,29 +147,87 @@ class ScheduleModel:
 
     def half_map(self, x):
         """Half-stride map with the reflection S (symmetric) in (v, delta, omega)."""
-        s, _, _, _ = self.stance(self.section_state(x), 1)
+        return self.half_map_legs(x)[0]
+
+    def half_map_legs(self, x):
+        """The half-stride map at ``x`` and the lifting leg (0-2) of its stance."""
+        s, _, j, _ = self.stance(self.section_state(x), 1)
         v, delta, omega = self.section(s)
-        return np.array([v, -delta, -omega])
+        return np.array([v, -delta, -omega]), (j,)
 
     def full_map(self, x):
-        s, _, _, _ = self.stance(self.section_state(x), 1)
-        s, _, _, _ = self.stance(s, -1)
-        return self.section(s)
+        return self.full_map_legs(x)[0]
+
+    def full_map_legs(self, x):
+        """The full-stride map at ``x`` and the lifting legs (0-2) of its two stances."""
+        s, _, j1, _ = self.stance(self.section_state(x), 1)
+        s, _, j2, _ = self.stance(s, -1)
+        return self.section(s), (j1, j2)
 
 
-def _fd_jacobian(f, x, rel=1e-6, order=2):
-    """Central-difference Jacobian, second order (2 evaluations per column) or fourth (4)."""
+def _fd_jacobian(f, x, rel=1e-6):
+    """Central-difference Jacobian (2 evaluations per column)."""
     n = len(x)
     J = np.zeros((n, n))
     for i in range(n):
         h = rel * max(abs(x[i]), 1e-2)
         e = np.zeros(n)
         e[i] = h
-        if order == 4:
-            J[:, i] = (-f(x + 2 * e) + 8 * f(x + e) - 8 * f(x - e) + f(x - 2 * e)) / (12 * h)
-        else:
-            J[:, i] = (f(x + e) - f(x - e)) / (2 * h)
+        J[:, i] = (f(x + e) - f(x - e)) / (2 * h)
     return J
+
+
+#: Relative steps of the spectral Jacobian's central differences, smallest first.
+SPECTRAL_STEPS = (1e-4, 3e-4, 1e-3, 3e-3)
+
+
+def spectral_jacobian(sm: ScheduleModel, x, steps=SPECTRAL_STEPS) -> dict:
+    """Central-difference Jacobian of the full-stride map at the fixed point ``x``, each
+    column at the step whose estimate agrees best with its neighbours.
+
+    No single step suits every optimum.  The map's noise (~2e-9 in omega, from the liftoff
+    event) over a small step swamps the small eigenvalues of a margin optimum: at a
+    relative step of 1e-4 the delta column's step is 1e-6 rad, and ``oc_max_margin``'s
+    moduli came out 0.0127 against the NLP's 0.0082.  A large step can cross a corner of
+    the map, where another leg lifts first (``oc_min_moment``'s v column at 1e-3).
+
+    So each column is differenced at the steps of ``steps`` in turn, up to the first
+    whose perturbed strides lift other legs than the stride at ``x``, or until the change
+    between neighbouring steps grows again.  A step's error estimate is the larger change
+    to its neighbours; the step with the smallest is kept (the smaller on a tie).  For a
+    symmetric gait the half-stride map with the reflection, G, is differenced (half the
+    integration) and the full-stride Jacobian is DG^2, exact at a fixed point of G.
+
+    Returns
+    -------
+    dict
+        ``J`` (3, 3) full-stride Jacobian, ``steps`` [the unknowns' units] and ``errors``
+        (the kept estimate's max abs change, per column of DG or of the full-stride
+        Jacobian; NaN where only one step was usable).
+    """
+    step_map = sm.half_map_legs if sm.symmetric else sm.full_map_legs
+    legs = step_map(x)[1]
+    D, chosen, errors = np.zeros((3, 3)), [], []
+    for i in range(3):
+        cols, changes = [], []
+        for rel in steps:
+            h = rel * max(abs(x[i]), 1e-2)
+            e = np.zeros(3)
+            e[i] = h
+            (fp, lp), (fm, lm) = step_map(x + e), step_map(x - e)
+            if cols and (lp != legs or lm != legs):
+                break  # across a corner: this step and larger ones are not used
+            cols.append((h, (fp - fm) / (2 * h)))
+            if len(cols) > 1:
+                changes.append(float(np.max(np.abs(cols[-1][1] - cols[-2][1]))))
+                if len(changes) > 1 and changes[-1] > changes[-2]:
+                    break
+        est = [max(changes[max(k - 1, 0):k + 1], default=math.nan) for k in range(len(cols))]
+        k = min(range(len(cols)), key=lambda k: (est[k], k)) if changes else 0
+        D[:, i] = cols[k][1]
+        chosen.append(float(cols[k][0]))
+        errors.append(est[k])
+    return {"J": D @ D if sm.symmetric else D, "steps": chosen, "errors": errors}
 
 
 def cluster_radius(moduli, width=1e-2):
@@ -181,7 +240,8 @@ def cluster_radius(moduli, width=1e-2):
     return float(np.prod(m[:k]) ** (1.0 / k)), k
 
 
-def recheck_schedules(directory, tol=1e-7, max_iter=12, fd_step=1e-4, spectral_step=1e-4) -> dict:
+def recheck_schedules(directory, tol=1e-7, max_iter=12, fd_step=1e-4,
+                      spectral_steps=SPECTRAL_STEPS) -> dict:
     """Find the gait of the exported schedules in ``directory`` and its spectral radius.
 
     Parameters
@@ -192,11 +252,11 @@ def recheck_schedules(directory, tol=1e-7, max_iter=12, fd_step=1e-4, spectral_s
         a Newton run stalled at 1.4e-8 after 12 iterations and the replay failed.
     fd_step : float
         Relative step of the Newton iteration's central differences.
-    spectral_step : float
-        Relative step of the central differences of the spectral Jacobian: the map's noise
-        (~4e-9) over the step against the truncation, and small enough not to cross a
-        corner of the map (an optimum may keep a second force only 1e-4 N above zero at
-        liftoff: a step of 3e-3 there switches the lifting leg).
+    spectral_steps : tuple of float
+        Relative steps of the spectral Jacobian (:func:`spectral_jacobian`: each column at
+        the step that agrees best with the next, never one that switches the lifting leg;
+        an optimum may keep a second force only 1e-4 N above zero at liftoff, where a step
+        of 3e-3 switches it).
 
     Returns
     -------
@@ -206,6 +266,7 @@ def recheck_schedules(directory, tol=1e-7, max_iter=12, fd_step=1e-4, spectral_s
         ``stance_durations_s``, ``liftoff_legs`` (1-6), ``mean_speed_mps``,
         ``eigenvalues`` ([re, im] of the full-stride FD Jacobian), ``spectral_radius``,
         ``margin``, ``nlp_spectral_radius`` (from the metadata) and ``radius_difference``,
+        ``jacobian_steps`` and ``jacobian_errors`` (per column, :func:`spectral_jacobian`),
         ``newton_iterations``; and the stride measures of the replay, ``work_J``,
         ``force_deviation`` and ``moment_cost_N2m2s`` (:func:`replay_measures`).
     """
@@ -226,8 +287,8 @@ def recheck_schedules(directory, tol=1e-7, max_iter=12, fd_step=1e-4, spectral_s
         J = _fd_jacobian(G, x, fd_step) - np.eye(3)
         x = x - np.linalg.solve(J, r)
     residual, x = best
-    J_full = _fd_jacobian(sm.full_map, x, spectral_step)
-    lam = np.linalg.eigvals(J_full)
+    spectral = spectral_jacobian(sm, x, spectral_steps)
+    lam = np.linalg.eigvals(spectral["J"])
     radius = float(np.abs(lam).max())
     s_td = sm.section_state(x)
     s_mid, T1, j1, _ = sm.stance(s_td, 1)
@@ -241,6 +302,7 @@ def recheck_schedules(directory, tol=1e-7, max_iter=12, fd_step=1e-4, spectral_s
            "mean_speed_mps": float(math.hypot(*(s_end[:2] - s_td[:2])) / (T1 + T2)),
            "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
            "spectral_radius": radius, "margin": 1.0 - radius,
+           "jacobian_steps": spectral["steps"], "jacobian_errors": spectral["errors"],
            "nlp_spectral_radius": nlp_radius,
            "radius_difference": (abs(radius - nlp_radius) if nlp_radius is not None
                                  else None)}

@@ -9,6 +9,7 @@ schedules`) and re-check them with the independent replay
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,6 +87,19 @@ class ActuationResult:
         }
 
 
+def _replay_disagrees(check: dict) -> str:
+    """The replay's failure in words (``check`` from ``recheck_schedules``)."""
+    if not check.get("converged"):
+        return ("the replay of the exported schedules found no gait: "
+                + check.get("message", f"Newton's residual {check.get('residual', math.nan):.2g}"))
+    what = "top eigenvalue cluster's radius" if "cluster_difference" in check else "spectral radius"
+    replay, nlp = (check["cluster_radius"], check["nlp_cluster_radius"]) \
+        if "cluster_difference" in check else (check["spectral_radius"],
+                                              check["nlp_spectral_radius"])
+    return (f"the replay of the exported schedules disagrees: {what} {replay:.6g} against "
+            f"the NLP's {nlp:.6g} (difference {abs(replay - nlp):.2g} > {RADIUS_TOL:g})")
+
+
 def solve_actuation(params, design, spec: ActuationSpec, out_dir, options=None) -> ActuationResult:
     """Solve, export to ``out_dir`` (schedules.csv/json/mat) and re-check from the files."""
     t0 = time.perf_counter()
@@ -113,8 +127,7 @@ def solve_actuation(params, design, spec: ActuationSpec, out_dir, options=None) 
     replay_ok = bool(check.get("converged")) and (diff is None or diff <= RADIUS_TOL)
     success = bool(res.success) and replay_ok
     msg = ("optimum found; the exported schedules replay to it" if success else
-           f"Ipopt: {res.status}" if not res.success else
-           f"the replay of the exported schedules disagrees: {check}")
+           f"Ipopt: {res.status}" if not res.success else _replay_disagrees(check))
     solver = {"status": res.status, "success": bool(res.success), "iterations": res.iterations,
               "time_s": res.time_s,
               "derivatives_build_s": anlp.stack.derivatives_build_s,
