@@ -92,11 +92,14 @@ def test_a_frozen_period_one_motion_seeds_no_solves(monkeypatch):
     assert res["gaits"] == [] and calls == []
 
 
-@pytest.mark.slow  # gcc on even a 4-interval gait NLP takes ~30-50 s on two busy cores
+@pytest.mark.slow  # gcc on even a 4-interval gait NLP takes ~30-50 s at -O2 on two busy cores
 @needs_cc
 def test_ipopt_switches_to_compiled_code_once_it_has_cost_enough(tmp_path, monkeypatch):
     monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
     monkeypatch.setattr(periodic, "IPOPT_COMPILE_AFTER_S", 1e-9)  # any solve is enough
+    # the switch is under test, not the optimiser: -O0 builds the same library's code
+    # several times faster (153 s at -O2 in a suite run beside other tests' builds)
+    monkeypatch.setattr(periodic, "GAIT_NLP_FLAGS", ("-O0",))
     compiled.configure("auto")
     try:
         P, d = Params(), Design(0.25, 10.0)

@@ -119,6 +119,9 @@ from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap,
 #: Ipopt time [s] one NLP may take in a process before policy ``auto`` compiles it.
 IPOPT_COMPILE_AFTER_S = 10.0
 
+#: gcc flags of the gait NLP's library (read at each build, and part of its cache key).
+GAIT_NLP_FLAGS = compiled.DEFAULT_FLAGS
+
 
 @dataclass
 class NLPResult:
@@ -766,8 +769,9 @@ class GaitNLP:
             plain = self.square and self.design is None and not self.shared
             recipe = recipe_of(self.mdl, self.formulation, repr(self.grids),
                                repr(self._hessian)) if plain else None
-            self._nlp_key = compiled.recipe_key("gait_nlp", *recipe) if recipe is not None \
-                else compiled.function_key(self._functions())
+            self._nlp_key = (compiled.recipe_key("gait_nlp", *recipe, flags=GAIT_NLP_FLAGS)
+                             if recipe is not None
+                             else compiled.function_key(self._functions(), GAIT_NLP_FLAGS))
         return self._nlp_key
 
     def compile(self) -> bool:
@@ -780,7 +784,7 @@ class GaitNLP:
             key = self._key()
             sol = compiled.cached_nlp("gait_nlp", key, self._opts, solver_name="gait") or \
                 compiled.compile_nlp(self._functions(), "gait_nlp", key, self._opts,
-                                     compiled.DEFAULT_FLAGS, solver_name="gait")
+                                     GAIT_NLP_FLAGS, solver_name="gait")
             if sol is not None:
                 self.solver, self.compiled = sol, True
         return self.compiled
@@ -818,7 +822,7 @@ class GaitNLP:
             # they are).
             self._compile_tried = self._awaiting_build = True
             compiled.start_nlp_build(self._uncompiled.oracle(), self._opts, "gait_nlp",
-                                     self._nlp_key, compiled.DEFAULT_FLAGS)
+                                     self._nlp_key, GAIT_NLP_FLAGS)
 
     # -- Newton on the condensed equations --------------------------------------------------
     def _z_index(self):
