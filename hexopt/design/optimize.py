@@ -64,6 +64,8 @@ OBJECTIVES = ("min_moment", "min_peak_moment", "max_margin")
 #: Lower bound of the half-stride radius bound rho.
 RHO_MIN = 0.0
 MARGIN_FORMS = ("deflated", "jury")
+#: Ipopt's largest Hessian regularisation in the design NLPs (its default is 1e20).
+MAX_HESSIAN_PERTURBATION = 1e10
 #: Entry names of the foot placements (b1_e1, b1_e2, ..., b3_e2).
 FEET = entry_names("feet")
 
@@ -504,8 +506,13 @@ class DesignNLP:
             stack_vars.append(StackVariable("peak", peak, 0.0, np.inf))
         f = {"max_margin": rho, "min_moment": sum(costs) / scales["cost"],
              "min_peak_moment": peak}[objective]
+        # max_hessian_perturbation: Ipopt's default (1e20) let the Sect. 4.3 touchdown-law
+        # NLP, on one two-core AMD EPYC machine, walk into regularisations of 1e15 with a
+        # dual infeasibility of 1e17, and at ~20 s an iteration (MUMPS reallocating) never
+        # end; capped at 1e10 it takes another path and converges (306 iterations, 138 s).
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-9, "ipopt.max_iter": 500, "ipopt.mu_strategy": "adaptive"}
+                "ipopt.tol": 1e-9, "ipopt.max_iter": 500, "ipopt.mu_strategy": "adaptive",
+                "ipopt.max_hessian_perturbation": MAX_HESSIAN_PERTURBATION}
         if hessian != "exact":
             opts["ipopt.hessian_approximation"] = "limited-memory"
         opts.update({f"ipopt.{k}": v for k, v in (ipopt or {}).items()})

@@ -503,14 +503,17 @@ def report(doc) -> str:
                  + f"; Ipopt {r['solver'].get('time_s', float('nan')):.1f} s")
     L += ["", _touchdown_summary(td),
           "",
-          "Caveat (measured 2026-12-18): the touchdown-slopes NLP is hard for Ipopt ("
+          "Caveat: the touchdown-slopes NLP is hard for Ipopt ("
           f"{td['optimised_touchdown']['solver'].get('iterations', '?')} iterations in this "
-          "run, several slopes at their bounds), and its "
-          "path depends on rounding.  The same code on a two-core AMD EPYC machine did not "
-          "converge: from the same start its dual infeasibility grew to 1e17 by iteration 71, "
-          "at several seconds an iteration, and the study was stopped after 16 minutes.  A "
-          "monotone barrier or a limited-memory Hessian did not help there.  The optimum "
-          "above is a verified local optimum, not a robust one."]
+          "run, several slopes at their bounds), and its path depends on rounding.  With "
+          "Ipopt's default largest Hessian regularisation (1e20) it converged on one machine "
+          "(136 iterations, worst margin 0.6212, 2026-12-18) and not on a two-core AMD EPYC "
+          "one: there the regularisation grew to 1e15 and the dual infeasibility to 1e17 by "
+          "iteration 71, at ~20 s an iteration, and the study never ended (measured "
+          "2026-12-23, as on 2026-12-18).  The design NLPs now cap it at 1e10 "
+          "(`MAX_HESSIAN_PERTURBATION`), with which the EPYC machine converges (306 "
+          "iterations, 0.6265).  A monotone barrier or a limited-memory Hessian had not "
+          "helped.  The optimum above is a verified local optimum, not a robust one."]
     # (vi)
     L += ["", "## (vi) Fixed hips with hip torques (end of Sect. 3.2)", "",
           "V_des = 0.25 m/s, f = 10 Hz; the same design path and foot forces; liftoff at the "
