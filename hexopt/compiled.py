@@ -24,7 +24,8 @@ Where the cache lives, and switches:
 =========================  =================================================================
 
 If no compiler is found, or compilation fails, the uncompiled function is used (with a
-single warning): results are the same, only slower.
+single warning): results are the same, only slower.  At most :data:`MAX_BACKGROUND_BUILDS`
+detached builds run at once per cache (gcc's memory); later ones wait their turn.
 """
 
 from __future__ import annotations
@@ -363,8 +364,22 @@ def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = Non
 BUILD_STALE_S = 600.0
 
 
+#: Detached builds at once in one cache: gcc takes 0.3-4 GB a build, and a cold
+#: ``hexopt reproduce`` on two cores had 20 running (18 of 24 GB in use).  Past the cap a
+#: function stays uncompiled and tries again later (or in a later run).
+MAX_BACKGROUND_BUILDS = max(2, os.cpu_count() or 2)
+#: Calls of a deferred function between its tries to start a build.
+DEFERRED_RETRY_CALLS = 50
+
+
 class BuildRunning(Exception):
     """Another process is already compiling this library."""
+
+
+def builds_running() -> int:
+    """Detached builds under way in the cache (fresh ``.building`` markers)."""
+    return sum(1 for age in map(_age, cache_dir().glob("*.building"))
+               if age is not None and age < BUILD_STALE_S)
 
 
 def _claim(marker: Path) -> bool:
@@ -494,6 +509,7 @@ class LazyFunction:
         self.calls, self.compiled, self._tried = 0, False, False
         self.uncompiled_s = 0.0  # seconds spent building fn and in its calls, this process
         self._impl, self._key, self._build, self._elsewhere = fn, key, None, False
+        self._deferred_at = None  # calls when a build was put off (too many running)
         if enabled() and mode() == "auto" and is_cached(self.name, self.key):
             self.compile()
 
@@ -540,6 +556,9 @@ class LazyFunction:
         if is_cached(self.name, self.key):
             self.compile()
             return
+        if builds_running() >= MAX_BACKGROUND_BUILDS:
+            self._deferred_at = self.calls
+            return
         try:
             self._build = BackgroundBuild(self.function, self.flags, self.key)
         except BuildRunning:  # another process compiles it: load it when it is there
@@ -561,6 +580,10 @@ class LazyFunction:
         elif self._elsewhere and self.calls % 50 == 0 and is_cached(self.name, self.key):
             self._elsewhere = False
             self.compile()  # loads the other process's library
+        elif self._deferred_at is not None and \
+                self.calls - self._deferred_at >= DEFERRED_RETRY_CALLS:
+            self._deferred_at = None
+            self._start_build()
         if not self._tried and self.calls >= (1 if mode() == "eager" else compile_after()):
             if mode() == "eager":
                 self.compile()
@@ -664,7 +687,8 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
     serialization (the same derivatives), writes the C, runs the compiler under ``nice``
     and installs the library atomically.  A ``.building`` marker keeps other processes
     from starting the same build (stale after :data:`BUILD_STALE_S`), and while one NLP
-    build runs no other starts (:func:`_nlp_build_running`).
+    build runs no other starts (:func:`_nlp_build_running`), nor any while
+    :data:`MAX_BACKGROUND_BUILDS` builds of any kind run.
     """
     import json
     import sys
@@ -672,7 +696,8 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
         return False
     lib = _library_path(name, key)
     marker = lib.with_suffix(".building")
-    if lib.exists() or _nlp_build_running(name) or not _claim(marker):
+    if lib.exists() or _nlp_build_running(name) or builds_running() >= MAX_BACKGROUND_BUILDS \
+            or not _claim(marker):
         return False
     tmpdir = Path(tempfile.mkdtemp(prefix=f"{name}_", dir=cache_dir()))
     (tmpdir / "oracle.casadi").write_text(oracle.serialize())
