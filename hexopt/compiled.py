@@ -376,9 +376,11 @@ class BuildRunning(Exception):
     """Another process is already compiling this library."""
 
 
-def builds_running() -> int:
-    """Detached builds under way in the cache (fresh ``.building`` markers)."""
-    return sum(1 for age in map(_age, cache_dir().glob("*.building"))
+def builds_running(name: str | None = None) -> int:
+    """Detached builds under way in the cache (fresh ``.building`` markers), of the
+    libraries of ``name`` only if given."""
+    pattern = f"{name}_*.building" if name else "*.building"
+    return sum(1 for age in map(_age, cache_dir().glob(pattern))
                if age is not None and age < BUILD_STALE_S)
 
 
@@ -723,8 +725,7 @@ def _nlp_build_running(name: str) -> bool:
     study alone has a dozen stack structures (twelve builds at once filled 20 of 24 GB).
     The others are built by later runs, one after another.
     """
-    return any(age is not None and age < BUILD_STALE_S
-               for age in map(_age, cache_dir().glob(f"{name}_*.building")))
+    return builds_running(name) > 0
 
 
 def _build_nlp(tmpdir: Path) -> int:

@@ -165,14 +165,21 @@ class ScheduleModel:
         return self.section(s), (j1, j2)
 
 
+def _step(x, i, rel):
+    """Unknown ``i``'s difference step (relative ``rel``, floored at 1e-2 of its unit) as a
+    vector along it, and its length."""
+    h = rel * max(abs(x[i]), 1e-2)
+    e = np.zeros(len(x))
+    e[i] = h
+    return e, h
+
+
 def _fd_jacobian(f, x, rel=1e-6):
     """Central-difference Jacobian (2 evaluations per column)."""
     n = len(x)
     J = np.zeros((n, n))
     for i in range(n):
-        h = rel * max(abs(x[i]), 1e-2)
-        e = np.zeros(n)
-        e[i] = h
+        e, h = _step(x, i, rel)
         J[:, i] = (f(x + e) - f(x - e)) / (2 * h)
     return J
 
@@ -211,9 +218,7 @@ def spectral_jacobian(sm: ScheduleModel, x, steps=SPECTRAL_STEPS) -> dict:
     for i in range(3):
         cols, changes = [], []
         for rel in steps:
-            h = rel * max(abs(x[i]), 1e-2)
-            e = np.zeros(3)
-            e[i] = h
+            e, h = _step(x, i, rel)
             (fp, lp), (fm, lm) = step_map(x + e), step_map(x - e)
             if cols and (lp != legs or lm != legs):
                 break  # across a corner: this step and larger ones are not used

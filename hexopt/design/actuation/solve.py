@@ -92,10 +92,12 @@ def _replay_disagrees(check: dict) -> str:
     if not check.get("converged"):
         return ("the replay of the exported schedules found no gait: "
                 + check.get("message", f"Newton's residual {check.get('residual', math.nan):.2g}"))
-    what = "top eigenvalue cluster's radius" if "cluster_difference" in check else "spectral radius"
-    replay, nlp = (check["cluster_radius"], check["nlp_cluster_radius"]) \
-        if "cluster_difference" in check else (check["spectral_radius"],
-                                              check["nlp_spectral_radius"])
+    if "cluster_difference" in check:
+        what, replay, nlp = ("top eigenvalue cluster's radius", check["cluster_radius"],
+                             check["nlp_cluster_radius"])
+    else:
+        what, replay, nlp = ("spectral radius", check["spectral_radius"],
+                             check["nlp_spectral_radius"])
     return (f"the replay of the exported schedules disagrees: {what} {replay:.6g} against "
             f"the NLP's {nlp:.6g} (difference {abs(replay - nlp):.2g} > {RADIUS_TOL:g})")
 
