@@ -6,7 +6,18 @@ Start from a problem file (``hexopt validate problems/preferred.yaml``) or from 
 stays fast.
 """
 
+import os as _os
+
 __version__ = "0.1.0"
+
+#: One BLAS thread per process, unless the user chose otherwise.  OpenBLAS (CasADi's, under
+#: Ipopt's MUMPS, and numpy's) starts a thread per core, and its idle threads spin: beside
+#: hexopt's worker processes they took cores from the other workers (Fig. 14 on 2 cores:
+#: 41.6 s with 9.4 s of system time, 33.4 s and 1.2 s with one thread).  The thread count
+#: also decided MUMPS's last bits, so results depended on the machine's core count.  Set
+#: before anything loads a BLAS library; child processes inherit it.
+BLAS_THREADS_ENV = "OPENBLAS_NUM_THREADS"
+_os.environ.setdefault(BLAS_THREADS_ENV, "1")
 
 # The main entry points, imported on first use so ``import hexopt`` stays light.
 _LAZY = {

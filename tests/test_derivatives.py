@@ -61,6 +61,30 @@ def test_actuation_derivatives_equal_casadis():
         np.testing.assert_allclose(J, J_ref, rtol=0, atol=1e-13 * np.abs(J_ref).max())
 
 
+def test_threaded_intervals_give_the_serial_numbers_bit_for_bit(monkeypatch):
+    """The per-interval maps shared among threads (derivatives.THREADS) evaluate every
+    interval with the same operations: the same Hessian and Jacobian, bit for bit."""
+    from hexopt.transcription import derivatives
+    spec = ActuationSpec(weights=(("work", 1.0), ("margin", 0.5)), n_basis=4, force_band=0.3,
+                         min_margin=0.1)
+    st = build(Params(), Design(V_des=0.25, f_hz=10.0), spec, SolverOptions(intervals=6)).stack
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal(st.x.shape[0]) * 1e-2 + 0.1
+    lam = rng.standard_normal(st.g.shape[0])
+    out = {}
+    for threads in (1, 3):
+        monkeypatch.setattr(derivatives, "THREADS", threads)
+        H = lagrangian_hessian(st.x, st.p, st.f, st.g, st.calls)
+        J = constraint_jacobian(st.x, st.p, st.g, st.calls)
+        names = {n for k in range(H.n_instructions()) if H.instruction_MX(k).is_call()
+                 for n in [H.instruction_MX(k).which_function().class_name()]}
+        assert ("ThreadMap" in names) == (threads > 1)  # the threaded map is really used
+        out[threads] = (H(x, st.p_value, 0.3, lam).full(), J(x, st.p_value)[1].full())
+    assert np.abs(out[1][0]).max() > 1.0
+    for a, b in zip(out[1], out[3]):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_a_lagrangian_nonlinear_in_a_call_is_refused():
     s = ca.SX.sym("s", 2)
     fn = ca.Function("sq", [s], [ca.sin(s)])

@@ -511,8 +511,10 @@ def report(doc) -> str:
           "one: there the regularisation grew to 1e15 and the dual infeasibility to 1e17 by "
           "iteration 71, at ~20 s an iteration, and the study never ended (measured "
           "2026-12-23, as on 2026-12-18).  The design NLPs now cap it at 1e10 "
-          "(`MAX_HESSIAN_PERTURBATION`), with which the EPYC machine converges (306 "
-          "iterations, 0.6265).  A monotone barrier or a limited-memory Hessian had not "
+          "(`MAX_HESSIAN_PERTURBATION`), with which the EPYC machine converges: to 0.6265 "
+          "in 306 iterations with OpenBLAS's thread per core, and to 0.6212 in 337 with "
+          "the one BLAS thread hexopt now sets (both 2026-12-23; the thread count changes "
+          "MUMPS's rounding).  A monotone barrier or a limited-memory Hessian had not "
           "helped.  The optimum above is a verified local optimum, not a robust one."]
     # (vi)
     L += ["", "## (vi) Fixed hips with hip torques (end of Sect. 3.2)", "",

@@ -28,7 +28,20 @@ Both evaluate in CasADi's virtual machine: the sensitivity step's per-interval H
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
+
+#: Threads over which the per-interval derivative functions are mapped (CasADi's
+#: ``"thread"`` map).  Each interval is evaluated by one thread with the same operations,
+#: so the numbers do not depend on the count.  Measured on ``oc_max_margin.yaml`` (two
+#: cores, one BLAS thread): its Ipopt solve 2.37 s -> 1.77 s, the Hessian 88 -> 55 ms a call.
+THREADS = min(4, os.cpu_count() or 1)
+
+
+def _mapped(fn: ca.Function, n: int) -> ca.Function:
+    """``fn.map(n)``, its intervals shared among :data:`THREADS` threads."""
+    return fn.map(n, "thread", THREADS) if THREADS > 1 and n > 1 else fn.map(n)
 
 
 class NotStructured(ValueError):
@@ -148,7 +161,7 @@ def constraint_jacobian(x, p, g, calls) -> ca.Function:
     j = 0
     for c in calls:
         iv = _Intervals(c, x, p)
-        J_map = _interval_jacobian(iv).map(c.n)(*c.inputs)
+        J_map = _mapped(_interval_jacobian(iv), c.n)(*c.inputs)
         d = J_map.shape[1] // c.n
         Cc = C[j:j + len(c.outputs)]
         j += len(c.outputs)
@@ -193,7 +206,7 @@ def lagrangian_hessian(x, p, f, g, calls) -> ca.Function:
         iv = _Intervals(c, x, p)
         mu_c = mu[j:j + len(c.outputs)]
         j += len(c.outputs)
-        H_map = _interval_hessian(iv).map(c.n)(*c.inputs, *mu_c)
+        H_map = _mapped(_interval_hessian(iv), c.n)(*c.inputs, *mu_c)
         d = H_map.shape[0]
         for k in range(c.n):
             A = iv.A[k]
