@@ -172,11 +172,9 @@ def wait_for_builds(cache: Path | None = None, timeout_s: float = 900.0) -> floa
     cores): left running they would slow the next command's timing, which is not theirs.
     Each command still pays for the builds it starts while it runs.
     """
-    if cache is None:
-        from hexopt.compiled import cache_dir
-        cache = cache_dir()
+    from hexopt.compiled import builds_running  # fresh markers: a killed build's is stale
     t = time.perf_counter()
-    while list(Path(cache).glob("*.building")) and time.perf_counter() - t < timeout_s:
+    while builds_running(cache=cache) and time.perf_counter() - t < timeout_s:
         time.sleep(1.0)
     return time.perf_counter() - t
 

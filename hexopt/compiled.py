@@ -376,11 +376,11 @@ class BuildRunning(Exception):
     """Another process is already compiling this library."""
 
 
-def builds_running(name: str | None = None) -> int:
+def builds_running(name: str | None = None, cache: Path | None = None) -> int:
     """Detached builds under way in the cache (fresh ``.building`` markers), of the
-    libraries of ``name`` only if given."""
+    libraries of ``name`` only if given; in ``cache`` instead of this process's."""
     pattern = f"{name}_*.building" if name else "*.building"
-    return sum(1 for age in map(_age, cache_dir().glob(pattern))
+    return sum(1 for age in map(_age, Path(cache or cache_dir()).glob(pattern))
                if age is not None and age < BUILD_STALE_S)
 
 
