@@ -22,8 +22,10 @@ graph without the calls (small); J_k and H_k from one per-interval function per 
 with respect to the inputs that vary, mapped over the intervals.  The results are the
 same matrices as CasADi's up to rounding (``tests/test_derivatives.py``).  Measured at 20
 intervals: Hessian 1.5 s to build instead of 15 s, 82 ms against 91 ms per evaluation.
-Both evaluate in CasADi's virtual machine: the sensitivity step's per-interval Hessian is
-21 MB of C, which gcc -O2 had not compiled after 10 minutes.
+Both evaluate in CasADi's virtual machine, each map's intervals shared among
+:data:`THREADS` threads: the sensitivity step's per-interval Hessian is 21 MB of C in one
+function, which gcc -O2 had not compiled after 10 minutes and -O0 had taken 20 GB of memory
+on after 2 (docs/design.md).
 """
 
 from __future__ import annotations
