@@ -510,8 +510,9 @@ class DesignNLP:
         # NLP, on one two-core AMD EPYC machine, walk into regularisations of 1e15 with a
         # dual infeasibility of 1e17, and at ~20 s an iteration (MUMPS reallocating) never
         # end; capped at 1e10 it takes another path and converges (306 iterations, 138 s,
-        # with OpenBLAS's thread per core; 337 iterations with one BLAS thread).  Whether
-        # one BLAS thread alone would have converged without the cap was not tried.
+        # with OpenBLAS's thread per core; 337 iterations with one BLAS thread).  One BLAS
+        # thread without the cap does not blow up but stops at max_iter (500 iterations,
+        # 235 s, worst margin 0.6145): the cap stays.
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9, "ipopt.max_iter": 500, "ipopt.mu_strategy": "adaptive",
                 "ipopt.max_hessian_perturbation": MAX_HESSIAN_PERTURBATION}
