@@ -368,8 +368,9 @@ BUILD_STALE_S = 600.0
 #: ``hexopt reproduce`` on two cores had 20 running (18 of 24 GB in use).  Past the cap a
 #: function stays uncompiled and tries again later (or in a later run).
 MAX_BACKGROUND_BUILDS = max(2, os.cpu_count() or 2)
-#: Calls of a deferred function between its tries to start a build.
-DEFERRED_RETRY_CALLS = 50
+#: Calls between a waiting function's looks at the cache: for the library another process
+#: builds, or, for a build put off by the cap, for a free place to start its own.
+RECHECK_CALLS = 50
 
 
 class BuildRunning(Exception):
@@ -579,11 +580,11 @@ class LazyFunction:
         self.calls += 1
         if self._build is not None and self._build.done():
             self._finish_build()
-        elif self._elsewhere and self.calls % 50 == 0 and is_cached(self.name, self.key):
+        elif self._elsewhere and self.calls % RECHECK_CALLS == 0 and is_cached(self.name, self.key):
             self._elsewhere = False
             self.compile()  # loads the other process's library
         elif self._deferred_at is not None and \
-                self.calls - self._deferred_at >= DEFERRED_RETRY_CALLS:
+                self.calls - self._deferred_at >= RECHECK_CALLS:
             self._deferred_at = None
             self._start_build()
         if not self._tried and self.calls >= (1 if mode() == "eager" else compile_after()):

@@ -367,7 +367,7 @@ def test_a_detached_build_runs_at_the_lowest_priority_of_its_own_session():
 def test_no_build_starts_while_the_cap_of_builds_runs(tmp_path, monkeypatch):
     """With MAX_BACKGROUND_BUILDS fresh markers in the cache a function that reaches its
     threshold starts no gcc (a cold reproduce had 20 at once, 18 of 24 GB in use); once
-    they are gone it starts one at its next retry, DEFERRED_RETRY_CALLS calls later.  An
+    they are gone it starts one at its next retry, RECHECK_CALLS calls later.  An
     NLP build is refused the same way."""
     monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
     compiled.configure("auto", after=2)
@@ -378,7 +378,7 @@ def test_no_build_starts_while_the_cap_of_builds_runs(tmp_path, monkeypatch):
         assert compiled.builds_running() == compiled.MAX_BACKGROUND_BUILDS
         x = ca.SX.sym("x")
         lazy = compiled.LazyFunction(ca.Function("hx_test_capped", [x], [ca.cos(x) * x]))
-        for _ in range(2 + compiled.DEFERRED_RETRY_CALLS - 1):
+        for _ in range(2 + compiled.RECHECK_CALLS - 1):
             lazy(0.3)
         assert not lazy.building and not list(tmp_path.glob("hx_test_capped_*"))
         oracle = ca.Function("nlp", [x, ca.SX.sym("p", 0)], [x ** 2, x])
