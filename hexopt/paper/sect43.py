@@ -514,8 +514,10 @@ def report(doc) -> str:
           "(`MAX_HESSIAN_PERTURBATION`), with which the EPYC machine converges: to 0.6265 "
           "in 306 iterations with OpenBLAS's thread per core, and to 0.6212 in 337 with "
           "the one BLAS thread hexopt now sets (both 2026-12-23; the thread count changes "
-          "MUMPS's rounding).  A monotone barrier or a limited-memory Hessian had not "
-          "helped.  The optimum above is a verified local optimum, not a robust one."]
+          "MUMPS's rounding).  One BLAS thread without the cap does not blow up but stops "
+          "at Ipopt's 500 iterations (235 s, worst margin 0.6145), so the cap stays.  A "
+          "monotone barrier or a limited-memory Hessian had not helped.  The optimum above "
+          "is a verified local optimum, not a robust one."]
     # (vi)
     L += ["", "## (vi) Fixed hips with hip torques (end of Sect. 3.2)", "",
           "V_des = 0.25 m/s, f = 10 Hz; the same design path and foot forces; liftoff at the "
