@@ -75,14 +75,14 @@ class LocalPool:
     Parameters
     ----------
     workers : int
-        Processes (>= 2).
+        Processes (>= 1).
     warm : callable, optional
         Run once in each worker at its start (picklable).
     """
 
     def __init__(self, workers: int, warm: Callable[[], None] | None = None):
-        if int(workers) != workers or workers < 2:
-            raise ValueError(f"workers = {workers!r}: a pool needs 2 or more")
+        if int(workers) != workers or workers < 1:
+            raise ValueError(f"workers = {workers!r}: a pool needs 1 or more")
         self.workers = int(workers)
         self.executor = ProcessPoolExecutor(max_workers=self.workers,
                                             mp_context=multiprocessing.get_context("spawn"),

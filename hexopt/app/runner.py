@@ -351,9 +351,22 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
         The solution document (``Solution.to_dict()``); ``summary`` has ``n_points``,
         ``n_failed``.
     """
-    with _worker_pool(problem, workers, scheduler) as pool:
+    from hexopt.app.figures import FigureProcess
+    with _worker_pool(problem, workers, scheduler) as pool, \
+            FigureProcess(_figures_apart(problem, pool)) as figures:
         return _solve(problem, Path(out_dir), workers=workers, scheduler=scheduler,
-                      resume=resume, progress=progress, split_sweep=split_sweep, pool=pool)
+                      resume=resume, progress=progress, split_sweep=split_sweep, pool=pool,
+                      figures=figures)
+
+
+def _figures_apart(problem, pool) -> bool:
+    """Whether the figures are drawn in a process of their own
+    (:class:`~hexopt.app.figures.FigureProcess`): only beside an optimum's long Ipopt solve
+    with no worker pool.  Measured on 2 cores (median of 5): ``max_margin.yaml`` 1.92 ->
+    1.73 s; a one-gait solve has too little to overlap (1.38 -> 1.41 s), and beside a
+    pool the process only competes with the workers."""
+    optimum = problem.design.objective != "none" or problem.actuation.objective != "none"
+    return problem.output.figures and optimum and pool is None
 
 
 def _worker_pool(problem, workers, scheduler):
@@ -370,8 +383,10 @@ def _worker_pool(problem, workers, scheduler):
     return LocalPool(workers, warm=partial(_warm_worker, problem.to_dict()))
 
 
-def _solve(problem, out, *, workers, scheduler, resume, progress, split_sweep, pool) -> dict:
-    """:func:`run_solve` on the workers of ``pool`` (or None)."""
+def _solve(problem, out, *, workers, scheduler, resume, progress, split_sweep, pool,
+           figures) -> dict:
+    """:func:`run_solve` on the workers of ``pool`` (or None), drawing its figures with
+    ``figures`` (a :class:`~hexopt.app.figures.FigureProcess`)."""
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     params, opts = problem.params(), solver_options(problem)
@@ -425,8 +440,8 @@ def _solve(problem, out, *, workers, scheduler, resume, progress, split_sweep, p
         """What the outputs need from the sweep alone (done while the search runs)."""
         _export_reference(problem, gaits, out)
         exported.append(True)
-        if problem.output.figures:
-            import hexopt.plots.bifurcation  # noqa: F401  (matplotlib's import, ~0.5 s)
+        if problem.output.figures and not figures.separate:
+            import hexopt.plots.bifurcation  # noqa: F401  (matplotlib's import, ~0.7 s)
 
     circling, search, orbits = (), None, None
     if problem.analysis.circling:
@@ -452,15 +467,6 @@ def _solve(problem, out, *, workers, scheduler, resume, progress, split_sweep, p
             all_gaits, figure_jobs = add_gait_analyses(problem, params, design_at, all_gaits,
                                                        gaits, opts, out, progress,
                                                        workers=workers)
-    optimum = None
-    if problem.design.objective != "none":
-        with run.phase("optimum", what=f"design optimisation: {problem.design.objective}"):
-            optimum = _optimum(problem, out)
-    elif problem.actuation.objective != "none":
-        with run.phase("optimum", what=f"optimal control of the actuation: "
-                       f"{problem.actuation.objective}"):
-            optimum = _actuation_optimum(problem, out)
-    _warn_meaningless(all_gaits)
     ok = [g for g in all_gaits if g.success]
     failed = [g for g in records if not g.success]
     summary = Summary(n_points=len(gaits), n_failed=len(failed),
@@ -475,17 +481,35 @@ def _solve(problem, out, *, workers, scheduler, resume, progress, split_sweep, p
                         hexopt_version=__version__, problem_settings=problem.to_dict(),
                         gaits=tuple(all_gaits), bifurcations=tuple(bifurcations),
                         circling=tuple(circling), continuation=info,
-                        circling_search=search, periodic_orbits=orbits, optimum=optimum,
-                        summary=summary)
+                        circling_search=search, periodic_orbits=orbits, summary=summary)
+
+    def branch_figure(doc):
+        figures.draw("hexopt.plots.bifurcation:protocol_figure", doc, problem.frequency_law(),
+                     out / "branch.png")
+
+    # The branch figure needs the gaits and bifurcations only, final by now: drawn apart, it
+    # is drawn while the optimum is solved (its errors still come after solution.json).
+    early_branch = problem.output.figures and figures.separate
+    if early_branch:
+        branch_figure(solution.to_dict())
+    optimum = None
+    if problem.design.objective != "none":
+        with run.phase("optimum", what=f"design optimisation: {problem.design.objective}"):
+            optimum = _optimum(problem, out)
+    elif problem.actuation.objective != "none":
+        with run.phase("optimum", what=f"optimal control of the actuation: "
+                       f"{problem.actuation.objective}"):
+            optimum = _actuation_optimum(problem, out)
+    _warn_meaningless(all_gaits)
+    solution = replace(solution, optimum=optimum)
     with run.phase("outputs", what=f"schedules, solution.json and figures in {out}/"):
         if not exported:
             _export_reference(problem, gaits, out)
         solution = replace(solution, summary=replace(summary, time_s=time.perf_counter() - t0))
         doc = solution.to_dict()
         write_json_atomic(out / "solution.json", doc)  # first: a figure never costs the results
-        if problem.output.figures:
-            from hexopt.plots.bifurcation import protocol_figure
-            protocol_figure(doc, problem.frequency_law(), out / "branch.png")
+        if problem.output.figures and not early_branch:
+            branch_figure(doc)
         for job in figure_jobs:
             job()
     return doc

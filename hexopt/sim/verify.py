@@ -324,6 +324,12 @@ class StrideArrays:
     final_state: np.ndarray
 
 
+#: gcc flags of the C integrator: -O3 runs a 1500-stride chaotic run 6 % faster than -O2
+#: with bit-identical stances (no -march: FMA contraction would change the last bits
+#: from one machine to another).
+INTEGRATOR_FLAGS = ("-O3",)
+
+
 @functools.lru_cache(maxsize=None)
 def _library(mdl):
     """The compiled DOP853 stance integrator of ``mdl`` (ctypes), or None."""
@@ -333,7 +339,7 @@ def _library(mdl):
     # scipy.integrate (and scipy.optimize with it), half a second a process
     import scipy
     key = compiled._key(compiled.function_key([mdl.rhs, mdl.forces]), _DRIVER,
-                        scipy.__version__, "hx_dop853")
+                        scipy.__version__, "hx_dop853", *INTEGRATOR_FLAGS)
 
     def source():
         try:
@@ -343,7 +349,8 @@ def _library(mdl):
 
     if not compiled.is_cached("hx_dop853", key) and source() is None:
         return None
-    path = compiled.compile_source(None, "hx_dop853", key=key, make_source=source)
+    path = compiled.compile_source(None, "hx_dop853", INTEGRATOR_FLAGS, key=key,
+                                   make_source=source)
     if path is None:
         return None
     try:
