@@ -97,10 +97,11 @@ WHY = {
                    "solution.json, the schedules and the .mat file: the 1-speed run), next "
                    "to which the 26 gaits add little (the CLI time per gait below). 50x would "
                    "need the whole process in about a third of a second.",
-    "max_margin": "The imports (about 1.2 s: matplotlib 0.5 s, pydantic and the problem "
-                  "models, scipy.io for the .mat file), Ipopt on the one-speed design NLP "
-                  "(about 0.5 s compiled; the first run on a machine compiles it in the "
-                  "background) and the figure (0.2-0.4 s).",
+    "max_margin": "The imports of this process (about 0.5 s: pydantic and the problem "
+                  "models, scipy.io for the .mat files) and Ipopt on the one-speed design "
+                  "NLP (about 0.55 s compiled, its Hessian 15 ms a call; the first run on a "
+                  "machine compiles it in the background). matplotlib's import (0.7 s) and "
+                  "the branch figure run in the figure process beside them.",
     "fig14": "About 2100 gait solves. The grid points where no gait exists cost most of it "
              "(85 % of the column at 0.575 m/s, 1.2-1.9 s a point against 0.01 s): each "
              "tries up to three lifting legs with Ipopt at 60 iterations, with and without "

@@ -73,3 +73,19 @@ def test_a_branch_figure_drawn_apart_has_the_same_bytes(tmp_path):
     from hexopt.plots.bifurcation import protocol_figure
     protocol_figure(doc, law, tmp_path / "here.png")
     assert (tmp_path / "apart.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+
+
+@needs_two_cores
+def test_a_figure_sent_to_a_dead_process_is_drawn_here_at_the_exit(tmp_path):
+    """Not at once: the caller may send a figure before writing its results, and a
+    figure's error must not come before them."""
+    import signal
+    out = tmp_path / "pid"
+    with FigureProcess(True, WARM) as figs:
+        (proc,) = figs._pool.executor._processes.values()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.join(10)
+        time.sleep(0.5)  # the executor notices (a later submit raises BrokenProcessPool)
+        figs.draw("figure_targets:write_pid", out)
+        assert not out.exists()
+    assert int(out.read_text()) == os.getpid()

@@ -78,22 +78,25 @@ class FigureProcess:
 
     def draw(self, target: str, *args, **kwargs) -> None:
         """Draw ``target(*args, **kwargs)`` (``"module:function"``; the arguments are
-        pickled), in the figure process if there is one, else here and now."""
-        if self._pool is not None:
-            try:
-                fut = self._pool.executor.submit(_draw, target, args, kwargs)
-            except BrokenProcessPool:
-                self._pool = None
-            else:
-                self._pending.append((fut, target, args, kwargs))
-                return
-        _draw(target, args, kwargs)
+        pickled): in the figure process if there is one, else here and now.  A figure
+        sent to a process that has died is drawn here by :meth:`wait`, not at once (its
+        caller may not have written its results yet)."""
+        if self._pool is None:
+            _draw(target, args, kwargs)
+            return
+        try:
+            fut = self._pool.executor.submit(_draw, target, args, kwargs)
+        except BrokenProcessPool:
+            fut = None
+        self._pending.append((fut, target, args, kwargs))
 
     def wait(self) -> None:
         """Wait for every figure sent; one whose process died is drawn here."""
         pending, self._pending = self._pending, []
         for fut, target, args, kwargs in pending:
             try:
+                if fut is None:
+                    raise BrokenProcessPool("the figure process had died")
                 fut.result()
             except BrokenProcessPool:
                 _draw(target, args, kwargs)

@@ -362,9 +362,10 @@ def run_solve(problem, out_dir, *, workers=1, scheduler=None, resume=False, prog
 def _figures_apart(problem, pool) -> bool:
     """Whether the figures are drawn in a process of their own
     (:class:`~hexopt.app.figures.FigureProcess`): only beside an optimum's long Ipopt solve
-    with no worker pool.  Measured on 2 cores (median of 5): ``max_margin.yaml`` 1.92 ->
-    1.73 s; a one-gait solve has too little to overlap (1.38 -> 1.41 s), and beside a
-    pool the process only competes with the workers."""
+    with no worker pool.  Measured on 2 cores (medians of 7 alternating runs):
+    ``max_margin.yaml`` 2.09 -> 1.65 s; a one-gait solve has too little to overlap
+    (1.38 -> 1.41 s, figure drawn at the end), and beside a pool the process only
+    competes with the workers."""
     optimum = problem.design.objective != "none" or problem.actuation.objective != "none"
     return problem.output.figures and optimum and pool is None
 
