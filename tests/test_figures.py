@@ -47,6 +47,7 @@ def test_a_figure_whose_process_died_is_drawn_here(tmp_path):
 
 
 @needs_two_cores
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
 def test_an_interrupt_kills_the_process_at_once():
     figs = FigureProcess(True, WARM)
     procs = list(figs._pool.executor._processes.values())
@@ -56,9 +57,22 @@ def test_an_interrupt_kills_the_process_at_once():
             figs.draw("figure_targets:sleep", 60)
             raise KeyboardInterrupt
     for p in procs:
-        p.join(10)
-        assert not p.is_alive()
+        while not _dead(p.pid) and time.perf_counter() - t < 10:
+            time.sleep(0.05)
+        assert _dead(p.pid)
     assert time.perf_counter() - t < 10
+
+
+def _dead(pid) -> bool:
+    """Whether process ``pid`` has ended (gone, or a zombie nobody reaped yet).  Not
+    ``Process.is_alive()``: the executor's own thread reaps its workers, and a second
+    ``waitpid`` racing it reads "alive"."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            state = fh.read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return True
+    return state in ("Z", "X")
 
 
 @needs_two_cores
