@@ -526,6 +526,10 @@ def main(argv=None) -> int:
     except SolveError as err:
         print(f"hexopt: solve failed: {err}", file=sys.stderr)
         return EXIT_FAILED
+    except OSError as err:  # an output that could not be written mid-run (a disk full, a
+        # directory in a file's place); the files written before it stay
+        print(f"hexopt: error: cannot write: {err}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         hint = " (rerun with --resume to keep the finished points)" if args.command in ("solve", "scan") else ""
         print(f"hexopt: interrupted{hint}", file=sys.stderr)

@@ -287,3 +287,16 @@ def test_an_interrupt_inside_numpys_conversion_of_a_dm_exits_130(monkeypatch, ca
     monkeypatch.setattr(cli, "cmd_validate", convert)
     assert cli.main(["validate", "problems/preferred.yaml"]) == 130
     assert "hexopt: interrupted" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("problem", ["preferred.yaml", "max_margin.yaml"])
+def test_a_figure_that_cannot_be_written_fails_without_a_traceback(tmp_path, problem):
+    """A directory where branch.png goes: the figure fails after solution.json, drawn here
+    (preferred) or in the figure process (max_margin); exit 1 naming the file, no traceback."""
+    out = tmp_path / "out"
+    (out / "branch.png").mkdir(parents=True)
+    proc = hexopt("solve", f"problems/{problem}", "--out", str(out), "-q")
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "cannot write" in proc.stderr and str(out / "branch.png") in proc.stderr
+    assert json.loads((out / "solution.json").read_text())["summary"]["n_failed"] == 0
