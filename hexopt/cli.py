@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from hexopt import __version__, interrupt
+from hexopt.cores import usable_cores
 from hexopt.errors import ParameterError, ProblemError, SolveError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -100,7 +101,7 @@ def cmd_solve(args) -> int:
     # sweep stays one continuation (the same numbers as one process); an explicit
     # --workers N (or a --scheduler) also splits the sweep into chunks (agreeing to solver
     # tolerance).
-    workers = _cores() if args.workers is None else args.workers
+    workers = usable_cores() if args.workers is None else args.workers
     split = args.workers is not None or args.scheduler is not None
     doc = run_solve(problem, out, workers=workers, scheduler=args.scheduler,
                     resume=args.resume, progress=not args.quiet, verbose=args.verbose,
@@ -228,7 +229,7 @@ def cmd_reproduce(args) -> int:
     if unknown:
         raise ProblemError(f"--only {' '.join(unknown)}: no such part; choose from "
                            f"{', '.join(PARTS)}")
-    doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers or _cores(),
+    doc = run_reproduce(Path(args.out), only=args.only, workers=args.workers or usable_cores(),
                         progress=not args.quiet)
     if not args.quiet:
         for name, part in doc["parts"].items():
@@ -383,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     _parallel_options(p, "the sweep's chunks, the circling search and the basins",
                       "the sweep's chunks and the circling search",
                       default_help=f"default: the circling search and the basins on every core, "
-                                   f"here {_cores()}, and the sweep one continuation; N also "
+                                   f"here {usable_cores()}, and the sweep one continuation; N also "
                                    f"splits the sweep into N chunks")
 
     p = _command(sub, "scan", cmd_scan, "solve the gait at every sample of a parameter scan "
@@ -471,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="regenerate only these figures/tables")
     p.add_argument("--workers", type=_positive_int, default=None, metavar="N",
                    help="parallel processes (default: every core, here "
-                        f"{_cores()}); the results do not depend on it")
+                        f"{usable_cores()}); the results do not depend on it")
     return parser
 
 
@@ -485,14 +486,6 @@ def _parallel_options(p, local: str, remote: str, default_help: str | None = Non
                                      f"({default_help or 'default 1'})")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help=f"run {remote} on this dask.distributed scheduler, e.g. tcp://host:8786")
-
-
-def _cores() -> int:
-    """Cores this process may use (the default of ``reproduce --workers``)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def _configure_logging(args):

@@ -56,10 +56,10 @@ def test_solve_writes_to_results_name_and_prints_table(runner, problem_file, cap
 def test_solve_uses_every_core_but_one_continuation_by_default(runner, problem_file):
     """Without --workers the pieces that give the same numbers in any process use every
     core, and the sweep is not split (its chunks would agree only to solver tolerance)."""
-    from hexopt.cli import _cores
+    from hexopt.cores import usable_cores
     assert main(["solve", str(problem_file)]) == 0
     (_, _, _, kw), = runner.calls
-    assert kw["workers"] == _cores() and kw["split_sweep"] is False
+    assert kw["workers"] == usable_cores() and kw["split_sweep"] is False
     runner.calls.clear()
     assert main(["solve", str(problem_file), "--workers", "1"]) == 0
     assert runner.calls[0][3]["workers"] == 1

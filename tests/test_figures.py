@@ -7,11 +7,12 @@ import time
 
 import pytest
 
-from hexopt.app.figures import FigureProcess, spare_core
+from hexopt.app.figures import FigureProcess
+from hexopt.cores import usable_cores
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WARM = ("figure_warm",)  # imported by the process, never by this one
-needs_two_cores = pytest.mark.skipif(not spare_core(), reason="one core: figures drawn here")
+needs_two_cores = pytest.mark.skipif(usable_cores() < 2, reason="one core: figures drawn here")
 
 
 @needs_two_cores

@@ -14,12 +14,12 @@ files either way: the Agg backend draws the same pixels in any process).
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 from concurrent.futures.process import BrokenProcessPool
 from functools import partial
 
 from hexopt.app.parallel import LocalPool
+from hexopt.cores import usable_cores
 
 #: The module every solve's figures come from (imported by the figure process at its start).
 PLOT_MODULES = ("hexopt.plots.bifurcation",)
@@ -41,14 +41,6 @@ def _draw(target, args, kwargs):
     return _function(target)(*args, **kwargs)
 
 
-def spare_core() -> bool:
-    """Whether this process may use a second core (its CPU affinity has two or more)."""
-    try:
-        return len(os.sched_getaffinity(0)) >= 2
-    except AttributeError:  # pragma: no cover - not Linux
-        return (os.cpu_count() or 1) >= 2
-
-
 class FigureProcess:
     """Draw figures in one spawned process, started at construction.
 
@@ -67,7 +59,7 @@ class FigureProcess:
     """
 
     def __init__(self, enabled: bool = True, modules: tuple[str, ...] = PLOT_MODULES):
-        useful = enabled and spare_core() and not all(m in sys.modules for m in modules)
+        useful = enabled and usable_cores() >= 2 and not all(m in sys.modules for m in modules)
         self._pool = LocalPool(1, warm=partial(_import, modules)) if useful else None
         self._pending = []
 

@@ -366,8 +366,7 @@ def _figures_apart(problem, pool) -> bool:
     ``max_margin.yaml`` 2.09 -> 1.65 s; a one-gait solve has too little to overlap
     (1.38 -> 1.41 s, figure drawn at the end), and beside a pool the process only
     competes with the workers."""
-    optimum = problem.design.objective != "none" or problem.actuation.objective != "none"
-    return problem.output.figures and optimum and pool is None
+    return problem.output.figures and "optimum" in run_phases(problem) and pool is None
 
 
 def _worker_pool(problem, workers, scheduler):
