@@ -91,6 +91,8 @@ def _front(params, design, band, mode, gait, log):
     top = build(params, design, _spec("margin", band), opts, gait)
     start = top.solve(bounds=extra)
     log(f"band {band:.0%} {mode} start (max margin): {start.status}")
+    if start.status == INFEASIBLE:
+        return [_not_walked(m, start) for m in MARGINS]
     x = anlp.initial_guess(top.w_own(start.w)) if start.success else anlp.x0
     rows, best = [], None
     for m in sorted(MARGINS, reverse=True):
@@ -111,6 +113,23 @@ def _front(params, design, band, mode, gait, log):
             best = row
         rows.append(row)
     return rows[::-1]
+
+
+#: Ipopt's status for a (locally) infeasible problem.
+INFEASIBLE = "Infeasible_Problem_Detected"
+
+
+def _not_walked(min_margin, start) -> dict:
+    """The row of a front point left unsolved: the band's maximum-margin problem is a
+    relaxation of every point of the front (the same constraints without the margin
+    bound; its rho >= 0.1 only raises a modulus bound any point can raise), and Ipopt
+    found it infeasible.  Walked anyway, the 10 % feet-only front took 1310 iterations
+    (135 s on 2 workers, the study's longest piece) and ended every point failed."""
+    return {"success": False, "status": "not solved: the band's maximum-margin problem "
+            f"is infeasible ({start.status}, {start.iterations} iterations)",
+            "iterations": 0, "time_s": 0.0, "margin": None,
+            "moment_cost_N2m2s": None, "work_J": None, "force_deviation": None,
+            "mean_speed": None, "min_margin": min_margin, "start_infeasible": True}
 
 
 def _max_margin(params, design, band, gait, out_dir, log):
@@ -147,10 +166,10 @@ def _stance_curves(anlp, w):
 
 #: The study's independent pieces, slowest first (each builds its own NLP; with
 #: ``workers > 1`` they run in parallel, each exactly as in one process).  Measured on 2
-#: workers: 174, 130, 74, 17, 14, 8, 7, 6 and 5 s.
-TASKS = (("front", (0.10, "feet only")), ("front", (0.10, "free actuation")),
-         ("front", (0.25, "free actuation")), ("gain", "work"), ("front", (0.25, "feet only")),
-         ("max_margin", 0.10), ("gain", "margin"), ("max_margin", 0.25), ("gain", "moment"))
+#: workers (2026-12-24): 115, 90, 20, 16, 10, 7, 7, 6 and 5 s.
+TASKS = (("front", (0.10, "free actuation")), ("front", (0.25, "free actuation")),
+         ("front", (0.10, "feet only")), ("gain", "work"), ("front", (0.25, "feet only")),
+         ("max_margin", 0.10), ("max_margin", 0.25), ("gain", "margin"), ("gain", "moment"))
 
 
 def _task(item) -> dict:
@@ -313,6 +332,10 @@ def _conclusion(doc) -> str:
     for band, front in doc["fronts"].items():
         for mode, rows in front.items():
             t = _trend(rows)
+            if rows and all(r.get("start_infeasible") for r in rows):
+                parts.append(f"{mode} at a {float(band):.0%} band: infeasible (Ipopt found its "
+                             "maximum-margin problem, a relaxation of every point, infeasible)")
+                continue
             if t is None:
                 parts.append(f"{mode} at a {float(band):.0%} band: fewer than two converged "
                              "points")

@@ -420,9 +420,11 @@ static double hx_rms(const double *v) {
   return sqrt(s / NX);
 }
 
-/* One DOP853 step of length h from (t, y) with f = f(t, y); K holds NS+1 stage slopes. */
-static void hx_step(hx_ctx *c, double t, const double *y, const double *f, double h,
-                    double K[NS + 1][NX], double *y_new, double *f_new) {
+/* The stages of one DOP853 step of length h from (t, y) with f = f(t, y): the stage
+   slopes K[0..NS) and the new state y_new, without the slope there (the event search
+   needs only the state). */
+static void hx_stages(hx_ctx *c, double t, const double *y, const double *f, double h,
+                      double K[NS + 1][NX], double *y_new) {
   double yt[NX];
   for (int i = 0; i < NX; i++) K[0][i] = f[i];
   for (int s = 1; s < NS; s++) {
@@ -436,6 +438,13 @@ static void hx_step(hx_ctx *c, double t, const double *y, const double *f, doubl
     double d = 0; for (int j = 0; j < NS; j++) d += RK_B[j] * K[j][i];
     y_new[i] = y[i] + h * d;
   }
+}
+
+/* One DOP853 step: the stages and the slope f_new = f(t + h, y_new), which the error
+   estimate (K[NS]) and the next step use. */
+static void hx_step(hx_ctx *c, double t, const double *y, const double *f, double h,
+                    double K[NS + 1][NX], double *y_new, double *f_new) {
+  hx_stages(c, t, y, f, h, K, y_new);
   hx_f(c, t + h, y_new, f_new);
   for (int i = 0; i < NX; i++) K[NS][i] = f_new[i];
 }
@@ -474,21 +483,28 @@ static double hx_h0(hx_ctx *c, double t0, const double *y0, const double *f0, do
 }
 
 /* Root in (0, h] of phi(u) = F_leg after a DOP853 step of length u from (t, y):
-   regula falsi with the Illinois modification; phi(0) = g0 >= 0 >= phi(h) = g1. */
+   regula falsi with the Illinois modification; phi(0) = g0 >= 0 >= phi(h) = g1, y_h the
+   state after the whole step.  y_out gets the state at the returned point (the step there
+   is not taken again: the same operations would give the same doubles). */
 static double hx_event(hx_ctx *c, double t, const double *y, const double *f, double h,
-                       int leg, double g0, double g1, double K[NS + 1][NX]) {
-  double a = 0, b = h, fa = g0, fb = g1, yn[NX], fn[NX], F[3];
+                       int leg, double g0, double g1, double K[NS + 1][NX],
+                       const double *y_h, double *y_out) {
+  double a = 0, b = h, fa = g0, fb = g1, yn[NX], F[3];
   int side = 0;
+  for (int i = 0; i < NX; i++) y_out[i] = y_h[i];
   for (int it = 0; it < 200; it++) {
     if (b - a <= 4 * DBL_EPSILON * (t + b)) break;
     double u = (fa - fb) != 0 ? b - fb * (b - a) / (fb - fa) : 0.5 * (a + b);
     if (!(u > a && u < b)) u = 0.5 * (a + b);
     double fu;
     if (t + u < c->min_tau) fu = 1.0;  /* what hx_g returns there: no step needed */
-    else { hx_step(c, t, y, f, u, K, yn, fn); hx_g(c, t + u, yn, F); fu = F[leg]; }
-    if (fu == 0) return u;
+    else { hx_stages(c, t, y, f, u, K, yn); hx_g(c, t + u, yn, F); fu = F[leg]; }
+    if (fu == 0) { for (int i = 0; i < NX; i++) y_out[i] = yn[i]; return u; }
     if (fu > 0) { a = u; fa = fu; if (side == -1) fb *= 0.5; side = -1; }
-    else        { b = u; fb = fu; if (side == +1) fa *= 0.5; side = +1; }
+    else {
+      b = u; fb = fu; if (side == +1) fa *= 0.5; side = +1;
+      for (int i = 0; i < NX; i++) y_out[i] = yn[i];
+    }
   }
   return b;  /* the first point known at or past the crossing */
 }
@@ -523,16 +539,18 @@ static int hx_segment(hx_ctx *c, double t0, double t1, double *y, double rtol, d
       rejected = 1;
     }
     hx_g(c, tn, yn, gn);
-    double best = INFINITY; int best_leg = -1;
+    double best = INFINITY, y_ev[NX], y_best[NX]; int best_leg = -1;
     for (int i = 0; i < 3; i++) {
       if (g[i] >= 0 && gn[i] <= 0) {  /* downward crossing, as solve_ivp's direction -1 */
-        double u = hx_event(c, t, y, f, h, i, g[i], gn[i], K);
-        if (u < best) { best = u; best_leg = i; }
+        double u = hx_event(c, t, y, f, h, i, g[i], gn[i], K, yn, y_ev);
+        if (u < best) {
+          best = u; best_leg = i;
+          for (int k = 0; k < NX; k++) y_best[k] = y_ev[k];
+        }
       }
     }
     if (best_leg >= 0) {
-      hx_step(c, t, y, f, best, K, yn, fn);
-      for (int i = 0; i < NX; i++) y[i] = yn[i];
+      for (int i = 0; i < NX; i++) y[i] = y_best[i];
       *te = t + best; *leg = best_leg;
       return 1;
     }
