@@ -97,8 +97,8 @@ WHY = {
                    "solution.json, the schedules and the .mat file: the 1-speed run), next "
                    "to which the 26 gaits add little (the CLI time per gait below). 50x would "
                    "need the whole process in about a third of a second.",
-    "max_margin": "The imports of this process (about 0.5 s: pydantic and the problem "
-                  "models, scipy.io for the .mat files) and Ipopt on the one-speed design "
+    "max_margin": "The imports of this process (about 0.35 s: pydantic and the problem "
+                  "models) and Ipopt on the one-speed design "
                   "NLP (about 0.55 s compiled, its Hessian 15 ms a call; the first run on a "
                   "machine compiles it in the background). matplotlib's import (0.7 s) and "
                   "the branch figure run in the figure process beside them.",

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.io import loadmat
 
 from hexopt.results import io
@@ -201,3 +203,49 @@ def test_write_schedules_checks_columns(tmp_path):
     table["t_s"] = table["t_s"][:-1]
     with pytest.raises(ValueError, match="one length"):
         write_schedules(tmp_path, table, {})
+
+
+# -- the MAT-file writer, read back by scipy.io.loadmat beside scipy.io.savemat's file -------
+
+_names = st.from_regex(r"[A-Za-z][A-Za-z0-9_]{0,62}", fullmatch=True)
+_rows = st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=40).map(
+    lambda v: np.array(v, float))
+# printable ASCII, as JSON writes it (numpy strips trailing NULs from the savemat side)
+_texts = st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=60)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.dictionaries(_names, st.one_of(_rows, _texts), min_size=1, max_size=6))
+def test_write_mat_reads_back_as_savemat_s_file(variables):
+    import io as _io
+
+    from scipy.io import savemat, whosmat
+
+    from hexopt.results.matfile import write_mat
+    ours, theirs = _io.BytesIO(), _io.BytesIO()
+    write_mat(ours, variables)
+    savemat(theirs, variables)
+    for buf in (ours, theirs):
+        buf.seek(0)
+    assert whosmat(ours) == whosmat(theirs)  # names, shapes and classes
+    ours.seek(0)
+    a, b = loadmat(ours), loadmat(theirs)
+    for name, value in variables.items():
+        assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape
+        if isinstance(value, str):
+            assert (a[name] == b[name]).all()
+        else:  # the same doubles, bit for bit (NaN and signed zeros included)
+            assert a[name].tobytes() == b[name].tobytes()
+
+
+def test_write_mat_refuses_what_matlab_cannot_read():
+    import io as _io
+
+    from hexopt.results.matfile import write_mat
+    for bad in ("1x", "a-b", "x" * 64, "é"):
+        with pytest.raises(ValueError, match="MATLAB variable name"):
+            write_mat(_io.BytesIO(), {bad: np.zeros(2)})
+    with pytest.raises(ValueError, match="1-D"):
+        write_mat(_io.BytesIO(), {"m": np.zeros((2, 2))})
+    with pytest.raises(ValueError, match="ASCII"):
+        write_mat(_io.BytesIO(), {"s": "caf\u00e9"})

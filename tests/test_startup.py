@@ -2,8 +2,9 @@
 has imported when it is done.
 
 ``hexopt --help`` and ``validate`` import no plotting, no dask and no scipy; a one-gait
-``solve`` imports no dask and no scipy.optimize (0.5 s of imports), and no matplotlib when
-its figures are off.  Each command runs in a fresh interpreter (``sys.modules`` of this
+``solve`` imports no dask and no scipy.optimize (0.5 s of imports), no scipy.io or
+scipy.sparse (0.18 s; its schedules' .mat file has a writer of its own), and no matplotlib
+when its figures are off.  Each command runs in a fresh interpreter (``sys.modules`` of this
 test process says nothing), through the CLI's own ``main``.
 """
 
@@ -54,7 +55,9 @@ def test_one_gait_solve_imports_only_what_it_uses(tmp_path):
     mods = _modules(["solve", problem, "--out", str(tmp_path / "a"), "-q",
                      "--set", "output.figures=false"], tmp_path)
     assert (tmp_path / "a" / "solution.json").exists()
-    assert not any(_loaded(mods, h) for h in HEAVY), sorted(m for m in mods if "." not in m)
+    assert (tmp_path / "a" / "schedules.mat").exists()
+    assert not any(_loaded(mods, h) for h in (*HEAVY, "scipy.io", "scipy.sparse")), \
+        sorted(m for m in mods if m.count(".") < 2)
     # with its figure it draws, and still needs no dask or scipy.optimize
     mods = _modules(["solve", problem, "--out", str(tmp_path / "b"), "-q"], tmp_path)
     assert _loaded(mods, "matplotlib")

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hexopt.results.matfile import write_mat
+
 __all__ = ["to_jsonable", "atomic_open", "write_json_atomic", "read_json", "write_text_atomic",
            "prepare_out_dir", "PointStore", "PointStoreMismatch", "point_key", "write_schedules",
            "read_schedules", "SCHEDULE_COLUMNS", "SOLVE_MARKERS"]
@@ -510,8 +512,6 @@ def write_schedules(directory, table: dict, metadata: dict | None = None) -> dic
     dict
         Paths written, keys ``"csv"``, ``"json"``, ``"mat"``.
     """
-    from scipy.io import savemat
-
     directory = Path(directory)
     columns = _schedule_columns(table)
     data = np.column_stack([np.asarray(table[c], float) for c in columns])
@@ -520,8 +520,8 @@ def write_schedules(directory, table: dict, metadata: dict | None = None) -> dic
     meta = {"columns": columns, **(metadata or {})}
     paths["json"] = write_json_atomic(directory / "schedules.json", meta)
     with atomic_open(directory / "schedules.mat", "wb") as fh:
-        savemat(fh, {**{c: data[:, j] for j, c in enumerate(columns)},
-                     "metadata_json": json.dumps(to_jsonable(meta), allow_nan=False)})
+        write_mat(fh, {**{c: data[:, j] for j, c in enumerate(columns)},
+                       "metadata_json": json.dumps(to_jsonable(meta), allow_nan=False)})
     paths["mat"] = directory / "schedules.mat"
     return paths
 
