@@ -111,9 +111,14 @@ def _fig13(doc, fold_doc, path):
 
 
 def _fig12(doc, path, strides=30):
-    """Simulate the circling gaits of protocol I (both mirror images) for ``strides``."""
+    """Simulate the circling gaits of protocol I (both mirror images) for ``strides``.
+
+    With the C integrator where there is one: scipy's took 4.2 s for the two runs, the C
+    one 0.02 s, its states within 5.4e-10 of scipy's and the same liftoff legs (528 of
+    the figure's 806 400 pixels differ, in the curves' antialiasing)."""
     from hexopt.params import Design
     from hexopt.sim.simulator import Simulator, section_to_state
+    from hexopt.sim.verify import compiled_simulator
     problem = load_problem(PROBLEMS / "protocol1.yaml")
     params = problem.params()
     circ = [g for g in doc["gaits"] if g.get("success") and not g.get("symmetric", True)]
@@ -123,7 +128,7 @@ def _fig12(doc, path, strides=30):
     for g in circ:
         fp = g["fixed_point"]
         sim = Simulator(params, Design(g["V_des"], g["f_hz"]), rtol=1e-10, atol=1e-12)
-        st = sim.run(section_to_state([fp["v"], fp["delta"], 0.0, fp["omega"]]), strides, samples=20)
+        st = (compiled_simulator(sim) or sim).run(section_to_state([fp["v"], fp["delta"], 0.0, fp["omega"]]), strides, samples=20)
         s = np.vstack([x.s for x in st])
         t = np.concatenate([x.t for x in st])
         panels.append((f"V_des={g['V_des']:.4f} m/s, dtheta={g['delta_theta_per_stride']:+.3f} rad/stride", t, s))
