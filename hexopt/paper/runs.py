@@ -128,7 +128,8 @@ def _fig12(doc, path, strides=30):
     for g in circ:
         fp = g["fixed_point"]
         sim = Simulator(params, Design(g["V_des"], g["f_hz"]), rtol=1e-10, atol=1e-12)
-        st = (compiled_simulator(sim) or sim).run(section_to_state([fp["v"], fp["delta"], 0.0, fp["omega"]]), strides, samples=20)
+        s0 = section_to_state([fp["v"], fp["delta"], 0.0, fp["omega"]])
+        st = (compiled_simulator(sim) or sim).run(s0, strides, samples=20)
         s = np.vstack([x.s for x in st])
         t = np.concatenate([x.t for x in st])
         panels.append((f"V_des={g['V_des']:.4f} m/s, dtheta={g['delta_theta_per_stride']:+.3f} rad/stride", t, s))

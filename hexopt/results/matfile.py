@@ -2,7 +2,7 @@
 text variable, uncompressed.
 
 ``scipy.io.savemat`` writes the same file, but importing ``scipy.io`` pulls in
-``scipy.sparse`` and scipy's array-API layer: about 0.2 s of a one-gait solve's 0.65 s
+``scipy.sparse`` and scipy's array-API layer: 0.18 s of a one-gait solve's 0.8 s
 (measured with ``python -X importtime``).  The format is MathWorks' "MAT-File Format"
 (Level 5): a 128-byte header, then one ``miMATRIX`` element per variable, each made of
 sub-elements padded to 8 bytes.  ``tests/test_io.py`` reads the files back with
