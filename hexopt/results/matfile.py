@@ -43,10 +43,9 @@ def _row(n: int) -> tuple[int, int]:
     return (1, n) if n else (0, 0)
 
 
-def _check_name(name: str) -> str:
+def _check_name(name: str) -> None:
     if not (name.isascii() and name.isidentifier() and len(name) <= 63):
         raise ValueError(f"{name!r} is not a MATLAB variable name (letters, digits, _; <= 63)")
-    return name
 
 
 def write_mat(fh, variables: dict) -> None:
