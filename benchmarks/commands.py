@@ -60,6 +60,9 @@ COMMANDS = {
                     [str(HERE / "baseline.py"), "--sweep-protocol1", "26"], None, None),
     "max_margin": ("hexopt solve problems/max_margin.yaml",
                    ["-m", "hexopt.cli", "solve", "problems/max_margin.yaml"], 2.0, None),
+    "oc_max_margin": ("hexopt solve problems/oc_max_margin.yaml (optimal control of l_i, d_i: "
+                      "Ipopt on compiled per-interval derivatives, then the replay)",
+                      ["-m", "hexopt.cli", "solve", "problems/oc_max_margin.yaml"], None, None),
     "preferred": ("hexopt solve problems/preferred.yaml (one gait)",
                   ["-m", "hexopt.cli", "solve", "problems/preferred.yaml"], None, None),
     "help": ("hexopt --help", ["-m", "hexopt.cli", "--help"], None, None),
@@ -113,8 +116,9 @@ WHY = {
              "2.0 s but changed their iterates, so it could change which points are found.",
     "fig14_w1": "As Fig. 14, on one core.",
     "reproduce": "The sum of its parts, each shared among the cores by its independent pieces "
-                 "(per part below); the optimal-control study and the Sect. 4.3 optimisation "
-                 "are Ipopt on uncompiled or assembled derivatives.",
+                 "(per part below). The optimal-control study is Ipopt on compiled "
+                 "per-interval derivatives, most of it in the front points that end at 500 "
+                 "iterations; the Sect. 4.3 optimisation is Ipopt on design stacks.",
 }
 
 #: Commands timed with an empty compile cache of their own (no warm-up run).

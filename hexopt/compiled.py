@@ -340,6 +340,17 @@ def is_cached(name: str, key: str) -> bool:
     return _library_path(name, key).exists()
 
 
+def load_cached(name: str, key: str) -> ca.Function | None:
+    """The function ``name`` of its cached library (key ``key``), or None if there is none
+    (or it cannot load, or compilation is off); never builds anything."""
+    if not enabled() or not is_cached(name, key):
+        return None
+    ext = _load(name, _library_path(name, key))
+    if ext is not None:
+        STATS.hits += 1
+    return ext
+
+
 def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = None) -> ca.Function:
     """The compiled equivalent of ``fn`` (same name, inputs, outputs), or ``fn`` itself.
 
@@ -693,8 +704,6 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
     build runs no other starts (:func:`_nlp_build_running`), nor any while
     :data:`MAX_BACKGROUND_BUILDS` builds of any kind run.
     """
-    import json
-    import sys
     if not enabled():
         return False
     lib = _library_path(name, key)
@@ -702,19 +711,58 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
     if lib.exists() or _nlp_build_running(name) or builds_running() >= MAX_BACKGROUND_BUILDS \
             or not _claim(marker):
         return False
-    tmpdir = Path(tempfile.mkdtemp(prefix=f"{name}_", dir=cache_dir()))
-    (tmpdir / "oracle.casadi").write_text(oracle.serialize())
-    (tmpdir / "job.json").write_text(json.dumps({
-        "name": name, "lib": str(lib), "marker": str(marker), "opts": opts,
-        "command": _cc_command(compiler(), flags, tmpdir / f"{name}.c", tmpdir / f"{name}.so")}))
+    return _detach({"kind": "nlp", "opts": opts, "libraries": [
+        {"name": name, "lib": str(lib), "marker": str(marker), "claimed": True}]},
+        [oracle], flags)
+
+
+def start_function_builds(functions, flags=NLP_FLAGS) -> bool:
+    """Compile ``functions`` (``[(casadi.Function, key), ...]``), each into its own cached
+    library, one after another in one detached, low-priority process; return whether it
+    was started.
+
+    As :func:`start_nlp_build`, the C is generated there, from the functions'
+    serializations.  Each library's ``.building`` marker is claimed only when its turn
+    comes, so the job counts as one build against :data:`MAX_BACKGROUND_BUILDS` and a
+    library another process builds meanwhile is skipped.  Nothing starts while that many
+    builds run, or when every library is cached or being built already.
+    """
+    if not enabled():
+        return False
+    fresh = lambda age: age is not None and age < BUILD_STALE_S
+    todo = [(fn, key) for fn, key in functions if not is_cached(fn.name(), key)
+            and not fresh(_age(_library_path(fn.name(), key).with_suffix(".building")))]
+    if not todo or builds_running() >= MAX_BACKGROUND_BUILDS:
+        return False
+    return _detach({"kind": "functions", "libraries": [
+        {"name": fn.name(), "lib": str(_library_path(fn.name(), key)),
+         "marker": str(_library_path(fn.name(), key).with_suffix(".building")),
+         "claimed": False} for fn, key in todo]}, [fn for fn, _ in todo], flags)
+
+
+def _detach(job: dict, functions, flags) -> bool:
+    """Start ``python -m hexopt.compiled`` on a job directory holding ``job`` and the
+    serialized ``functions`` (one per library, in order).  Claimed markers are released
+    if the process cannot start."""
+    import json
+    import sys
+    stem = job["libraries"][0]["name"]
+    tmpdir = Path(tempfile.mkdtemp(prefix=f"{stem}_", dir=cache_dir()))
+    for i, (fn, entry) in enumerate(zip(functions, job["libraries"])):
+        (tmpdir / f"function{i}.casadi").write_text(fn.serialize())
+        entry["command"] = _cc_command(compiler(), flags, tmpdir / f"{entry['name']}.c",
+                                       tmpdir / f"{entry['name']}.so")
+    (tmpdir / "job.json").write_text(json.dumps(job))
     try:
         subprocess.Popen([*_nice(), sys.executable, "-m", "hexopt.compiled", str(tmpdir)],
                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL, start_new_session=True)
     except OSError as exc:
         shutil.rmtree(tmpdir, ignore_errors=True)
-        marker.unlink(missing_ok=True)
-        _warn_once(("nlp", name), f"hexopt: background compile of {name} not started ({exc})")
+        for entry in job["libraries"]:
+            if entry["claimed"]:
+                Path(entry["marker"]).unlink(missing_ok=True)
+        _warn_once(("detached", stem), f"hexopt: background compile of {stem} not started ({exc})")
         return False
     return True
 
@@ -729,22 +777,34 @@ def _nlp_build_running(name: str) -> bool:
     return builds_running(name) > 0
 
 
-def _build_nlp(tmpdir: Path) -> int:
-    """The detached process of :func:`start_nlp_build` (always cleans up after itself)."""
+def _build_detached(tmpdir: Path) -> int:
+    """The detached process of :func:`start_nlp_build` and :func:`start_function_builds`
+    (always cleans up after itself)."""
     import json
     job = json.loads((tmpdir / "job.json").read_text())
     try:
-        oracle = ca.Function.deserialize((tmpdir / "oracle.casadi").read_text())
-        solver = ca.nlpsol(job["name"], "ipopt", oracle, job["opts"])
-        source = generate_c(nlp_functions(solver), f"{job['name']}_gen")
-        c_file, out = Path(job["command"][-4]), Path(job["command"][-2])
-        c_file.write_text(source)
-        if subprocess.run(job["command"], capture_output=True).returncode == 0:
-            os.replace(out, job["lib"])
+        for i, entry in enumerate(job["libraries"]):
+            marker = Path(entry["marker"])
+            if not entry["claimed"]:
+                if Path(entry["lib"]).exists() or not _claim(marker):
+                    continue  # built already, or being built by another process
+            try:
+                fn = ca.Function.deserialize((tmpdir / f"function{i}.casadi").read_text())
+                functions = nlp_functions(ca.nlpsol(entry["name"], "ipopt", fn, job["opts"])) \
+                    if job["kind"] == "nlp" else [fn]
+                c_file, out = Path(entry["command"][-4]), Path(entry["command"][-2])
+                c_file.write_text(generate_c(functions, f"{entry['name']}_gen"))
+                if subprocess.run(entry["command"], capture_output=True).returncode == 0:
+                    os.replace(out, entry["lib"])
+                c_file.unlink(missing_ok=True)
+            finally:
+                marker.unlink(missing_ok=True)
         return 0
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
-        Path(job["marker"]).unlink(missing_ok=True)
+        for entry in job["libraries"]:  # those never reached (an error on the way)
+            if entry["claimed"]:
+                Path(entry["marker"]).unlink(missing_ok=True)
 
 
 def clear_cache() -> int:
@@ -756,6 +816,9 @@ def clear_cache() -> int:
     return n
 
 
-if __name__ == "__main__":  # the detached NLP build of start_nlp_build
+if __name__ == "__main__":  # the detached builds of start_nlp_build, start_function_builds
+    import signal
     import sys
-    sys.exit(_build_nlp(Path(sys.argv[1])))
+    # a kill still removes the job's folder and markers (the finally clauses)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
+    sys.exit(_build_detached(Path(sys.argv[1])))

@@ -22,23 +22,93 @@ graph without the calls (small); J_k and H_k from one per-interval function per 
 with respect to the inputs that vary, mapped over the intervals.  The results are the
 same matrices as CasADi's up to rounding (``tests/test_derivatives.py``).  Measured at 20
 intervals: Hessian 1.5 s to build instead of 15 s, 82 ms against 91 ms per evaluation.
-Both evaluate in CasADi's virtual machine, each map's intervals shared among
-:data:`THREADS` threads: the sensitivity step's per-interval Hessian is 21 MB of C in one
-function, which gcc -O2 had not compiled after 10 minutes and -O0 had taken 20 GB of memory
-on after 2 (docs/design.md).
+Every per-interval function is compiled (:class:`Pieces`): loaded from its cached library,
+else evaluated by CasADi's virtual machine while a detached process compiles it for the
+next solve (:func:`~hexopt.compiled.start_function_builds`), with the same numbers either
+way.  Each map's intervals are shared among :data:`THREADS` threads.  The sensitivity
+step's Hessian is 824 k instructions, 21 MB of C in one function, which gcc -O2 had not
+compiled after 10 minutes and -O0 had taken 20 GB of memory on after 2; a Hessian that
+large is built as blocks of its columns instead (:data:`SPLIT_INSTRUCTIONS`,
+docs/design.md).
 """
 
 from __future__ import annotations
 
+import hashlib
+import math
 import os
 
 import casadi as ca
+
+from hexopt import compiled
 
 #: Threads over which the per-interval derivative functions are mapped (CasADi's
 #: ``"thread"`` map).  Each interval is evaluated by one thread with the same operations,
 #: so the numbers do not depend on the count.  Measured on ``oc_max_margin.yaml`` (two
 #: cores, one BLAS thread): its Ipopt solve 2.37 s -> 1.77 s, the Hessian 88 -> 55 ms a call.
 THREADS = min(4, os.cpu_count() or 1)
+
+
+#: Compiler flags of the per-interval libraries: -O1, as fast as -O2 on them (a Hessian
+#: block of 178 k instructions: 0.24 ms a call either way, against 1.08 ms in the virtual
+#: machine) and compiled in 24 s instead of 39 s.
+FLAGS = compiled.NLP_FLAGS
+
+#: An interval Hessian estimated above this many instructions (those of its gradient
+#: times the number of varying inputs, which overestimates by a third) is built as blocks
+#: of its columns, each the Jacobian of the gradient with respect to some of the inputs,
+#: of about :data:`BLOCK_INSTRUCTIONS` each: a block is ~4 MB of C that gcc -O1 compiles
+#: in ~25 s and 1.3 GB.  The sensitivity step's 8 blocks have 0.98 M instructions in all
+#: against the whole symmetric Hessian's 0.82 M, and their numbers differ from its in the
+#: last bits, so the blocks are used compiled or not.
+SPLIT_INSTRUCTIONS = 400_000
+BLOCK_INSTRUCTIONS = 150_000
+
+
+class Pieces:
+    """The derivative functions of one NLP (per interval, and the Jacobian of the graph
+    without the calls), by name.
+
+    Each comes from its cached library (compiled C, ``casadi.external``) where there is
+    one; else it is built in SX for CasADi's virtual machine and listed in
+    :attr:`uncompiled` for a build (or, under ``HEXOPT_COMPILE=eager``, compiled now).
+    The generated C does the virtual machine's operations in its order: the numbers are
+    the same either way.  A library's key is a recipe (:func:`~hexopt.compiled.recipe_key`:
+    the interval function's serialization, its varying inputs, the block, hexopt's
+    sources), so a cached one is loaded without building its SX function.
+    """
+
+    def __init__(self):
+        #: ``[(casadi.Function, key)]`` built for the virtual machine, not compiled
+        self.uncompiled = []
+        #: names of those loaded from the cache
+        self.loaded = []
+
+    def function(self, name: str, recipe: tuple, build) -> ca.Function:
+        """The piece ``name`` (``build() -> casadi.Function`` named so, if not cached)."""
+        key = compiled.recipe_key(name, *recipe, flags=FLAGS)
+        if compiled.enabled():
+            lib = compiled.load_cached(name, key)
+            if lib is not None:
+                self.loaded.append(name)
+                return lib
+        fn = build()
+        if compiled.enabled() and compiled.mode() == "eager":
+            ext = compiled.compile_function(fn, FLAGS, key=key)
+            if ext is not fn:
+                self.loaded.append(name)
+                return ext
+        self.uncompiled.append((fn, key))
+        return fn
+
+    def all_cached(self) -> bool:
+        """Whether every uncompiled piece has a library in the cache by now."""
+        return all(compiled.is_cached(fn.name(), key) for fn, key in self.uncompiled)
+
+
+def _digest(fn: ca.Function) -> str:
+    """Hash of a function's serialization (what it computes, exactly)."""
+    return hashlib.sha256(fn.serialize().encode()).hexdigest()
 
 
 def _mapped(fn: ca.Function, n: int) -> ca.Function:
@@ -86,6 +156,8 @@ class _Intervals:
             u_k = ca.vertcat(*[_block(e, fn, i, n, k)[rows] for i, (e, rows)
                                in enumerate(zip(call.inputs, self.varying)) if rows])
             self.A.append(_constant(ca.jacobian(u_k, x), [x, p]))
+        #: what decides the interval's derivative functions (their libraries' recipe)
+        self.recipe = (_digest(fn), repr(self.varying))
 
     def symbols(self):
         """SX inputs of one interval and the vector u of their varying entries."""
@@ -100,22 +172,42 @@ class _Intervals:
         return slice(k * m, (k + 1) * m)
 
 
-def _interval_hessian(iv: _Intervals) -> ca.Function:
-    """``(inputs..., mu_outputs...) -> d2(mu' fn)/du2`` of one interval (u: the varying
-    entries of its inputs, in order), dense."""
+def _interval_hessian(iv: _Intervals, pieces: Pieces) -> list:
+    """``[(columns, function)]``, ``function: (inputs..., mu_outputs...) -> those columns
+    of d2(mu' fn)/du2`` of one interval (u: the varying entries of its inputs, in order),
+    dense: one function of the whole Hessian, or blocks of its columns if it is large
+    (:data:`SPLIT_INSTRUCTIONS`)."""
     fn = iv.fn
     ins, u = iv.symbols()
     mus = [ca.SX.sym(f"mu_{fn.name_out(j)}", fn.sparsity_out(j)) for j in range(fn.n_out())]
     lag = sum(ca.dot(m, o) for m, o in zip(mus, fn.call(ins)))
-    return ca.Function(f"hess_{fn.name()}", ins + mus, [ca.densify(ca.hessian(lag, u)[0])])
+    grad, n, name = ca.gradient(lag, u), u.shape[0], f"hess_{fn.name()}"
+    estimate = ca.Function("gradient", ins + mus, [grad]).n_instructions() * n
+    if estimate <= SPLIT_INSTRUCTIONS:
+        whole = lambda: ca.Function(name, ins + mus, [ca.densify(ca.hessian(lag, u)[0])])
+        return [(slice(0, n), pieces.function(name, iv.recipe, whole))]
+    k = math.ceil(estimate / BLOCK_INSTRUCTIONS)
+    edges = [round(i * n / k) for i in range(k + 1)]
+    blocks = []
+    for q, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        block = lambda bn=f"{name}_{q}", a=a, b=b: ca.Function(
+            bn, ins + mus, [ca.densify(ca.jacobian(grad, u[a:b]))])
+        blocks.append((slice(a, b), pieces.function(f"{name}_{q}",
+                                                    (*iv.recipe, f"columns {a}:{b} of {n}"),
+                                                    block)))
+    return blocks
 
 
-def _interval_jacobian(iv: _Intervals) -> ca.Function:
+def _interval_jacobian(iv: _Intervals, pieces: Pieces) -> ca.Function:
     """``inputs... -> d(vec outputs)/du`` of one interval, dense."""
     fn = iv.fn
-    ins, u = iv.symbols()
-    out = ca.vertcat(*[ca.vec(o) for o in fn.call(ins)])
-    return ca.Function(f"jac_{fn.name()}", ins, [ca.densify(ca.jacobian(out, u))])
+
+    def build():
+        ins, u = iv.symbols()
+        out = ca.vertcat(*[ca.vec(o) for o in fn.call(ins)])
+        return ca.Function(f"jac_{fn.name()}", ins, [ca.densify(ca.jacobian(out, u))])
+
+    return pieces.function(f"jac_{fn.name()}", iv.recipe, build)
 
 
 def _without_calls(x, p, exprs, calls):
@@ -141,77 +233,108 @@ def _sx_like(symbols):
     return [ca.SX.sym(f"a{i}", s.sparsity()) for i, s in enumerate(symbols)]
 
 
-def constraint_jacobian(x, p, g, calls) -> ca.Function:
-    """``(x, p) -> (g, dg/dx)``, the signature of nlpsol's ``jac_g``: dg/dx|_Z from the
-    graph without the calls plus sum_k C_k J_k A_k, C = dg/dZ (constant), J_k the
-    interval Jacobians (module docstring).
-
-    Raises
-    ------
-    NotStructured
-        If g is not affine in the calls' outputs or their inputs are not affine in x.
-    """
-    outs, Z, (g_z,) = _without_calls(x, p, [g], calls)
-    rest = ca.Function("g_rest", [x, p, *Z], [g_z]).expand()
-    xs, ps, *Zs = _sx_like([x, p, *Z])
-    gs = rest(xs, ps, *Zs)
-    C = [ca.jacobian(gs, ca.vec(z)) for z in Zs]
-    if any(ca.depends_on(c, ca.vertcat(xs, ps, *[ca.vec(z) for z in Zs])) for c in C):
-        raise NotStructured("the constraints are not affine in the mapped calls' outputs")
-    C = [ca.evalf(c) for c in C]
-    g_val, total = ca.Function("jac_rest", [xs, ps, *Zs], [gs, ca.jacobian(gs, xs)])(x, p, *outs)
-    j = 0
-    for c in calls:
-        iv = _Intervals(c, x, p)
-        J_map = _mapped(_interval_jacobian(iv), c.n)(*c.inputs)
-        d = J_map.shape[1] // c.n
-        Cc = C[j:j + len(c.outputs)]
-        j += len(c.outputs)
-        for k in range(c.n):
-            C_k = ca.horzcat(*[Cj[:, iv.output_block(jj, k)] for jj, Cj in enumerate(Cc)])
-            total = total + ca.mtimes([C_k, J_map[:, k * d:(k + 1) * d], iv.A[k]])
-    return ca.Function("jac_g", [x, p], [g_val, total], ["x", "p"], ["g", "jac_g_x"])
-
-
-def lagrangian_hessian(x, p, f, g, calls) -> ca.Function:
-    """``(x, p, lam_f, lam_g) -> triu(d2L/dx2)``, the signature of nlpsol's ``hess_lag``.
+class AssembledDerivatives:
+    """The assembled ``jac_g`` and ``hess_lag`` of one NLP with mapped ``calls``, sharing
+    the per-interval views and :class:`Pieces` (:attr:`pieces`: which are compiled).
 
     Parameters
     ----------
     x, p : MX symbols
-    f, g : MX
-        Objective and constraints of x and p.
     calls : sequence of MappedCall
         Calls whose outputs the graph of f and g uses.
-
-    Raises
-    ------
-    NotStructured
-        If L is not affine in the calls' outputs or their inputs are not affine in x.
     """
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
-    outs, Z, (f_z, g_z) = _without_calls(x, p, [f, g], calls)
-    lag = lam_f * f_z + ca.dot(lam_g, g_z)
-    # the graph without the calls, in SX: its Hessian in x and the multipliers of Z
-    rest = ca.Function("lagrangian_rest", [x, p, lam_f, lam_g, *Z], [lag]).expand()
-    xs, ps, lfs, lgs, *Zs = _sx_like([x, p, lam_f, lam_g, *Z])
-    lag_s = rest(xs, ps, lfs, lgs, *Zs)
-    mus = [ca.reshape(ca.gradient(lag_s, z), z.shape) for z in Zs]
-    if ca.jacobian(ca.vertcat(*[ca.vec(m) for m in mus]),
-                   ca.vertcat(xs, *[ca.vec(z) for z in Zs])).nnz():
-        raise NotStructured("the Lagrangian is not affine in the mapped calls' outputs")
-    H_rest = ca.Function("hess_rest", [xs, ps, lfs, lgs, *Zs],
-                         [ca.hessian(lag_s, xs)[0], *mus])
-    total, *mu = H_rest(x, p, lam_f, lam_g, *outs)
-    j = 0
-    for c in calls:
-        iv = _Intervals(c, x, p)
-        mu_c = mu[j:j + len(c.outputs)]
-        j += len(c.outputs)
-        H_map = _mapped(_interval_hessian(iv), c.n)(*c.inputs, *mu_c)
-        d = H_map.shape[0]
-        for k in range(c.n):
-            A = iv.A[k]
-            total = total + ca.mtimes([A.T, H_map[:, k * d:(k + 1) * d], A])
-    return ca.Function("hess_lag", [x, p, lam_f, lam_g], [ca.triu(total)],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+
+    def __init__(self, x, p, calls):
+        self.x, self.p, self.calls = x, p, tuple(calls)
+        self.pieces = Pieces()
+        self._intervals = None
+
+    @property
+    def intervals(self) -> list:
+        """One :class:`_Intervals` per call (built once)."""
+        if self._intervals is None:
+            self._intervals = [_Intervals(c, self.x, self.p) for c in self.calls]
+        return self._intervals
+
+    def jacobian(self, g) -> ca.Function:
+        """``(x, p) -> (g, dg/dx)``, the signature of nlpsol's ``jac_g``: dg/dx|_Z from the
+        graph without the calls plus sum_k C_k J_k A_k, C = dg/dZ (constant), J_k the
+        interval Jacobians (module docstring).
+
+        Raises
+        ------
+        NotStructured
+            If g is not affine in the calls' outputs or their inputs are not affine in x.
+        """
+        x, p, calls = self.x, self.p, self.calls
+        outs, Z, (g_z,) = _without_calls(x, p, [g], calls)
+        rest = ca.Function("g_rest", [x, p, *Z], [g_z]).expand()
+        xs, ps, *Zs = _sx_like([x, p, *Z])
+        gs = rest(xs, ps, *Zs)
+        C = [ca.jacobian(gs, ca.vec(z)) for z in Zs]
+        if any(ca.depends_on(c, ca.vertcat(xs, ps, *[ca.vec(z) for z in Zs])) for c in C):
+            raise NotStructured("the constraints are not affine in the mapped calls' outputs")
+        C = [ca.evalf(c) for c in C]
+        jac_rest = self.pieces.function(
+            "jac_rest", (_digest(rest),),
+            lambda: ca.Function("jac_rest", [xs, ps, *Zs], [gs, ca.jacobian(gs, xs)]))
+        g_val, total = jac_rest(x, p, *outs)
+        j = 0
+        for c, iv in zip(calls, self.intervals):
+            J_map = _mapped(_interval_jacobian(iv, self.pieces), c.n)(*c.inputs)
+            d = J_map.shape[1] // c.n
+            Cc = C[j:j + len(c.outputs)]
+            j += len(c.outputs)
+            for k in range(c.n):
+                C_k = ca.horzcat(*[Cj[:, iv.output_block(jj, k)] for jj, Cj in enumerate(Cc)])
+                total = total + ca.mtimes([C_k, J_map[:, k * d:(k + 1) * d], iv.A[k]])
+        return ca.Function("jac_g", [x, p], [g_val, total], ["x", "p"], ["g", "jac_g_x"])
+
+    def hessian(self, f, g) -> ca.Function:
+        """``(x, p, lam_f, lam_g) -> triu(d2L/dx2)``, the signature of nlpsol's
+        ``hess_lag``, of the objective ``f`` and constraints ``g`` (MX of x and p).
+
+        Raises
+        ------
+        NotStructured
+            If L is not affine in the calls' outputs or their inputs are not affine in x.
+        """
+        x, p, calls = self.x, self.p, self.calls
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+        outs, Z, (f_z, g_z) = _without_calls(x, p, [f, g], calls)
+        lag = lam_f * f_z + ca.dot(lam_g, g_z)
+        # the graph without the calls, in SX: its Hessian in x and the multipliers of Z
+        # (in the virtual machine: 947 k instructions on the optimal-control NLP, 25 MB
+        # of C, for 3.6 ms a call, once per Hessian)
+        rest = ca.Function("lagrangian_rest", [x, p, lam_f, lam_g, *Z], [lag]).expand()
+        xs, ps, lfs, lgs, *Zs = _sx_like([x, p, lam_f, lam_g, *Z])
+        lag_s = rest(xs, ps, lfs, lgs, *Zs)
+        mus = [ca.reshape(ca.gradient(lag_s, z), z.shape) for z in Zs]
+        if ca.jacobian(ca.vertcat(*[ca.vec(m) for m in mus]),
+                       ca.vertcat(xs, *[ca.vec(z) for z in Zs])).nnz():
+            raise NotStructured("the Lagrangian is not affine in the mapped calls' outputs")
+        H_rest = ca.Function("hess_rest", [xs, ps, lfs, lgs, *Zs],
+                             [ca.hessian(lag_s, xs)[0], *mus])
+        total, *mu = H_rest(x, p, lam_f, lam_g, *outs)
+        j = 0
+        for c, iv in zip(calls, self.intervals):
+            mu_c = mu[j:j + len(c.outputs)]
+            j += len(c.outputs)
+            blocks = [(cols.stop - cols.start, _mapped(fn, c.n)(*c.inputs, *mu_c))
+                      for cols, fn in _interval_hessian(iv, self.pieces)]
+            for k in range(c.n):
+                A = iv.A[k]
+                H_k = ca.horzcat(*[H_map[:, k * w:(k + 1) * w] for w, H_map in blocks])
+                total = total + ca.mtimes([A.T, H_k, A])
+        return ca.Function("hess_lag", [x, p, lam_f, lam_g], [ca.triu(total)],
+                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+
+
+def constraint_jacobian(x, p, g, calls) -> ca.Function:
+    """:meth:`AssembledDerivatives.jacobian` of ``g`` on its own."""
+    return AssembledDerivatives(x, p, calls).jacobian(g)
+
+
+def lagrangian_hessian(x, p, f, g, calls) -> ca.Function:
+    """:meth:`AssembledDerivatives.hessian` of ``f`` and ``g`` on its own."""
+    return AssembledDerivatives(x, p, calls).hessian(f, g)

@@ -16,7 +16,7 @@ import numpy as np
 
 from hexopt import compiled
 from hexopt.interrupt import interruptible
-from hexopt.transcription.derivatives import constraint_jacobian, lagrangian_hessian
+from hexopt.transcription.derivatives import FLAGS, AssembledDerivatives
 from hexopt.transcription.periodic import GaitNLP, NLPResult
 from hexopt.transcription.terms import INF, Outputs
 
@@ -150,9 +150,11 @@ class GaitStack:
         self._scale = None
         self.calls = tuple(calls)
         self.derivatives_build_s = 0.0
-        #: Whether Ipopt evaluates compiled code (a cached library of this NLP)
+        #: Whether Ipopt evaluates compiled code (a cached library of this NLP, or, for
+        #: an NLP with ``calls``, of every per-interval derivative function)
         self.compiled = False
         self._nlp_key, self._build_started = None, False
+        self._pieces, self._jobs = None, 0  # the derivative pieces (with calls); their builds
 
     def scale_variables(self, x_typical, floor: float):
         """Solve in x / D with D_i = max(|x_typical_i|, floor); a variable whose typical
@@ -213,10 +215,22 @@ class GaitStack:
     def _after_solve(self, elapsed: float):
         """The lazy-compile policy for the stack's Ipopt functions: an NLP whose solve took
         :data:`COMPILE_AFTER_S` or more uncompiled is compiled in a detached process for
-        the next run (policy ``auto``)."""
-        if self.compiled or self._nlp_key is None or self._build_started:
+        the next run (policy ``auto``).  With ``calls``, that is its per-interval
+        derivative functions, and once all of them are in the cache the next solve
+        rebuilds the nlpsol on them (the same numbers)."""
+        if self.compiled or compiled.mode() != "auto" or not compiled.enabled():
             return
-        if compiled.mode() == "auto" and elapsed >= COMPILE_AFTER_S:
+        if self._pieces is not None:
+            if self._pieces.all_cached():
+                self._solver = None
+            elif elapsed >= COMPILE_AFTER_S and self._jobs < compiled.MAX_BACKGROUND_BUILDS:
+                # a later solve may start a second job beside the first (they share the
+                # pieces); a bounded number, should gcc fail on one
+                self._jobs += compiled.start_function_builds(self._pieces.uncompiled, FLAGS)
+            return
+        if self._nlp_key is None or self._build_started:
+            return
+        if elapsed >= COMPILE_AFTER_S:
             self._build_started = compiled.start_nlp_build(self._oracle, self._oracle_opts,
                                                            "stack_nlp", self._nlp_key)
 
@@ -224,8 +238,10 @@ class GaitStack:
         """nlpsol's ``hess_lag`` and ``jac_g`` from :mod:`~hexopt.transcription.derivatives`,
         in the solver's variables ``xs`` (x / D, or x itself when D is None)."""
         t = time.perf_counter()
-        hess = lagrangian_hessian(self.x, self.p, self.f, self.g, self.calls)
-        jac = constraint_jacobian(self.x, self.p, self.g, self.calls)
+        derivatives = AssembledDerivatives(self.x, self.p, self.calls)
+        hess, jac = derivatives.hessian(self.f, self.g), derivatives.jacobian(self.g)
+        self._pieces = derivatives.pieces
+        self.compiled = not self._pieces.uncompiled
         self.derivatives_build_s = time.perf_counter() - t
         if D is None:
             return {"hess_lag": hess, "jac_g": jac}

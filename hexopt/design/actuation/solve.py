@@ -47,7 +47,8 @@ class ActuationResult:
         ``status``, ``iterations``, ``time_s`` (Ipopt), ``build_s`` (the paper's gait and
         the symbolic NLP), ``nlpsol_s`` (the derivative functions; ``derivatives_build_s``
         of it the interval-by-interval Hessian and Jacobian), ``export_s``, ``recheck_s``,
-        ``total_s`` [s].
+        ``total_s`` [s]; ``compiled``: whether the per-interval derivative functions
+        were compiled (cached libraries) in this solve.
     x : ndarray
     """
 
@@ -133,6 +134,7 @@ def solve_actuation(params, design, spec: ActuationSpec, out_dir, options=None) 
     solver = {"status": res.status, "success": bool(res.success), "iterations": res.iterations,
               "time_s": res.time_s,
               "derivatives_build_s": anlp.stack.derivatives_build_s,
+              "compiled": bool(anlp.stack.compiled),
               "build_s": t1 - t0, "nlpsol_s": t2 - t1,
               "export_s": t4 - t3, "recheck_s": t5 - t4, "total_s": t5 - t0,
               "n_variables": int(anlp.stack.x.shape[0]),
