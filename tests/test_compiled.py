@@ -392,3 +392,17 @@ def test_no_build_starts_while_the_cap_of_builds_runs(tmp_path, monkeypatch):
         assert lazy.compiled
     finally:
         compiled.configure()
+
+
+def test_a_many_stance_newton_function_is_compiled_at_O0():
+    """A 20-stance orbit's Newton function (1600 intervals, 15 MB of C that gcc -O2 did
+    not finish in 45 minutes) compiles at -O0; a one-stride gait's at the default -O2.
+    Neither function is built to decide (the flags follow from the grids)."""
+    from hexopt.transcription.periodic import LARGE_NEWTON_STEPS, newton_function
+    mdl = model(P)
+    gait = (StanceGrid(80, True), StanceGrid(80, True))
+    orbit = tuple(StanceGrid(80, False) for _ in range(20))
+    assert sum(g.n_intervals for g in gait) <= LARGE_NEWTON_STEPS < 1600
+    small, big = newton_function(mdl, "full", gait), newton_function(mdl, "full", orbit)
+    assert small.flags == compiled.DEFAULT_FLAGS == ("-O2",) and big.flags == ("-O0",)
+    assert small._function is None and big._function is None

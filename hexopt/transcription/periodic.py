@@ -229,13 +229,23 @@ def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Functio
                        ["z", "p", "e"], ["r", "J", "nodes", "F"])
 
 
+#: Shooting steps (all stances) above which a condensed Newton function is compiled at
+#: -O0: its C grows with them, and on the 15 MB of a 20-stance orbit of the circling search
+#: (1600 intervals) gcc -O2 was still running after 45 minutes and -O1 after 20, while -O0
+#: took 63 s and 2.2 GB; that code runs at 44 ms a call against 83 ms uncompiled.  A
+#: one-stride gait has at most a few hundred steps.
+LARGE_NEWTON_STEPS = 480
+
+
 @functools.lru_cache(maxsize=None)
 def newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
     """:func:`condensed_function` for numeric use, compiled to C when worthwhile (one per
     structure and process, so its call count decides when to compile)."""
+    steps = sum(g.n_intervals * g.substeps for g in grids)
+    flags = ("-O0",) if steps > LARGE_NEWTON_STEPS else compiled.DEFAULT_FLAGS
     return compiled.lazy_function(lambda: condensed_function(mdl, formulation, grids),
                                   f"gait_newton_{formulation}",
-                                  recipe_of(mdl, formulation, repr(tuple(grids))))
+                                  recipe_of(mdl, formulation, repr(tuple(grids))), flags=flags)
 
 
 @dataclass(frozen=True)
