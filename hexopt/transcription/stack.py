@@ -154,7 +154,9 @@ class GaitStack:
         #: an NLP with ``calls``, of every per-interval derivative function)
         self.compiled = False
         self._nlp_key, self._build_started = None, False
-        self._pieces, self._jobs = None, 0  # the derivative pieces (with calls); their builds
+        # the derivative pieces (with calls), the jobs started for them, whether the
+        # solver was rebuilt on their libraries
+        self._pieces, self._jobs, self._switched = None, 0, False
 
     def scale_variables(self, x_typical, floor: float):
         """Solve in x / D with D_i = max(|x_typical_i|, floor); a variable whose typical
@@ -222,7 +224,8 @@ class GaitStack:
             return
         if self._pieces is not None:
             if self._pieces.all_cached():
-                self._solver = None
+                if not self._switched:  # once: a library that cannot load stays uncompiled
+                    self._switched, self._solver = True, None
             elif elapsed >= COMPILE_AFTER_S and self._jobs < compiled.MAX_BACKGROUND_BUILDS:
                 # a later solve may start a second job beside the first (they share the
                 # pieces); a bounded number, should gcc fail on one
