@@ -22,10 +22,11 @@ graph without the calls (small); J_k and H_k from one per-interval function per 
 with respect to the inputs that vary, mapped over the intervals.  The results are the
 same matrices as CasADi's up to rounding (``tests/test_derivatives.py``).  Measured at 20
 intervals: Hessian 1.5 s to build instead of 15 s, 82 ms against 91 ms per evaluation.
-Every per-interval function is compiled (:class:`Pieces`): loaded from its cached library,
-else evaluated by CasADi's virtual machine while a detached process compiles it for the
-next solve (:func:`~hexopt.compiled.start_function_builds`), with the same numbers either
-way.  Each map's intervals are shared among :data:`THREADS` threads.  The sensitivity
+Every per-interval function, and the Jacobian of the graph without the calls, is compiled
+(:class:`Pieces`): loaded from its cached library, else evaluated by CasADi's virtual
+machine while a detached process compiles it for the next solve
+(:func:`~hexopt.compiled.start_function_builds`), with the same numbers either way; the
+Hessian of that graph stays in the virtual machine (:meth:`AssembledDerivatives.hessian`).  Each map's intervals are shared among :data:`THREADS` threads.  The sensitivity
 step's Hessian is 824 k instructions, 21 MB of C in one function, which gcc -O2 had not
 compiled after 10 minutes and -O0 had taken 20 GB of memory on after 2; a Hessian that
 large is built as blocks of its columns instead (:data:`SPLIT_INSTRUCTIONS`,
