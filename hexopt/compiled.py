@@ -392,8 +392,14 @@ def builds_running(name: str | None = None, cache: Path | None = None) -> int:
     """Detached builds under way in the cache (fresh ``.building`` markers), of the
     libraries of ``name`` only if given; in ``cache`` instead of this process's."""
     pattern = f"{name}_*.building" if name else "*.building"
-    return sum(1 for age in map(_age, Path(cache or cache_dir()).glob(pattern))
-               if age is not None and age < BUILD_STALE_S)
+    return sum(map(_fresh, Path(cache or cache_dir()).glob(pattern)))
+
+
+def _fresh(marker: Path) -> bool:
+    """Whether build marker ``marker`` is there and younger than :data:`BUILD_STALE_S`
+    (a build under way; an older one was abandoned)."""
+    age = _age(marker)
+    return age is not None and age < BUILD_STALE_S
 
 
 def _claim(marker: Path) -> bool:
@@ -729,9 +735,8 @@ def start_function_builds(functions, flags=NLP_FLAGS) -> bool:
     """
     if not enabled():
         return False
-    fresh = lambda age: age is not None and age < BUILD_STALE_S
     todo = [(fn, key) for fn, key in functions if not is_cached(fn.name(), key)
-            and not fresh(_age(_library_path(fn.name(), key).with_suffix(".building")))]
+            and not _fresh(_library_path(fn.name(), key).with_suffix(".building"))]
     if not todo or builds_running() >= MAX_BACKGROUND_BUILDS:
         return False
     return _detach({"kind": "functions", "libraries": [

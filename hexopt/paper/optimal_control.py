@@ -41,6 +41,8 @@ INTERVALS = 14
 BANDS = (0.10, 0.25)
 MARGINS = (0.2, 0.5, 0.8)
 HALF = 0.003
+#: Ipopt's status for a (locally) infeasible problem.
+INFEASIBLE = "Infeasible_Problem_Detected"
 
 
 def _feet_box():
@@ -113,10 +115,6 @@ def _front(params, design, band, mode, gait, log):
             best = row
         rows.append(row)
     return rows[::-1]
-
-
-#: Ipopt's status for a (locally) infeasible problem.
-INFEASIBLE = "Infeasible_Problem_Detected"
 
 
 def _not_walked(min_margin, start) -> dict:

@@ -88,11 +88,10 @@ class Pieces:
     def function(self, name: str, recipe: tuple, build) -> ca.Function:
         """The piece ``name`` (``build() -> casadi.Function`` named so, if not cached)."""
         key = compiled.recipe_key(name, *recipe, flags=FLAGS)
-        if compiled.enabled():
-            lib = compiled.load_cached(name, key)
-            if lib is not None:
-                self.loaded.append(name)
-                return lib
+        lib = compiled.load_cached(name, key)  # None when compilation is off
+        if lib is not None:
+            self.loaded.append(name)
+            return lib
         fn = build()
         if compiled.enabled() and compiled.mode() == "eager":
             ext = compiled.compile_function(fn, FLAGS, key=key)
