@@ -71,7 +71,7 @@ def _dead(pid) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as fh:
             state = fh.read().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):  # gone (ESRCH: reaped while read)
         return True
     return state in ("Z", "X")
 
