@@ -78,16 +78,19 @@ def sigint_when(proc: subprocess.Popen, condition, timeout=120.0) -> float:
 
 
 def corrupt(path, how: str = "truncate"):
-    """Damage a file: ``truncate`` cuts it in half (a crash mid-write), ``garbage``
+    """Damage a file: ``truncate`` cuts it in half (a crash mid-write), ``empty`` leaves
+    it empty (a power cut after the rename of a file never fsynced), ``garbage``
     overwrites it with bytes that are not its format."""
     path = Path(path)
     data = path.read_bytes()
     if how == "truncate":
         path.write_bytes(data[: len(data) // 2])
+    elif how == "empty":
+        path.write_bytes(b"")
     elif how == "garbage":
         path.write_bytes(b"\x00\xff not what was written \xfe" * 4)
     else:
-        raise ValueError(f"how = {how!r}: 'truncate' or 'garbage'")
+        raise ValueError(f"how = {how!r}: 'truncate', 'empty' or 'garbage'")
 
 
 @contextlib.contextmanager

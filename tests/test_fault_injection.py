@@ -46,6 +46,8 @@ def clean(tmp_path_factory):
 @pytest.mark.parametrize("name, how, flags, said", [
     ("points/V=0.25_f=10.json", "truncate", ["--resume"], "V=0.25_f=10.json: unreadable"),
     ("points/V=0.25_f=10.json", "garbage", ["--resume"], "V=0.25_f=10.json: unreadable"),
+    # Points are not fsynced (PointStore.save): what a power cut can leave of one.
+    ("points/V=0.25_f=10.json", "empty", ["--resume"], "V=0.25_f=10.json: unreadable"),
     ("points/run.json", "garbage", ["--resume"], "run.json: unreadable"),
     (".hexopt-manifest.json", "garbage", [], "moved to"),
     (".hexopt-manifest.json", "truncate", ["--overwrite"], ""),

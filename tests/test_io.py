@@ -35,11 +35,27 @@ def test_atomic_write_leaves_old_file_intact(tmp_path, monkeypatch):
     path = tmp_path / "solution.json"
     write_json_atomic(path, {"old": True})
 
-    def dump_then_fail(obj, fh, **kw):
-        fh.write('{"new": tr')  # half a document, then the disk "fills up"
-        raise OSError("No space left on device")
+    class FillsUp:
+        """A file that takes half of what is written to it, then the disk is full."""
 
-    monkeypatch.setattr(io.json, "dump", dump_then_fail)
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, text):
+            self.fh.write(text[: len(text) // 2])
+            raise OSError("No space left on device")
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return self.fh.__exit__(*exc)
+
+        def __getattr__(self, name):
+            return getattr(self.fh, name)
+
+    fdopen = io.os.fdopen
+    monkeypatch.setattr(io.os, "fdopen", lambda *a, **kw: FillsUp(fdopen(*a, **kw)))
     with pytest.raises(OSError, match="No space"):
         write_json_atomic(path, {"new": True})
     monkeypatch.undo()

@@ -84,33 +84,46 @@ os.umask(_UMASK)
 
 
 @contextlib.contextmanager
-def atomic_open(path, mode="w"):
+def atomic_open(path, mode="w", *, durable=True):
     """Open a temporary file next to ``path``; on success move it onto ``path`` (fsynced,
     readable by everyone like any result, the directory entry fsynced too); on any error
-    remove it, so ``path`` is either the old file or the whole new one."""
+    remove it, so ``path`` is either the old file or the whole new one.
+
+    ``durable=False`` skips both fsyncs (about 1 ms each here): the file is still whole
+    after an interrupt or a crash of the process, but a power cut may leave it empty or
+    lose it, so only files whose reader checks them (sweep points) are written so."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
             yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for everyone to read
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-    _fsync_dir(path.parent)
+    if durable:
+        _fsync_dir(path.parent)
 
 
 def write_json_atomic(path, obj, *, indent=2) -> Path:
-    """Write ``obj`` (see :func:`to_jsonable`) as JSON to ``path`` atomically."""
-    data = to_jsonable(obj)
-    with atomic_open(path) as fh:
-        json.dump(data, fh, indent=indent, allow_nan=False)
-        fh.write("\n")
+    """Write ``obj`` (see :func:`to_jsonable`) as JSON to ``path`` atomically.
+
+    ``indent=None`` writes one compact line, for files that only hexopt reads: json's C
+    encoder serves only that case, several times faster than the indenting one."""
+    return _write_plain_json(path, to_jsonable(obj), indent)
+
+
+def _write_plain_json(path, data, indent, durable=True) -> Path:
+    # ``data`` is already plain JSON data; dumps (not dump) writes it in one piece.
+    text = json.dumps(data, indent=indent, allow_nan=False)
+    with atomic_open(path, durable=durable) as fh:
+        fh.write(text + "\n")
     return Path(path)
 
 
@@ -321,7 +334,12 @@ def point_key(**values) -> str:
 
 def fingerprint_key(fingerprint: dict) -> str:
     """Short hash of a run fingerprint (canonical JSON: key order and spacing do not matter)."""
-    text = json.dumps(to_jsonable(fingerprint), sort_keys=True, separators=(",", ":"))
+    return _plain_key(to_jsonable(fingerprint))
+
+
+def _plain_key(data) -> str:
+    # The hash of data that is already plain JSON data.
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -419,14 +437,19 @@ class PointStore:
 
     @staticmethod
     def _checksum(point) -> str:
-        return fingerprint_key({"point": point})
+        # ``point`` is plain JSON data: as written, or as read back.
+        return _plain_key({"point": point})
 
     def save(self, key: str, point: dict) -> Path:
-        """Store one finished point (any :func:`to_jsonable` data)."""
+        """Store one finished point (any :func:`to_jsonable` data).
+
+        A sweep writes one file a gait, so it is written as one compact line and not
+        fsynced: :meth:`done_keys` checks every file against its checksum, and a point a
+        power cut damaged is solved again like one never saved."""
         body = to_jsonable(point)
-        return write_json_atomic(self._file(key), {"run": self.run_key,
+        return _write_plain_json(self._file(key), {"run": self.run_key,
                                                    "checksum": self._checksum(body),
-                                                   "point": body})
+                                                   "point": body}, None, durable=False)
 
     def _read(self, key: str):
         """The point stored under ``key``, or the reason it cannot be trusted (a str)."""
