@@ -240,6 +240,46 @@ def cmd_reproduce(args) -> int:
     return _failures(doc)
 
 
+def cmd_cache(args) -> int:
+    from hexopt import cache
+    if args.days is not None and args.action != "prune":
+        raise ProblemError(f"--days is an option of 'hexopt cache prune', not of "
+                           f"'hexopt cache {args.action}'")
+    report = cache.survey()
+    if args.action != "info":
+        days = 0.0 if args.action == "clear" else (
+            cache.DEFAULT_UNUSED_DAYS if args.days is None else args.days)
+        removed = cache.prune(report, unused_days=days)
+        if not args.quiet:
+            print(f"removed {len(removed)} entries, {_mb(removed)} from {report.root}")
+        report = cache.survey()
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    elif not args.quiet or args.action == "info":
+        _print_cache(report, cache)
+    return EXIT_OK
+
+
+def _mb(entries) -> str:
+    return f"{sum(e.size_bytes for e in entries) / 1e6:.1f} MB"
+
+
+def _print_cache(report, cache):
+    libs = report.of(cache.EntryState.CACHED)
+    unused = report.unused(cache.DEFAULT_UNUSED_DAYS)
+    building = report.of(cache.EntryState.BUILDING)
+    left = report.of(cache.EntryState.ABANDONED)
+    print(f"compile cache: {report.root} (set HEXOPT_CACHE to move it)")
+    if report.problem:
+        print(f"  not usable: {report.problem}; everything runs uncompiled")
+    print(f"  {len(libs)} libraries, {_mb(libs)}; {len(unused)} of them, {_mb(unused)}, not "
+          f"loaded for {cache.DEFAULT_UNUSED_DAYS:g} days or more")
+    print(f"  {len(building)} entries of builds under way, {_mb(building)}")
+    print(f"  {len(left)} leftovers of stopped builds, {_mb(left)}")
+    if left or unused:
+        print("  'hexopt cache prune' removes the leftovers and the unused libraries")
+
+
 # ---------------------------------------------------------------------------------------
 # Output helpers
 def _jsonable(doc):
@@ -463,6 +503,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gif (Pillow, default) or mp4 (needs ffmpeg); default from --out")
     p.add_argument("--dpi", type=_positive_int, default=72, metavar="N",
                    help="frame resolution (default 72: 300 x 300 pixels per panel)")
+
+    p = _command(sub, "cache", cmd_cache, "show or prune the cache of compiled functions "
+                 "(info: what it holds; prune: the leftovers of stopped builds and the "
+                 "libraries not loaded for --days; clear: every library, which later runs "
+                 "compile again)",
+                 "hexopt cache info\n  hexopt cache prune --days 7\n  hexopt cache clear",
+                 parents=[common])
+    p.add_argument("action", nargs="?", choices=("info", "prune", "clear"), default="info",
+                   help="info (default), prune or clear; builds under way are never touched")
+    p.add_argument("--days", type=_positive_float, default=None, metavar="D",
+                   # the default is hexopt.cache.DEFAULT_UNUSED_DAYS, not imported here:
+                   # it imports CasADi, which --help does without (a test keeps them equal)
+                   help="prune: remove the libraries no run has loaded for D days "
+                        "(default 30)")
+    p.add_argument("--json", action="store_true",
+                   help="print the state of the cache afterwards as JSON (entries and bytes "
+                        "per state)")
 
     p = _command(sub, "reproduce", cmd_reproduce, "regenerate every figure and table of the "
                  "paper in results/", "hexopt reproduce --only paper --workers 2",

@@ -30,6 +30,7 @@ detached builds run at once per cache (gcc's memory); later ones wait their turn
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
@@ -284,7 +285,16 @@ def _load(name: str, lib: Path) -> ca.Function | None:
         return None
     STATS.load_s += time.perf_counter() - t
     STATS.libraries.append(str(lib))
+    mark_used(lib)
     return ext
+
+
+def mark_used(lib) -> None:
+    """Stamp cached library ``lib`` as used now: its modification time is the time of its
+    last use, which ``hexopt cache prune`` goes by (access times are not kept on every
+    file system).  Every loader of a library calls it."""
+    with contextlib.suppress(OSError):  # a read-only cache
+        os.utime(lib)
 
 
 def generate_c(functions, prefix="hexopt_gen") -> str:
@@ -685,7 +695,10 @@ def compile_nlp(functions, library: str, key: str, opts: dict, flags=NLP_FLAGS,
     ``library`` (here, waiting for gcc) and return the Ipopt nlpsol on it, or None."""
     path = compile_source(None, library, flags, key=key,
                           make_source=lambda: generate_c(functions, f"{library}_gen"))
-    return None if path is None else ca.nlpsol(solver_name or library, "ipopt", str(path), opts)
+    if path is None:
+        return None
+    mark_used(path)
+    return ca.nlpsol(solver_name or library, "ipopt", str(path), opts)
 
 
 def cached_nlp(name: str, key: str, opts: dict, solver_name: str | None = None):
@@ -694,6 +707,7 @@ def cached_nlp(name: str, key: str, opts: dict, solver_name: str | None = None):
     if not enabled() or not is_cached(name, key):
         return None
     STATS.hits += 1
+    mark_used(_library_path(name, key))
     return ca.nlpsol(solver_name or name, "ipopt", str(_library_path(name, key)), opts)
 
 
@@ -810,15 +824,6 @@ def _build_detached(tmpdir: Path) -> int:
         for entry in job["libraries"]:  # those never reached (an error on the way)
             if entry["claimed"]:
                 Path(entry["marker"]).unlink(missing_ok=True)
-
-
-def clear_cache() -> int:
-    """Delete every cached library; return how many files were removed."""
-    n = 0
-    for path in [*cache_dir().glob("*.so"), *cache_dir().glob("*.building")]:
-        path.unlink(missing_ok=True)
-        n += 1
-    return n
 
 
 if __name__ == "__main__":  # the detached builds of start_nlp_build, start_function_builds

@@ -16,7 +16,7 @@ PACKAGE = ROOT / "hexopt"
 
 #: Layers from the bottom up (docs/design.md, "Architecture").
 LAYERS = [
-    {"errors", "compiled", "interrupt", "cores", "numerics"},
+    {"errors", "compiled", "cache", "interrupt", "cores", "numerics"},
     {"results"},
     {"params"},
     {"model"},

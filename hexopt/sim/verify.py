@@ -357,6 +357,7 @@ def _library(mdl):
         lib = ctypes.CDLL(str(path))
     except OSError:
         return None
+    compiled.mark_used(path)
     lib.hx_stance.restype = ctypes.c_int
     lib.hx_run.restype = ctypes.c_int
     lib.hx_states.restype = ctypes.c_int

@@ -1,0 +1,130 @@
+"""``hexopt cache``: what the compile cache holds, and pruning it without touching a build
+under way.  A cache is laid out by hand in a temporary directory (ages set with utime), so
+each entry's expected state follows from its age and the rules of hexopt.cache's docstring,
+not from the code under test."""
+
+import json
+import os
+import time
+
+import casadi as ca
+import pytest
+
+from hexopt import cache, compiled
+from hexopt.cli import build_parser
+from tests.faults import hexopt
+
+DAY = 86400.0
+STALE = compiled.BUILD_STALE_S
+
+
+def _age(path, seconds):
+    t = time.time() - seconds
+    os.utime(path, (t, t))
+
+
+def _folder(root, name, age, files=("f.c",), job=None):
+    d = root / name
+    d.mkdir()
+    for f in files:
+        (d / f).write_bytes(b"x" * 1000)
+        _age(d / f, age)
+    if job is not None:
+        (d / "job.json").write_text(json.dumps(job))
+        _age(d / "job.json", age)
+    _age(d, age)
+    return d
+
+
+@pytest.fixture
+def laid_out(tmp_path):
+    """A cache with one entry of each kind and state; name -> expected state."""
+    root = tmp_path / "cache"
+    root.mkdir()
+    expect = {}
+    for name, age, state in [("new_aaaa.so", 60, "cached"), ("old_bbbb.so", 40 * DAY, "cached"),
+                             ("f_cccc.building", 10, "building"),
+                             ("g_dddd.building", 2 * STALE, "abandoned")]:
+        (root / name).write_bytes(b"y" * 500 if name.endswith(".so") else b"")
+        _age(root / name, age)
+        expect[name] = state
+    _folder(root, "f_k1m2n3p4", 10)                       # written to just now
+    _folder(root, "g_q5r6s7t8", 2 * STALE)                # a killed build
+    # a detached job whose gcc has written nothing for a while, with its marker fresh
+    _folder(root, "h_u9v0w1x2", 2 * STALE, job={"libraries": [
+        {"marker": str(root / "f_cccc.building")}]})
+    # a detached job whose marker is gone (it died)
+    _folder(root, "i_y3z4a5b6", 2 * STALE, job={"libraries": [
+        {"marker": str(root / "i_gone.building")}]})
+    expect.update({"f_k1m2n3p4": "building", "g_q5r6s7t8": "abandoned",
+                   "h_u9v0w1x2": "building", "i_y3z4a5b6": "abandoned"})
+    (root / "notes.txt").write_text("not hexopt's")       # left out and left alone
+    return root, expect
+
+
+def test_survey_gives_each_entry_the_state_its_age_and_markers_say(laid_out):
+    root, expect = laid_out
+    report = cache.survey(root)
+    assert {e.path.name: e.state.value for e in report.entries} == expect
+    assert [e.path.name for e in report.unused(30)] == ["old_bbbb.so"]
+    sizes = {e.path.name: e.size_bytes for e in report.entries}
+    assert sizes["old_bbbb.so"] == 500 and sizes["g_q5r6s7t8"] == 1000
+    assert sizes["h_u9v0w1x2"] > 1000  # its f.c and its job.json
+
+
+def test_prune_removes_leftovers_and_unused_libraries_only(laid_out):
+    root, expect = laid_out
+    removed = cache.prune(cache.survey(root), unused_days=30)
+    gone = {"old_bbbb.so"} | {n for n, s in expect.items() if s == "abandoned"}
+    assert {e.path.name for e in removed} == gone
+    assert {p.name for p in root.iterdir()} == set(expect) - gone | {"notes.txt"}
+
+
+def test_clear_removes_every_library_but_no_build_under_way(laid_out):
+    root, expect = laid_out
+    cache.prune(cache.survey(root), unused_days=0)
+    kept = {n for n, s in expect.items() if s == "building"}
+    assert {p.name for p in root.iterdir()} == kept | {"notes.txt"}
+
+
+def test_loading_a_cached_library_marks_it_used(tmp_path, monkeypatch):
+    """The library's modification time moves to the load (what prune goes by)."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    if not compiled.enabled():
+        pytest.skip("compilation is off here")
+    x = ca.SX.sym("x")
+    fn = ca.Function("mark_used_probe", [x], [x * x])
+    key = compiled.function_key([fn])
+    compiled.compile_function(fn, key=key)
+    lib = tmp_path / f"mark_used_probe_{key}.so"
+    _age(lib, 40 * DAY)
+    assert [e.path for e in cache.survey(tmp_path).unused(30)] == [lib]
+    loaded = compiled.load_cached("mark_used_probe", key)
+    assert float(loaded(3.0)) == 9.0
+    assert time.time() - lib.stat().st_mtime < 60 and not cache.survey(tmp_path).unused(30)
+
+
+def test_the_command_prunes_and_reports(laid_out):
+    root, expect = laid_out
+    env = {"HEXOPT_CACHE": str(root)}
+    info = hexopt("cache", env=env)
+    assert info.returncode == 0, info.stderr
+    assert "2 libraries" in info.stdout and "3 leftovers of stopped builds" in info.stdout
+    pruned = hexopt("cache", "prune", "--days", "30", "--json", env=env)
+    assert pruned.returncode == 0, pruned.stderr
+    assert pruned.stdout.startswith("removed 4 entries")
+    state = json.loads(pruned.stdout.split("\n", 1)[1])
+    assert state["cached"]["entries"] == 1 and state["abandoned"]["entries"] == 0
+    assert state["building"]["entries"] == 3
+
+
+def test_days_outside_prune_is_refused_without_a_traceback(tmp_path):
+    proc = hexopt("cache", "info", "--days", "3", env={"HEXOPT_CACHE": str(tmp_path)})
+    assert proc.returncode == 2 and "--days is an option of 'hexopt cache prune'" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_the_help_states_the_default_the_library_uses():
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    days = next(a for a in sub.choices["cache"]._actions if a.dest == "days")
+    assert f"(default {cache.DEFAULT_UNUSED_DAYS:g})" in days.help
