@@ -46,6 +46,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from hexopt.cores import usable_cores
+
 #: Default optimisation flags (-O2: a gait function compiles in ~5 s).
 DEFAULT_FLAGS = ("-O2",)
 
@@ -388,7 +390,7 @@ BUILD_STALE_S = 600.0
 #: Detached builds at once in one cache: gcc takes 0.3-4 GB a build, and a cold
 #: ``hexopt reproduce`` on two cores had 20 running (18 of 24 GB in use).  Past the cap a
 #: function stays uncompiled and tries again later (or in a later run).
-MAX_BACKGROUND_BUILDS = max(2, os.cpu_count() or 2)
+MAX_BACKGROUND_BUILDS = max(2, usable_cores())
 #: Calls between a waiting function's looks at the cache: for the library another process
 #: builds, or, for a build put off by the cap, for a free place to start its own.
 RECHECK_CALLS = 50

@@ -37,17 +37,17 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 
 import casadi as ca
 
 from hexopt import compiled
+from hexopt.cores import usable_cores
 
 #: Threads over which the per-interval derivative functions are mapped (CasADi's
 #: ``"thread"`` map).  Each interval is evaluated by one thread with the same operations,
 #: so the numbers do not depend on the count.  Measured on ``oc_max_margin.yaml`` (two
 #: cores, one BLAS thread): its Ipopt solve 2.37 s -> 1.77 s, the Hessian 88 -> 55 ms a call.
-THREADS = min(4, os.cpu_count() or 1)
+THREADS = min(4, usable_cores())
 
 
 #: Compiler flags of the per-interval libraries: -O1, as fast as -O2 on them (a Hessian
