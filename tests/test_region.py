@@ -137,12 +137,20 @@ def test_continued_points_are_verified_on_the_boundary(upper, lower):
 
 
 def test_run_region_continues_the_laws_on_the_workers_with_the_same_curves(upper, tmp_path):
-    """run_region traces each law's curves as a task on its workers: the curves equal
-    those traced in this process after the columns (stability_region's own continuation)."""
+    """run_region solves every law's columns in one map on its workers, the fastest speeds
+    first, and traces each law's curves as a task there: the columns equal those of
+    stability_region, law by law in this process, and the curves those traced here after
+    the columns (stability_region's own continuation)."""
     import json
     from hexopt.paper.region import run_region
-    run_region(tmp_path, P, [0.25, 0.30], [10.0, 10.5, 11.0, 11.5, 12.0],
-               touchdown_laws=("nominal",), workers=2, progress=False)
+    from tests.test_reproduce_parallel import assert_same
+    freqs = [10.0, 10.5, 11.0, 11.5, 12.0]
+    regions = run_region(tmp_path, P, [0.25, 0.30], freqs, touchdown_laws=("nominal", "appendix"),
+                         workers=2, progress=False)
+    assert_same(regions["nominal"].columns, upper.columns)
+    serial = stability_region(P, [0.25, 0.30], freqs, "appendix", progress=False,
+                              continuation=False)
+    assert_same(regions["appendix"].columns, serial.columns)
     doc = json.loads((tmp_path / "region.json").read_text())
     curves = doc["regions"]["nominal"]["continued_curves"]
     assert upper.continued and len(curves) == len(upper.continued)

@@ -29,6 +29,7 @@ Two steps, the first seeding and cross-checking the second:
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import math
@@ -46,7 +47,7 @@ from hexopt.maps.stability import precompile
 from hexopt.errors import ParameterError
 from hexopt.model.dynamics import model
 from hexopt.params import Design, Params
-from hexopt.app.parallel import failed_point, map_points
+from hexopt.app.parallel import LocalPool, failed_point, map_points
 from hexopt.model.laws import PROTOCOL_FREQUENCY, PROTOCOL_TOUCHDOWN, TOUCHDOWN_LAWS, \
     touchdown_feet
 
@@ -396,7 +397,8 @@ class RegionResult:
     columns : list of dict
         :func:`region_column` records, one per speed.
     wall_time_s : float
-        Wall time of the whole region [s].
+        Wall time of the whole region [s] (from :func:`run_region`, which computes every
+        law's columns together: theirs).
     workers : int or str
         Worker processes, or the dask scheduler used.
     meta : dict
@@ -506,6 +508,32 @@ def _task_keys(tasks) -> list[str]:
     return keys
 
 
+def _column_tasks(params, speeds, freqs, touchdown, options, xtol):
+    """The checked ``speeds`` and ``freqs`` (arrays), the options and the
+    :class:`ColumnTask` per speed of :func:`stability_region`; the functions they share
+    are compiled (or loaded) here, before any worker starts."""
+    if touchdown not in TOUCHDOWN_LAWS:
+        raise ParameterError("touchdown", touchdown, f"one of {TOUCHDOWN_LAWS}")
+    speeds = np.atleast_1d(np.asarray(speeds, float))
+    freqs = np.atleast_1d(np.asarray(freqs, float))
+    if freqs.ndim != 1 or len(freqs) < 2 or np.any(np.diff(freqs) <= 0) or freqs[0] <= 0:
+        raise ParameterError("freqs", freqs.tolist(), "at least 2 increasing frequencies > 0 Hz")
+    if speeds.ndim != 1 or speeds.size == 0 or not np.all(np.isfinite(speeds)):
+        raise ParameterError("speeds", speeds.tolist(), "a non-empty list of finite speeds [m/s]")
+    if not xtol > 0:
+        raise ParameterError("xtol", xtol, "a tolerance > 0 Hz")
+    opts = options or SolverOptions()
+    # Grid solves are warm-started and converge in 3-5 iterations where a gait exists; a
+    # lower cap keeps the points with no gait (most of the cost) from running 200.
+    grid_opts = SolverOptions(**{**opts.__dict__, "verify": False, "max_iter": min(opts.max_iter, 60)})
+    # Compile (or load) the functions once here, before the workers start: each worker
+    # then only loads the cached libraries.
+    precompile(model(params), opts.intervals, opts.substeps)
+    tasks = [ColumnTask(params, float(V), tuple(map(float, freqs)), touchdown, grid_opts, opts, xtol)
+             for V in speeds]
+    return speeds, freqs, opts, tasks
+
+
 def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", workers: int = 1,
                      scheduler=None, store=None, progress: bool = True, *,
                      options: SolverOptions | None = None, xtol: float = XTOL,
@@ -536,25 +564,7 @@ def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", 
     -------
     RegionResult
     """
-    if touchdown not in TOUCHDOWN_LAWS:
-        raise ParameterError("touchdown", touchdown, f"one of {TOUCHDOWN_LAWS}")
-    speeds = np.atleast_1d(np.asarray(speeds, float))
-    freqs = np.atleast_1d(np.asarray(freqs, float))
-    if freqs.ndim != 1 or len(freqs) < 2 or np.any(np.diff(freqs) <= 0) or freqs[0] <= 0:
-        raise ParameterError("freqs", freqs.tolist(), "at least 2 increasing frequencies > 0 Hz")
-    if speeds.ndim != 1 or speeds.size == 0 or not np.all(np.isfinite(speeds)):
-        raise ParameterError("speeds", speeds.tolist(), "a non-empty list of finite speeds [m/s]")
-    if not xtol > 0:
-        raise ParameterError("xtol", xtol, "a tolerance > 0 Hz")
-    opts = options or SolverOptions()
-    # Grid solves are warm-started and converge in 3-5 iterations where a gait exists; a
-    # lower cap keeps the points with no gait (most of the cost) from running 200.
-    grid_opts = SolverOptions(**{**opts.__dict__, "verify": False, "max_iter": min(opts.max_iter, 60)})
-    # Compile (or load) the functions once here, before the workers start: each worker
-    # then only loads the cached libraries.
-    precompile(model(params), opts.intervals, opts.substeps)
-    tasks = [ColumnTask(params, float(V), tuple(map(float, freqs)), touchdown, grid_opts, opts, xtol)
-             for V in speeds]
+    speeds, freqs, opts, tasks = _column_tasks(params, speeds, freqs, touchdown, options, xtol)
     t0 = time.perf_counter()
     cols = map_points(region_column, tasks, keys=_task_keys(tasks), workers=workers,
                       scheduler=scheduler, store=store, progress=progress,
@@ -604,6 +614,14 @@ def protocol_stability(regions: dict, speeds) -> dict:
     return out
 
 
+def _pool(workers: int, scheduler):
+    """One :class:`~hexopt.app.parallel.LocalPool` for every map of :func:`run_region`
+    (each new pool costs its workers' start-up again), or None without local workers."""
+    if scheduler is not None or workers <= 1:
+        return contextlib.nullcontext(None)
+    return LocalPool(workers)
+
+
 def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *,
                touchdown_laws=("nominal", "appendix", "outward"), workers: int = 2, scheduler=None,
                store=None, progress: bool = True, options: SolverOptions | None = None,
@@ -627,18 +645,40 @@ def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *
     freqs = DEFAULT_FREQS if freqs is None else np.asarray(freqs, float)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    regions, t0 = {}, time.perf_counter()
+    t0 = time.perf_counter()
+    laws = {}
     for law in touchdown_laws:
         sp = speeds if law == "nominal" else speeds[speeds >= 0.25 - 1e-12]
         if sp.size:
-            regions[law] = stability_region(params, sp, freqs, law, workers, scheduler, store,
-                                            progress, options=options, xtol=xtol,
-                                            continuation=False)
-    # The laws' curve continuations are independent: one task each, on the same workers
-    # (serially in this process they were a quarter of the figure's time).
-    tasks = [(params, law, r.speeds, freqs, r.columns, options) for law, r in regions.items()]
-    done = map_points(_continued_law, tasks, keys=list(regions), workers=workers,
-                      scheduler=scheduler, progress=progress, desc="boundary curves")
+            laws[law] = _column_tasks(params, sp, freqs, law, options, xtol)
+    tasks = [t for *_, ts in laws.values() for t in ts]
+    keys = _task_keys(tasks)
+    # Every law's columns in one map, the costliest first (the faster speeds, where more
+    # grid points have no gait: 0.1 s a column at 0.2 m/s, 2-3 s at 0.55 m/s), so that the
+    # cheap ones fill the workers' last gaps; then the curve continuations on the same
+    # workers.  Only the order of the work changes: each column is solved on its own.
+    order = sorted(range(len(tasks)), key=lambda i: -tasks[i].V_des)
+    with _pool(workers, scheduler) as pool:
+        done = map_points(region_column, [tasks[i] for i in order],
+                          keys=[keys[i] for i in order], workers=workers, scheduler=scheduler,
+                          store=store, progress=progress, desc="region columns", pool=pool)
+        cols = [None] * len(tasks)
+        for j, i in enumerate(order):
+            cols[i] = done[j]
+        columns_wall = time.perf_counter() - t0
+        regions, start = {}, 0
+        for law, (sp, fr, _, ts) in laws.items():
+            own = cols[start:start + len(ts)]
+            start += len(ts)
+            regions[law] = RegionResult(
+                law, sp, fr, own, columns_wall, workers if scheduler is None else str(scheduler),
+                {"columns_time_s": sum(c.get("time_s", 0.0) for c in own)})
+        # The laws' curve continuations are independent: one task each (serially in this
+        # process they were a quarter of the figure's time).
+        tasks = [(params, law, r.speeds, freqs, r.columns, options) for law, r in regions.items()]
+        done = map_points(_continued_law, tasks, keys=list(regions), workers=workers,
+                          scheduler=scheduler, progress=progress, desc="boundary curves",
+                          pool=pool)
     for (law, r), res in zip(regions.items(), done):
         r.continued = res["curves"] if res.get("status") == "ok" else \
             [{"status": "failed", "message": f"continuation failed: {res.get('message')}"}]
