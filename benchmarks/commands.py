@@ -83,15 +83,18 @@ RATIO_TARGET = 50.0
 #: Where the time of a command that misses its target goes, and why it stays (the
 #: profile printed with it shows the numbers of the run).
 WHY = {
-    "main": "Most of it is the circling search: 35 kicked long runs, of which the ones that "
-            "never settle (chaotic, 0.26-0.32 and 0.41-0.44 m/s) need all 3000 strides of "
-            "the event-detecting DOP853 integrator (rtol 1e-12, in C), shared among the cores "
-            "by default. A looser tolerance or events from the dense output would change "
-            "every chaotic run's numbers (they amplify last-bit changes). Its tasks cost "
-            "about 11 s of CPU on two workers that are already busy 95 % of the time, so "
-            "more overlap cannot make up the rest. The rest is the sweep (which the pool's "
-            "start-up shares the cores with), the circling families (on the workers), the "
-            "figures and the imports.",
+    "main": "Most of it is the circling search: 28 kicked long runs, 8.1 s of CPU one "
+            "after another, of which the 12 that never settle (chaotic, 0.26-0.32 and "
+            "0.41-0.45 m/s) need all 3000 strides of the event-detecting DOP853 integrator "
+            "(rtol 1e-12, in C: 0.33-0.71 s a run, 7 s in all), shared among the cores by "
+            "default. Under perf the integrator's time is the model's right-hand side (34 %) "
+            "and libm's sin/cos (32 %); inlining the generated code "
+            "(-fno-semantic-interposition) gave the same bits and no measurable gain. A "
+            "looser tolerance or events from the dense output would change every chaotic "
+            "run's numbers (they amplify last-bit changes). The command's CPU time is about "
+            "twice its wall time on two cores, so more overlap cannot make up the rest. The "
+            "rest is the sweep (which the pool's start-up shares the cores with), the "
+            "circling families (on the workers), the figures and the imports.",
     "main_w2": "As the main job; the split sweep saves little against the search.",
     "p1_51": "The circling search (four kicked long runs, one of which settles to a "
              "period-3 orbit) and the four circling families of two pitchforks, both on the "
@@ -105,7 +108,10 @@ WHY = {
                   "NLP (about 0.55 s compiled, its Hessian 15 ms a call; the first run on a "
                   "machine compiles it in the background). matplotlib's import (0.7 s) and "
                   "the branch figure run in the figure process beside them.",
-    "fig14": "About 2100 gait solves. The grid points where no gait exists cost most of it "
+    "fig14": "About 2100 gait solves, about 60 s of CPU on two cores: the columns of the "
+             "three laws in one map, costliest first (the workers busy 98 % of it), then "
+             "the laws' curve continuations (2-4 s each), so about 30 s is the floor "
+             "without fewer or cheaper solves. The grid points where no gait exists cost most of it "
              "(85 % of the column at 0.575 m/s, 1.2-1.9 s a point against 0.01 s): each "
              "tries up to three lifting legs with Ipopt at 60 iterations, with and without "
              "the neighbour's guess. A smaller budget or fewer legs changes which points are "
@@ -219,7 +225,7 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
             # fills the compile cache; `reproduce` (minutes) runs once, after the others
             warm = (float("nan"), 0, "", 0.0) if whole or cold else run(argv_, out)
             waited = wait_for_builds()  # the warm-up's builds land before the timed runs
-            times, cpus, status, err = [], [], warm[1], warm[2]
+            times, cpus, solves, status, err = [], [], [], warm[1], warm[2]
             for k in range(n):
                 cache = Path(tmp) / f"{name}_cache_{k}" if cold else None  # empty each time
                 if cold:  # a fresh machine: no compiled libraries and no bytecode of hexopt
@@ -227,6 +233,7 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
                 t, status, err, cpu = run(argv_, out, cache=cache)
                 times.append(t)
                 cpus.append(cpu)
+                solves.append(solve_seconds(out))
                 waited += wait_for_builds(cache)
             med = statistics.median(times)
             res = {"description": desc, "median_s": med, "times_s": times, "status": status,
@@ -234,6 +241,9 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
                    "warm_up_s": warm[0], "builds_waited_s": waited,
                    "target_s": target, "compared_with": cmds[name][3],
                    "met": None if target is None else med <= target}
+            if None not in solves:
+                res["solve_s"] = solves
+                res["median_solve_s"] = statistics.median(solves)
             if status != 0:
                 res["stderr"] = err
             if whole and (out / "reproduce.json").exists():  # its own per-part wall times
@@ -265,13 +275,30 @@ def measure(names, repeat: int = 3, profile: bool = True, reproduce: bool = Fals
             "repeat": repeat, "bytecode_env_lifted": NO_BYTECODE_ENV, "commands": results}
 
 
-def cli_seconds_per_gait(doc: dict) -> float | None:
-    """Wall seconds one more gait costs in the CLI: the 26-speed gaits-only run less the
-    1-speed run (start-up, problem loading, writing), over 25; None if either is missing."""
+def solve_seconds(out: Path) -> float | None:
+    """The CLI's own clock of a ``hexopt solve`` run in ``out``: ``summary.time_s`` of its
+    solution.json (the sweep, the analyses and the outputs; not Python's start-up, the
+    imports or the problem's loading), or None."""
+    try:
+        return float(json.loads((out / "solution.json").read_text())["summary"]["time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def cli_seconds_per_gait(doc: dict) -> dict | None:
+    """Wall seconds one more gait costs in the CLI, the 26-speed gaits-only run less the
+    1-speed run over 25, two ways: ``process``, the whole processes' medians, and
+    ``solve``, the medians of the CLI's own clock (:func:`solve_seconds`), which leaves out
+    start-up and imports, the same in both runs but varying by tens of milliseconds from
+    run to run.  None if either run is missing."""
     res = doc["commands"]
     if "p1_26_gaits" not in res or "p1_1_gait" not in res:
         return None
-    return (res["p1_26_gaits"]["median_s"] - res["p1_1_gait"]["median_s"]) / 25
+    many, one = res["p1_26_gaits"], res["p1_1_gait"]
+    out = {"process": (many["median_s"] - one["median_s"]) / 25}
+    if "median_solve_s" in many and "median_solve_s" in one:
+        out["solve"] = (many["median_solve_s"] - one["median_solve_s"]) / 25
+    return out
 
 
 def markdown(doc: dict) -> str:
@@ -300,9 +327,12 @@ def markdown(doc: dict) -> str:
                      f"{res['median_cpu_s']:.2f} s | {target} | {base} | {ratio} | {met} |")
     per_gait = cli_seconds_per_gait(doc)
     if per_gait is not None:
-        lines += ["", f"CLI time per gait: {1e3 * per_gait:.1f} ms wall ((26-speed run - "
-                  "1-speed run) / 25: solve, verification, records and point files of one "
-                  "more gait)."]
+        lines += ["", "CLI time per gait ((26-speed run - 1-speed run) / 25: solve, "
+                  "verification, records and point files of one more gait): "
+                  + (f"{1e3 * per_gait['solve']:.1f} ms on the CLI's own clock "
+                     "(solution.json's summary.time_s, start-up and imports left out), "
+                     if "solve" in per_gait else "")
+                  + f"{1e3 * per_gait['process']:.1f} ms from the whole processes' wall times."]
     for name, res in results.items():
         if "parts_s" in res:
             lines += ["", f"`hexopt reproduce` by part ({res.get('workers')} workers, wall time "

@@ -429,6 +429,9 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=None,
                     help="E: timed runs per command (default 3; 1 with --quick)")
     ap.add_argument("--reproduce", action="store_true", help="E: also time `hexopt reproduce`")
+    ap.add_argument("--commands", nargs="+", default=None, metavar="NAME",
+                    help="E: only these commands (benchmarks/commands.py COMMANDS), e.g. "
+                         "p1_26_gaits p1_1_gait baseline_26")
     ap.add_argument("--out", default=str(HERE / "last_run"))
     args = ap.parse_args(argv)
     cold_dir = None
@@ -472,7 +475,7 @@ def main(argv=None):
     if "E" in args.only:
         print("E: commands as processes ...", flush=True)
         import commands
-        names = list(commands.COMMANDS)
+        names = args.commands or list(commands.COMMANDS)
         r["commands"] = commands.measure(names, args.repeat or (1 if q else 3), profile=True,
                                          reproduce=args.reproduce)
         parts += ["Commands (issue 13), whole processes:", commands.markdown(r["commands"])]
@@ -480,11 +483,18 @@ def main(argv=None):
         lib = r.get("protocol1", {}).get("hexopt", {}).get(40)
         if cli is not None and lib is not None:
             per = lib["hexopt_s"] / r["protocol1"]["points"]
-            r["cli_over_library_per_gait"] = cli / per
+            # the CLI's own clock where there is one: the whole processes' difference
+            # carries their start-ups' run-to-run spread, tens of ms over 25 gaits
+            main = cli.get("solve", cli["process"])
+            r["cli_over_library_per_gait"] = main / per
+            r["cli_over_library_per_gait_process"] = cli["process"] / per
             parts.append(f"Per gait, CLI against library (issue 13 asks for at most 2x): "
-                         f"{1e3 * cli:.1f} ms in the CLI, {1e3 * per:.1f} ms in the library "
-                         f"(workload B, the same 26 speeds, 40 intervals, verified): "
-                         f"{cli / per:.2f}x.")
+                         f"{1e3 * main:.1f} ms in the CLI"
+                         + (" (its own clock)" if "solve" in cli else "")
+                         + f", {1e3 * per:.1f} ms in the library (workload B, the same 26 "
+                         f"speeds, 40 intervals, verified): {main / per:.2f}x; from the "
+                         f"whole processes' wall times {1e3 * cli['process']:.1f} ms, "
+                         f"{cli['process'] / per:.2f}x.")
     md = "\n\n".join(p for p in parts if p)
     print("\n" + md)
     out = Path(args.out)

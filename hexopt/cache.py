@@ -3,9 +3,9 @@
 The cache (:func:`hexopt.compiled.cache_dir`) holds three kinds of entries:
 
 - libraries, ``NAME_KEY.so``: one compiled function or NLP each.  Their modification time is
-  the time they were last loaded (:func:`hexopt.compiled._load` touches them), so a library
-  no run has loaded for weeks (of an older hexopt, whose keys no current source gives) can be
-  told from one in use.
+  the time they were last loaded (every loader calls :func:`hexopt.compiled.mark_used`), so a
+  library no run has loaded for weeks (of an older hexopt, whose keys no current source
+  gives) can be told from one in use.
 - build markers, ``NAME_KEY.building``: a build under way, or one abandoned (older than
   :data:`~hexopt.compiled.BUILD_STALE_S`: a killed machine).
 - build folders, ``NAME_XXXXXXXX/``: the C and the serialized functions of a build.  A killed

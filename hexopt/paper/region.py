@@ -397,8 +397,8 @@ class RegionResult:
     columns : list of dict
         :func:`region_column` records, one per speed.
     wall_time_s : float
-        Wall time of the whole region [s] (from :func:`run_region`, which computes every
-        law's columns together: theirs).
+        Wall time of the whole region [s]; from :func:`run_region`, which solves every
+        law's columns in one map, the wall time of all of them.
     workers : int or str
         Worker processes, or the dask scheduler used.
     meta : dict
