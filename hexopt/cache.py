@@ -12,7 +12,9 @@ The cache (:func:`hexopt.compiled.cache_dir`) holds three kinds of entries:
   build leaves its folder (up to 100 MB) behind.
 
 Nothing here touches a build under way: a fresh marker, or a folder whose job still holds a
-fresh marker or that was written to within :data:`~hexopt.compiled.BUILD_STALE_S`.
+fresh marker or that was written to within :data:`~hexopt.compiled.BUILD_STALE_S`.  Each
+detached build first removes the leftovers idle for a day (:func:`prune_leftovers`);
+``hexopt cache prune`` removes them all, and the libraries unused for ``--days``.
 """
 
 from __future__ import annotations
@@ -27,11 +29,15 @@ from pathlib import Path
 from hexopt import compiled
 
 __all__ = ["EntryKind", "EntryState", "Entry", "CacheReport", "survey", "prune",
-           "DEFAULT_UNUSED_DAYS"]
+           "prune_leftovers", "DEFAULT_UNUSED_DAYS"]
 
 #: ``hexopt cache prune`` removes libraries not loaded for this many days.
 DEFAULT_UNUSED_DAYS = 30.0
 DAY_S = 86400.0
+#: Each detached build first removes the leftovers idle this long (:func:`prune_leftovers`):
+#: far past :data:`~hexopt.compiled.BUILD_STALE_S`, since an in-process gcc run on a large
+#: function writes nothing in its folder for minutes.
+AUTO_PRUNE_IDLE_S = DAY_S
 
 
 class EntryKind(enum.Enum):
@@ -149,14 +155,16 @@ def _job_holds_fresh_marker(folder: Path) -> bool:
     return any(compiled._fresh(m) for m in markers)
 
 
-def prune(report: CacheReport, *, unused_days: float | None) -> tuple[Entry, ...]:
-    """Remove the abandoned markers and folders of ``report`` and its libraries not loaded
-    for ``unused_days`` days (every library when 0; none when None); return what was removed.
+def prune(report: CacheReport, *, unused_days: float | None,
+          leftovers_idle_s: float = 0.0) -> tuple[Entry, ...]:
+    """Remove the abandoned markers and folders of ``report`` idle for ``leftovers_idle_s``
+    or more and its libraries not loaded for ``unused_days`` days (every library when 0;
+    none when None); return what was removed.
 
     Builds under way are left alone.  A library removed while a run has it loaded stays
     usable by that run (the file is unlinked, not overwritten); a later run compiles it again.
     """
-    doomed = list(report.of(EntryState.ABANDONED))
+    doomed = [e for e in report.of(EntryState.ABANDONED) if e.idle_s >= leftovers_idle_s]
     if unused_days is not None:
         doomed += report.unused(unused_days)
     removed = []
@@ -170,3 +178,13 @@ def prune(report: CacheReport, *, unused_days: float | None) -> tuple[Entry, ...
             pass  # gone meanwhile: counts as removed
         removed.append(e)
     return tuple(removed)
+
+
+def prune_leftovers() -> tuple[Entry, ...]:
+    """Remove the leftovers of stopped builds idle for :data:`AUTO_PRUNE_IDLE_S`, and no
+    library: what each detached build does first, so that killed builds do not pile up
+    in a cache nobody prunes.  Errors (a read-only cache) are ignored."""
+    try:
+        return prune(survey(), unused_days=None, leftovers_idle_s=AUTO_PRUNE_IDLE_S)
+    except OSError:
+        return ()

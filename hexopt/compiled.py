@@ -802,8 +802,11 @@ def _build_detached(tmpdir: Path) -> int:
     """The detached process of :func:`start_nlp_build` and :func:`start_function_builds`
     (always cleans up after itself)."""
     import json
+
+    from hexopt.cache import prune_leftovers  # hexopt.cache imports this module
     job = json.loads((tmpdir / "job.json").read_text())
     try:
+        prune_leftovers()  # at the lowest priority, like the build
         for i, entry in enumerate(job["libraries"]):
             marker = Path(entry["marker"])
             if not entry["claimed"]:

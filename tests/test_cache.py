@@ -128,3 +128,36 @@ def test_the_help_states_the_default_the_library_uses():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     days = next(a for a in sub.choices["cache"]._actions if a.dest == "days")
     assert f"(default {cache.DEFAULT_UNUSED_DAYS:g})" in days.help
+
+
+def test_prune_can_spare_recent_leftovers(laid_out):
+    root, expect = laid_out
+    _age(root / "g_q5r6s7t8", 2 * DAY)  # the folder only, not its file: still recent
+    _folder(root, "j_c7d8e9f0", 2 * DAY)
+    removed = cache.prune(cache.survey(root), unused_days=None, leftovers_idle_s=DAY)
+    assert [e.path.name for e in removed] == ["j_c7d8e9f0"]
+
+
+def test_a_detached_build_first_removes_day_old_leftovers(tmp_path, monkeypatch):
+    """What `hexopt cache prune` would remove, but only what is idle for a day: the job
+    itself then builds its library."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    if not compiled.enabled():
+        pytest.skip("compilation is off here")
+    _folder(tmp_path, "old_g1h2i3j4", 2 * DAY)
+    _folder(tmp_path, "recent_k5l6m7n8", 2 * STALE)
+    (tmp_path / "stale_aaaa.building").write_bytes(b"")
+    _age(tmp_path / "stale_aaaa.building", 2 * STALE)
+    x = ca.SX.sym("x")
+    fn = ca.Function("prune_probe", [x], [x + 1])
+    key = compiled.function_key([fn])
+    assert compiled.start_function_builds([(fn, key)])
+    lib = tmp_path / f"prune_probe_{key}.so"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not lib.exists() or compiled.builds_running(cache=tmp_path)
+                                      or any(p.name.startswith("prune_probe_")
+                                             for p in tmp_path.iterdir() if p.is_dir())):
+        time.sleep(0.2)
+    assert lib.exists()
+    assert {p.name for p in tmp_path.iterdir()} == {lib.name, "recent_k5l6m7n8",
+                                                    "stale_aaaa.building"}
