@@ -347,6 +347,11 @@ def _conclusion(doc) -> str:
                          + ("the trade-off holds" if rises else "no trade-off"))
     caveat = ("  Every point is a local optimum, so each front is an upper bound of the true "
               "one, and a front walked from another start can differ (docs/design.md).")
+    if any(r.get("status") == "Maximum_Iterations_Exceeded"
+           for front in doc["fronts"].values() for rows in front.values() for r in rows):
+        caveat += ("  A point at Ipopt's iteration limit is no optimum, and which points "
+                   "reach it moves with the last bits of the NLP's evaluation (docs/design.md, "
+                   "\"Fragile points\").")
     verdict = ("The trade-off holds on every front with two converged points." if all(held)
                else "It disappears on " + str(held.count(False)) + " of " + str(len(held))
                + " fronts with two converged points." if held else "")

@@ -336,9 +336,12 @@ class ActuationNLP:
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": spec.tol, "ipopt.max_iter": spec.max_iter,
                 "ipopt.mu_strategy": "adaptive",
-                # f, g and grad f evaluate as SX; the Hessian and the constraint Jacobian
-                # are assembled interval by interval (``calls``, docs/design.md)
-                "expand": True}
+                # f, g and grad f evaluate as the MX graph of the mapped calls: expanding it
+                # to SX took 0.7-1.7 s of each solver's build for no gain in Ipopt's time
+                # (oc_max_margin: the same iterates bit for bit).  The Hessian and the
+                # constraint Jacobian are assembled interval by interval (``calls``,
+                # docs/design.md).
+                "expand": False}
         calls = nlp.calls + (hsj.calls if hsj is not None else [])
         self.stack = GaitStack([block], stack_vars, [Objective("objective", f)], options=opts,
                                calls=calls)
