@@ -36,6 +36,7 @@ import hashlib
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import tempfile
 import threading
@@ -798,6 +799,22 @@ def _nlp_build_running(name: str) -> bool:
     return builds_running(name) > 0
 
 
+def _run_compiler(command) -> int:
+    """Run ``command`` (a gcc call) in a process group of its own and return its status;
+    if this process is stopped meanwhile (a SIGTERM: ``SystemExit``), kill the whole group
+    first.  Killing only gcc's driver, as ``subprocess.run`` does, left its ``cc1`` running
+    for minutes with a GB or more, on a C file whose folder was already removed."""
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        return proc.wait()
+    except BaseException:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
+
+
 def _build_detached(tmpdir: Path) -> int:
     """The detached process of :func:`start_nlp_build` and :func:`start_function_builds`
     (always cleans up after itself)."""
@@ -818,7 +835,7 @@ def _build_detached(tmpdir: Path) -> int:
                     if job["kind"] == "nlp" else [fn]
                 c_file, out = Path(entry["command"][-4]), Path(entry["command"][-2])
                 c_file.write_text(generate_c(functions, f"{entry['name']}_gen"))
-                if subprocess.run(entry["command"], capture_output=True).returncode == 0:
+                if _run_compiler(entry["command"]) == 0:
                     os.replace(out, entry["lib"])
                 c_file.unlink(missing_ok=True)
             finally:
@@ -832,7 +849,6 @@ def _build_detached(tmpdir: Path) -> int:
 
 
 if __name__ == "__main__":  # the detached builds of start_nlp_build, start_function_builds
-    import signal
     import sys
     # a kill still removes the job's folder and markers (the finally clauses)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))

@@ -6,6 +6,7 @@ the uncompiled CasADi function, Ipopt on the full NLP, scipy's solve_ivp.
 
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -345,6 +346,47 @@ def test_a_stack_nlp_compiled_in_the_background_gives_the_uncompiled_iterates(tm
     res = fast.solve(x0)
     assert fast.compiled and res.success and res.iterations == ref.iterations
     np.testing.assert_allclose(res.w, ref.w, rtol=0, atol=1e-13 * np.abs(ref.w).max())
+
+
+def _processes_mentioning(text: str) -> dict:
+    """pid -> command line of the running processes whose command line contains text."""
+    found = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:  # ended meanwhile
+                continue
+            if text in cmd:
+                found[int(d.name)] = cmd
+    return found
+
+
+@needs_cc
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+def test_a_stopped_detached_build_stops_its_compiler_too(tmp_path, monkeypatch):
+    """SIGTERM to a detached job mid-gcc: the job cleans up and gcc's cc1 goes with it (it
+    had run on for minutes, a GB or more, on a file whose folder was gone)."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 60)
+    e = x
+    for k in range(600):  # about 4 MB of C: 10 s or more of gcc -O1
+        e = ca.sin(e * 1.0001 + k)
+    fn = ca.Function("slow_probe", [x], [e])
+    assert compiled.start_function_builds([(fn, compiled.function_key([fn]))])
+    deadline = time.time() + 60
+    while time.time() < deadline and not [c for c in _processes_mentioning(str(tmp_path)).values()
+                                          if "cc1" in c]:
+        time.sleep(0.05)
+    jobs = [pid for pid, c in _processes_mentioning(str(tmp_path)).items() if "hexopt.compiled" in c]
+    assert len(jobs) == 1, _processes_mentioning(str(tmp_path))
+    os.kill(jobs[0], signal.SIGTERM)
+    deadline = time.time() + 10
+    while time.time() < deadline and jobs[0] in _processes_mentioning(str(tmp_path)):
+        time.sleep(0.05)
+    time.sleep(0.5)  # the compiler's group is killed before the job exits; 0.5 s to be reaped
+    assert not _processes_mentioning(str(tmp_path))  # an orphaned cc1 would run on for seconds
+    assert not list(tmp_path.iterdir())  # no folder, no marker, no library
 
 
 def test_a_detached_build_runs_at_the_lowest_priority_of_its_own_session():
