@@ -125,9 +125,9 @@ def _entry(path: Path, now: float) -> Entry | None:
     idle = now - st.st_mtime
     if path.suffix == ".so":
         return Entry(path, EntryKind.LIBRARY, EntryState.CACHED, st.st_size, idle)
-    if path.suffix == ".building":
+    if path.suffix == ".building":  # the builds' own test of a marker
         return Entry(path, EntryKind.MARKER, EntryState.BUILDING
-                     if idle < compiled.BUILD_STALE_S else EntryState.ABANDONED, 0, idle)
+                     if compiled._fresh(path) else EntryState.ABANDONED, 0, idle)
     return None  # not hexopt's
 
 

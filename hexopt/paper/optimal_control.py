@@ -41,8 +41,10 @@ INTERVALS = 14
 BANDS = (0.10, 0.25)
 MARGINS = (0.2, 0.5, 0.8)
 HALF = 0.003
-#: Ipopt's status for a (locally) infeasible problem.
+#: Ipopt's status for a (locally) infeasible problem, and for a solve stopped at its
+#: iteration limit.
 INFEASIBLE = "Infeasible_Problem_Detected"
+ITERATION_LIMIT = "Maximum_Iterations_Exceeded"
 
 
 def _feet_box():
@@ -347,7 +349,7 @@ def _conclusion(doc) -> str:
                          + ("the trade-off holds" if rises else "no trade-off"))
     caveat = ("  Every point is a local optimum, so each front is an upper bound of the true "
               "one, and a front walked from another start can differ (docs/design.md).")
-    if any(r.get("status") == "Maximum_Iterations_Exceeded"
+    if any(r.get("status") == ITERATION_LIMIT
            for front in doc["fronts"].values() for rows in front.values() for r in rows):
         caveat += ("  A point at Ipopt's iteration limit is no optimum, and which points "
                    "reach it moves with the last bits of the NLP's evaluation (docs/design.md, "

@@ -304,8 +304,9 @@ class AssembledDerivatives:
         outs, Z, (f_z, g_z) = _without_calls(x, p, [f, g], calls)
         lag = lam_f * f_z + ca.dot(lam_g, g_z)
         # the graph without the calls, in SX: its Hessian in x and the multipliers of Z
-        # (in the virtual machine: 947 k instructions on the optimal-control NLP, 25 MB
-        # of C, for 3.6 ms a call, once per Hessian)
+        # (in the virtual machine: 498 k instructions and 13 MB of C on oc_max_margin.yaml,
+        # 947 k and 25 MB measured before on another optimal-control NLP; 3.6 ms a call,
+        # once per Hessian; gcc -O0 took 23 GB on it, docs/design.md)
         rest = ca.Function("lagrangian_rest", [x, p, lam_f, lam_g, *Z], [lag]).expand()
         xs, ps, lfs, lgs, *Zs = _sx_like([x, p, lam_f, lam_g, *Z])
         lag_s = rest(xs, ps, lfs, lgs, *Zs)
