@@ -136,12 +136,18 @@ def test_continued_points_are_verified_on_the_boundary(upper, lower):
     assert doc["continued_curves"][0]["V_des"] == upper.continued[0]["V_des"]
 
 
-def test_run_region_continues_the_laws_on_the_workers_with_the_same_curves(upper, tmp_path):
+def test_run_region_continues_the_laws_on_the_workers_with_the_same_curves(upper, tmp_path,
+                                                                           monkeypatch):
     """run_region solves every law's columns in one map on its workers, the fastest speeds
     first, and traces each law's curves as a task there: the columns equal those of
     stability_region, law by law in this process, and the curves those traced here after
-    the columns (stability_region's own continuation)."""
+    the columns (stability_region's own continuation).
+
+    Uncompiled (HEXOPT_COMPILE=0, inherited by the workers): with workers, run_region
+    first compiles every function the columns share, a minute on a cold cache, which is
+    not what this test is about (compiled and uncompiled calls agree: test_compiled.py)."""
     import json
+    monkeypatch.setenv("HEXOPT_COMPILE", "0")
     from hexopt.paper.region import run_region
     from tests.test_reproduce_parallel import assert_same
     freqs = [10.0, 10.5, 11.0, 11.5, 12.0]

@@ -510,8 +510,7 @@ def _task_keys(tasks) -> list[str]:
 
 def _column_tasks(params, speeds, freqs, touchdown, options, xtol):
     """The checked ``speeds`` and ``freqs`` (arrays), the options and the
-    :class:`ColumnTask` per speed of :func:`stability_region`; the functions they share
-    are compiled (or loaded) here, before any worker starts."""
+    :class:`ColumnTask` per speed of :func:`stability_region`."""
     if touchdown not in TOUCHDOWN_LAWS:
         raise ParameterError("touchdown", touchdown, f"one of {TOUCHDOWN_LAWS}")
     speeds = np.atleast_1d(np.asarray(speeds, float))
@@ -526,12 +525,19 @@ def _column_tasks(params, speeds, freqs, touchdown, options, xtol):
     # Grid solves are warm-started and converge in 3-5 iterations where a gait exists; a
     # lower cap keeps the points with no gait (most of the cost) from running 200.
     grid_opts = SolverOptions(**{**opts.__dict__, "verify": False, "max_iter": min(opts.max_iter, 60)})
-    # Compile (or load) the functions once here, before the workers start: each worker
-    # then only loads the cached libraries.
-    precompile(model(params), opts.intervals, opts.substeps)
     tasks = [ColumnTask(params, float(V), tuple(map(float, freqs)), touchdown, grid_opts, opts, xtol)
              for V in speeds]
     return speeds, freqs, opts, tasks
+
+
+def _compile_for_workers(params, opts, workers, scheduler):
+    """Compile (or load) the functions the columns share before workers start, so that
+    each worker only loads the cached libraries instead of all compiling them.  In one
+    process the compile policy of :mod:`hexopt.compiled` applies as everywhere else (on
+    a cold cache a synchronous compile of all of them costs about a minute; a few
+    columns are cheaper uncompiled while the libraries build in the background)."""
+    if workers > 1 or scheduler is not None:
+        precompile(model(params), opts.intervals, opts.substeps)
 
 
 def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", workers: int = 1,
@@ -565,6 +571,7 @@ def stability_region(params: Params, speeds, freqs, touchdown: str = "nominal", 
     RegionResult
     """
     speeds, freqs, opts, tasks = _column_tasks(params, speeds, freqs, touchdown, options, xtol)
+    _compile_for_workers(params, opts, workers, scheduler)
     t0 = time.perf_counter()
     cols = map_points(region_column, tasks, keys=_task_keys(tasks), workers=workers,
                       scheduler=scheduler, store=store, progress=progress,
@@ -653,6 +660,7 @@ def run_region(out_dir, params: Params | None = None, speeds=None, freqs=None, *
             laws[law] = _column_tasks(params, sp, freqs, law, options, xtol)
     tasks = [t for *_, ts in laws.values() for t in ts]
     keys = _task_keys(tasks)
+    _compile_for_workers(params, options or SolverOptions(), workers, scheduler)
     # Every law's columns in one map, the costliest first (the faster speeds, where more
     # grid points have no gait: 0.1 s a column at 0.2 m/s, 2-3 s at 0.55 m/s), so that the
     # cheap ones fill the workers' last gaps; then the curve continuations on the same
