@@ -34,6 +34,7 @@ import contextlib
 import functools
 import hashlib
 import os
+import re
 import shlex
 import shutil
 import signal
@@ -316,31 +317,103 @@ def function_key(functions, flags=DEFAULT_FLAGS) -> str:
     return _key(*(fn.serialize() for fn in functions), *flags, compiler() or "", ca.__version__)
 
 
+PACKAGE = "hexopt"
+
+
 @functools.lru_cache(maxsize=None)
-def source_digest() -> str:
-    """Hash of every source file of the hexopt package (a few milliseconds, once).
+def source_digest(module: str | None = None) -> str:
+    """Hash of the hexopt sources that can change what ``module`` builds (milliseconds, once).
+
+    That is the file of ``module`` and of every hexopt module it imports, transitively
+    (:func:`source_closure`).  With ``module`` None, or one that is not a hexopt module
+    (a test's builder), it is every source file of the package.  So an edit of the command
+    line, the figures or the paper's studies keeps the compiled libraries of the model's
+    functions, which a change of their own code or of anything it imports renames.
 
     Where no source file can be read (an install without them), a value of this process
     alone: its libraries are then never taken for another version's.
     """
-    root = Path(__file__).resolve().parent
+    return sources_digest(Path(__file__).resolve().parent, module)
+
+
+def sources_digest(root: Path, module: str | None = None) -> str:
+    """:func:`source_digest` of the package in folder ``root``."""
+    try:
+        paths = source_closure(root, module) if module else None
+    except (OSError, ValueError):
+        paths = None
+    if paths is None:
+        paths = sorted(root.rglob("*.py"))
     h = hashlib.sha256()
-    paths = sorted(root.rglob("*.py"))
     for path in paths:
         h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest() if paths else f"unknown sources {os.getpid()} {time.time_ns()}"
 
 
-def recipe_key(name: str, *parts, flags=DEFAULT_FLAGS) -> str:
+#: An import statement of a hexopt module, at any indent (also inside a function):
+#: ``import hexopt.x`` or ``from hexopt.x import a, b`` (names in parentheses may span
+#: lines).  A regular expression, not the ast module: parsing the 30 files of a closure
+#: took 0.1 s of every run's start-up, this takes milliseconds; what it may also match
+#: (an import in a docstring) only widens the closure.
+_IMPORT = re.compile(r"^[ \t]*(?:import[ \t]+(hexopt(?:\.\w+)*)"
+                     r"|from[ \t]+(hexopt(?:\.\w+)*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*))",
+                     re.MULTILINE)
+
+
+def source_closure(root: Path, module: str) -> list[Path] | None:
+    """The source files of ``module`` and of the hexopt modules it imports, transitively.
+
+    ``root`` is the package's folder.  Every import statement of a file counts, those
+    inside functions too (hexopt imports heavy modules where they are used), and each
+    package's ``__init__.py`` on the way.  None if ``module`` is not a module of the
+    package under ``root``.
+    """
+    def path_of(name):
+        p = root.joinpath(*name.split(".")[1:])
+        return p / "__init__.py" if (p / "__init__.py").is_file() else \
+            p.with_suffix(".py") if p.with_suffix(".py").is_file() else None
+
+    if module.split(".")[0] != PACKAGE or path_of(module) is None:
+        return None
+    seen, missing, todo = {}, set(), [module]
+    while todo:
+        parts = todo.pop().split(".")
+        for i in range(1, len(parts) + 1):  # the packages on the way, then the module
+            name = ".".join(parts[:i])
+            if name in seen or name in missing:
+                continue
+            path = path_of(name)
+            if path is None:  # a function or class imported from a module
+                missing.add(name)
+                continue
+            seen[name] = path
+            todo += _imported(path, path.stat().st_mtime_ns)
+    return sorted(seen.values())
+
+
+@functools.lru_cache(maxsize=None)
+def _imported(path: Path, mtime_ns: int) -> list[str]:
+    """The hexopt modules a source file names in its imports (once per file version: the
+    closures of a run's builders share most of their files)."""
+    out = set()
+    for plain, base, names in _IMPORT.findall(path.read_text(encoding="utf-8")):
+        out.add(plain or base)
+        if base:  # "from hexopt import compiled" names a module, "from hexopt.x import f" not
+            out |= {f"{base}.{n.split()[0]}" for n in names.strip("()").split(",") if n.split()}
+    return sorted(out)
+
+
+def recipe_key(name: str, *parts, flags=DEFAULT_FLAGS, builder: str | None = None) -> str:
     """Cache key of a function named by how hexopt builds it, without building it.
 
-    ``parts`` (strings) name the builder's arguments; with the hash of hexopt's own
-    sources (:func:`source_digest`: any change of the code that builds the function
-    changes the key), the flags and the toolchain they decide the function.  For the
-    functions that take seconds to build and to serialize (:func:`function_key`), whose
-    cached library a run can then load without either.
+    ``parts`` (strings) name the builder's arguments; with the hash of the sources of
+    ``builder`` (the module that builds the function) and what it imports
+    (:func:`source_digest`: any change of the code that builds the function changes the
+    key; None: every hexopt source), the flags and the toolchain they decide the
+    function.  For the functions that take seconds to build and to serialize
+    (:func:`function_key`), whose cached library a run can then load without either.
     """
-    return _key("recipe", name, source_digest(), *parts, *flags, compiler() or "",
+    return _key("recipe", name, source_digest(builder), *parts, *flags, compiler() or "",
                 ca.__version__)
 
 
@@ -652,10 +725,10 @@ class LazyFunction:
 def lazy_function(build, name: str, recipe, flags=DEFAULT_FLAGS) -> LazyFunction:
     """The :class:`LazyFunction` of ``build()`` (a function named ``name``).
 
-    With ``recipe`` (strings that, with hexopt's sources, decide what ``build`` returns:
-    :func:`recipe_key`) the function is only built if its library is not cached; with
-    ``recipe`` None (e.g. a model with its own physics) it is built now and keyed by its
-    serialization.
+    With ``recipe`` (strings that, with the sources of the module defining ``build`` and
+    what it imports, decide what ``build`` returns: :func:`recipe_key`) the function is
+    only built if its library is not cached; with ``recipe`` None (e.g. a model with its
+    own physics) it is built now and keyed by its serialization.
     """
     if recipe is None:
         return LazyFunction(build(), flags)
@@ -666,8 +739,8 @@ def lazy_function(build, name: str, recipe, flags=DEFAULT_FLAGS) -> LazyFunction
             raise ValueError(f"lazy_function: built {fn.name()!r}, expected {name!r}")
         return fn
 
-    return LazyFunction(build=checked, name=name, key=recipe_key(name, *recipe, flags=flags),
-                        flags=flags)
+    key = recipe_key(name, *recipe, flags=flags, builder=getattr(build, "__module__", None))
+    return LazyFunction(build=checked, name=name, key=key, flags=flags)
 
 
 # --- Ipopt NLPs built from an oracle, compiled in a detached process ----------------------

@@ -148,7 +148,7 @@ def test_a_recipe_keyed_function_loads_its_library_without_being_built(tmp_path,
     # another recipe, other sources or other flags name another library
     assert len({key, compiled.recipe_key("hx_test_toy", "toy", "v2"),
                 compiled.recipe_key("hx_test_toy", "toy", "v1", flags=("-O0",))}) == 3
-    monkeypatch.setattr(compiled, "source_digest", lambda: "edited sources")
+    monkeypatch.setattr(compiled, "source_digest", lambda module=None: "edited sources")
     assert compiled.recipe_key("hx_test_toy", "toy", "v1") != key
     # a builder that returns another function than named is a bug, not a silent miss
     wrong = compiled.lazy_function(_toy, "hx_other_name", ("toy", "v1"))
@@ -167,7 +167,8 @@ def test_only_the_papers_model_has_a_recipe():
     # the plain gait NLP is named by its recipe without building Ipopt's functions
     nlp = GaitNLP(mdl, "symmetric", (StanceGrid(8, False),))
     assert nlp._key() == compiled.recipe_key("gait_nlp", *mdl.recipe(
-        "symmetric", repr((StanceGrid(8, False),)), repr("exact")))
+        "symmetric", repr((StanceGrid(8, False),)), repr("exact")),
+        builder="hexopt.transcription.periodic")
     assert nlp._uncompiled_solver is None
 
 
@@ -448,3 +449,46 @@ def test_a_many_stance_newton_function_is_compiled_at_O0():
     small, big = newton_function(mdl, "full", gait), newton_function(mdl, "full", orbit)
     assert small.flags == compiled.DEFAULT_FLAGS == ("-O2",) and big.flags == ("-O0",)
     assert small._function is None and big._function is None
+
+
+def _package(root, files):
+    for name, text in files.items():
+        path = root / "hexopt" / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return root / "hexopt"
+
+
+def test_a_recipe_follows_the_sources_its_builder_imports(tmp_path):
+    """The source closure of a builder module holds every hexopt module it imports, in any
+    import form and at any depth (also inside a function), with the packages on the way,
+    and nothing else: an edit outside it keeps a recipe's library, one inside renames it."""
+    root = _package(tmp_path, {
+        "__init__.py": "", "compiled.py": "import os\n",
+        "model/__init__.py": "", "model/dynamics.py": "from hexopt import compiled\n",
+        "model/laws.py": "x = 1\n",
+        "maps/__init__.py": "", "maps/poincare.py":
+            "import numpy\nimport hexopt.compiled\n\ndef f():\n"
+            "    from hexopt.model.dynamics import g\n",
+        "app/__init__.py": "", "app/cli.py": "from hexopt.maps.poincare import f\n"})
+    names = {p.relative_to(root).as_posix()
+             for p in compiled.source_closure(root, "hexopt.maps.poincare")}
+    assert names == {"__init__.py", "compiled.py", "maps/__init__.py", "maps/poincare.py",
+                     "model/__init__.py", "model/dynamics.py"}
+    before = compiled.sources_digest(root, "hexopt.maps.poincare")
+    (root / "app" / "cli.py").write_text("# edited\n")
+    (root / "model" / "laws.py").write_text("x = 2\n")
+    assert compiled.sources_digest(root, "hexopt.maps.poincare") == before
+    (root / "model" / "dynamics.py").write_text("from hexopt import compiled  # edited\n")
+    assert compiled.sources_digest(root, "hexopt.maps.poincare") != before
+    assert compiled.source_closure(root, "tests.test_compiled") is None
+    assert compiled.source_closure(root, "hexopt.nowhere") is None
+    # the package installed here: the model's builders never import the command line
+    real = Path(compiled.__file__).resolve().parent
+    for builder in ("hexopt.transcription.periodic", "hexopt.analysis.bifurcation",
+                    "hexopt.maps.poincare", "hexopt.transcription.derivatives"):
+        files = {p.relative_to(real).parts[0] for p in compiled.source_closure(real, builder)}
+        assert files.isdisjoint({"app", "paper", "plots", "cli.py"}), builder
+        assert "compiled.py" in files
+    assert compiled.source_digest("hexopt.maps.poincare") != compiled.source_digest()
+    assert compiled.source_digest("tests.test_compiled") == compiled.source_digest()

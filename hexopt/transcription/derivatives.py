@@ -87,7 +87,7 @@ class Pieces:
 
     def function(self, name: str, recipe: tuple, build) -> ca.Function:
         """The piece ``name`` (``build() -> casadi.Function`` named so, if not cached)."""
-        key = compiled.recipe_key(name, *recipe, flags=FLAGS)
+        key = compiled.recipe_key(name, *recipe, flags=FLAGS, builder=__name__)
         lib = compiled.load_cached(name, key)  # None when compilation is off
         if lib is not None:
             self.loaded.append(name)

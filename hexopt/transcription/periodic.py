@@ -779,7 +779,8 @@ class GaitNLP:
             plain = self.square and self.design is None and not self.shared
             recipe = recipe_of(self.mdl, self.formulation, repr(self.grids),
                                repr(self._hessian)) if plain else None
-            self._nlp_key = (compiled.recipe_key("gait_nlp", *recipe, flags=GAIT_NLP_FLAGS)
+            self._nlp_key = (compiled.recipe_key("gait_nlp", *recipe, flags=GAIT_NLP_FLAGS,
+                                                  builder=__name__)
                              if recipe is not None
                              else compiled.function_key(self._functions(), GAIT_NLP_FLAGS))
         return self._nlp_key
