@@ -352,9 +352,9 @@ def sources_digest(root: Path, module: str | None = None) -> str:
 
 #: An import statement of a hexopt module, at any indent (also inside a function):
 #: ``import hexopt.x`` or ``from hexopt.x import a, b`` (names in parentheses may span
-#: lines).  A regular expression, not the ast module: parsing the 30 files of a closure
-#: took 0.24 s of a run's start-up for three builders, this 20 ms for all seven; what it may also match
-#: (an import in a docstring) only widens the closure.
+#: lines).  A regular expression, not the ast module: parsing took 0.24 s of a run's
+#: start-up for three builders' closures, this 20 ms for all seven; what it may also
+#: match (an import in a docstring) only widens a closure.
 _IMPORT = re.compile(r"^[ \t]*(?:import[ \t]+(hexopt(?:\.\w+)*)"
                      r"|from[ \t]+(hexopt(?:\.\w+)*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*))",
                      re.MULTILINE)
