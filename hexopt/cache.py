@@ -1,11 +1,14 @@
 """What the compile cache holds, and pruning it (``hexopt cache``).
 
-The cache (:func:`hexopt.compiled.cache_dir`) holds three kinds of entries:
+The cache (:func:`hexopt.compiled.cache_dir`) holds four kinds of entries:
 
 - libraries, ``NAME_KEY.so``: one compiled function or NLP each.  Their modification time is
   the time they were last loaded (every loader calls :func:`hexopt.compiled.mark_used`), so a
   library no run has loaded for weeks (of an older hexopt, whose keys no current source
   gives) can be told from one in use.
+- tallies, ``NAME_KEY.cost``: the seconds runs have spent on a function uncompiled
+  (:func:`hexopt.compiled.add_uncompiled_time`), which decide when it is compiled; pruned
+  and cleared like the libraries.
 - build markers, ``NAME_KEY.building``: a build under way, or one abandoned (older than
   :data:`~hexopt.compiled.BUILD_STALE_S`: a killed machine).
 - build folders, ``NAME_XXXXXXXX/``: the C and the serialized functions of a build.  A killed
@@ -42,6 +45,7 @@ AUTO_PRUNE_IDLE_S = DAY_S
 
 class EntryKind(enum.Enum):
     LIBRARY = "library"
+    TALLY = "uncompiled-time tally"
     MARKER = "build marker"
     FOLDER = "build folder"
 
@@ -125,6 +129,8 @@ def _entry(path: Path, now: float) -> Entry | None:
     idle = now - st.st_mtime
     if path.suffix == ".so":
         return Entry(path, EntryKind.LIBRARY, EntryState.CACHED, st.st_size, idle)
+    if path.suffix == compiled.TALLY_SUFFIX:  # pruned and cleared with the libraries
+        return Entry(path, EntryKind.TALLY, EntryState.CACHED, st.st_size, idle)
     if path.suffix == ".building":  # the builds' own test of a marker
         return Entry(path, EntryKind.MARKER, EntryState.BUILDING
                      if compiled._fresh(path) else EntryState.ABANDONED, 0, idle)

@@ -265,8 +265,9 @@ def _mb(entries) -> str:
 
 
 def _print_cache(report, cache):
-    libs = report.of(cache.EntryState.CACHED)
-    unused = report.unused(cache.DEFAULT_UNUSED_DAYS)
+    libs = [e for e in report.of(cache.EntryState.CACHED) if e.kind is cache.EntryKind.LIBRARY]
+    unused = [e for e in report.unused(cache.DEFAULT_UNUSED_DAYS)
+              if e.kind is cache.EntryKind.LIBRARY]
     building = report.of(cache.EntryState.BUILDING)
     left = report.of(cache.EntryState.ABANDONED)
     print(f"compile cache: {report.root} (set HEXOPT_CACHE to move it)")

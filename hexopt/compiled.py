@@ -421,6 +421,32 @@ def _library_path(name, key) -> Path:
     return cache_dir() / f"{name}_{key}.so"
 
 
+#: Suffix of a library's tally: the uncompiled time spent on its function, over every run.
+TALLY_SUFFIX = ".cost"
+
+
+def add_uncompiled_time(name: str, key: str, seconds: float) -> float:
+    """Add ``seconds`` [s] spent uncompiled on the function of library (``name``, ``key``)
+    to its tally in the cache; return the tally over every run so far, this one included.
+
+    The compile policy can then count a function's cost across runs, where a run in many
+    short processes stays below any per-process threshold.  Two processes adding at once
+    may lose one addition, which only delays a build.  Without a usable cache, ``seconds``.
+    """
+    path = _library_path(name, key).with_suffix(TALLY_SUFFIX)
+    try:
+        total = float(path.read_text(encoding="ascii")) + seconds
+    except (OSError, ValueError):  # none yet, or unreadable: start again
+        total = seconds
+    try:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(repr(total), encoding="ascii")
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return total
+
+
 def is_cached(name: str, key: str) -> bool:
     """Whether the library ``name`` with cache key ``key`` has been compiled already."""
     return _library_path(name, key).exists()

@@ -43,9 +43,11 @@ def laid_out(tmp_path):
     root.mkdir()
     expect = {}
     for name, age, state in [("new_aaaa.so", 60, "cached"), ("old_bbbb.so", 40 * DAY, "cached"),
+                             ("new_eeee.cost", 60, "cached"), ("old_ffff.cost", 40 * DAY, "cached"),
                              ("f_cccc.building", 10, "building"),
                              ("g_dddd.building", 2 * STALE, "abandoned")]:
-        (root / name).write_bytes(b"y" * 500 if name.endswith(".so") else b"")
+        (root / name).write_bytes(b"y" * 500 if name.endswith(".so") else
+                                  b"12.5" if name.endswith(".cost") else b"")
         _age(root / name, age)
         expect[name] = state
     _folder(root, "f_k1m2n3p4", 10)                       # written to just now
@@ -66,7 +68,9 @@ def test_survey_gives_each_entry_the_state_its_age_and_markers_say(laid_out):
     root, expect = laid_out
     report = cache.survey(root)
     assert {e.path.name: e.state.value for e in report.entries} == expect
-    assert [e.path.name for e in report.unused(30)] == ["old_bbbb.so"]
+    assert [e.path.name for e in report.unused(30)] == ["old_bbbb.so", "old_ffff.cost"]
+    assert {e.path.name for e in report.entries if e.kind is cache.EntryKind.TALLY} == \
+        {"new_eeee.cost", "old_ffff.cost"}
     sizes = {e.path.name: e.size_bytes for e in report.entries}
     assert sizes["old_bbbb.so"] == 500 and sizes["g_q5r6s7t8"] == 1000
     assert sizes["h_u9v0w1x2"] > 1000  # its f.c and its job.json
@@ -75,7 +79,7 @@ def test_survey_gives_each_entry_the_state_its_age_and_markers_say(laid_out):
 def test_prune_removes_leftovers_and_unused_libraries_only(laid_out):
     root, expect = laid_out
     removed = cache.prune(cache.survey(root), unused_days=30)
-    gone = {"old_bbbb.so"} | {n for n, s in expect.items() if s == "abandoned"}
+    gone = {"old_bbbb.so", "old_ffff.cost"} | {n for n, s in expect.items() if s == "abandoned"}
     assert {e.path.name for e in removed} == gone
     assert {p.name for p in root.iterdir()} == set(expect) - gone | {"notes.txt"}
 
@@ -112,9 +116,9 @@ def test_the_command_prunes_and_reports(laid_out):
     assert "2 libraries" in info.stdout and "3 leftovers of stopped builds" in info.stdout
     pruned = hexopt("cache", "prune", "--days", "30", "--json", env=env)
     assert pruned.returncode == 0, pruned.stderr
-    assert pruned.stdout.startswith("removed 4 entries")
+    assert pruned.stdout.startswith("removed 5 entries")  # a tally goes with its library
     state = json.loads(pruned.stdout.split("\n", 1)[1])
-    assert state["cached"]["entries"] == 1 and state["abandoned"]["entries"] == 0
+    assert state["cached"]["entries"] == 2 and state["abandoned"]["entries"] == 0
     assert state["building"]["entries"] == 3
 
 
@@ -161,3 +165,15 @@ def test_a_detached_build_first_removes_day_old_leftovers(tmp_path, monkeypatch)
     assert lib.exists()
     assert {p.name for p in tmp_path.iterdir()} == {lib.name, "recent_k5l6m7n8",
                                                     "stale_aaaa.building"}
+
+
+def test_a_tally_adds_the_uncompiled_time_of_every_run(tmp_path, monkeypatch):
+    """Each addition reads the tally the runs before left; a damaged tally starts again."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    assert compiled.add_uncompiled_time("gait_nlp", "k1", 4.0) == 4.0
+    assert compiled.add_uncompiled_time("gait_nlp", "k1", 3.5) == 7.5
+    assert compiled.add_uncompiled_time("gait_nlp", "k2", 1.0) == 1.0  # another library
+    assert (tmp_path / "gait_nlp_k1.cost").read_text() == "7.5"
+    (tmp_path / "gait_nlp_k1.cost").write_text("garbage")
+    assert compiled.add_uncompiled_time("gait_nlp", "k1", 2.0) == 2.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gait_nlp_k1.cost", "gait_nlp_k2.cost"]

@@ -92,6 +92,31 @@ def test_a_frozen_period_one_motion_seeds_no_solves(monkeypatch):
     assert res["gaits"] == [] and calls == []
 
 
+def test_the_uncompiled_time_of_earlier_runs_counts_towards_the_build(tmp_path, monkeypatch):
+    """The threshold is on the tally over runs: an NLP whose earlier runs spent all but a
+    millisecond of it starts its build at its second solve in a new process, where one
+    without a tally (a few milliseconds in this process) does not."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    started = []
+    monkeypatch.setattr(compiled, "start_nlp_build",
+                        lambda oracle, opts, name, key, flags: started.append(key) or True)
+    compiled.configure("auto")
+    try:
+        P, d = Params(), Design(0.25, 10.0)
+        mdl, p = model(P), LAYOUT.pack(P, d)
+        for intervals, earlier in ((4, None), (5, periodic.IPOPT_COMPILE_AFTER_S - 1e-3)):
+            nlp = GaitNLP(mdl, "symmetric", (StanceGrid(intervals, False),), newton=False)
+            if earlier is not None:
+                compiled.add_uncompiled_time("gait_nlp", nlp._key(), earlier)
+            w0 = _guess(nlp, mdl, design_touchdown_state(P, d), [0.95 * math.pi / d.omega], p)
+            nlp.solve(p, [2], w0)
+            nlp.solve(p, [2], w0)
+            assert nlp.ipopt_seconds < periodic.IPOPT_COMPILE_AFTER_S - 1e-3
+            assert started == ([] if earlier is None else [nlp._key()]), intervals
+    finally:
+        compiled.configure()
+
+
 @pytest.mark.slow  # gcc on even a 4-interval gait NLP takes ~30-50 s at -O2 on two busy cores
 @needs_cc
 def test_ipopt_switches_to_compiled_code_once_it_has_cost_enough(tmp_path, monkeypatch):

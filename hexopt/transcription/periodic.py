@@ -116,7 +116,10 @@ from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap,
                                         build_term, entry_names, p_read, p_slot,
                                         shoot_controlled)
 
-#: Ipopt time [s] one NLP may take in a process before policy ``auto`` compiles it.
+#: Ipopt time [s] one NLP may take uncompiled, summed over the runs that solved it (the
+#: cache's tally, :func:`hexopt.compiled.add_uncompiled_time`), before policy ``auto``
+#: compiles it.  Summed over runs, not per process: each circling-gap speed's worker spent
+#: 7 s on one NLP, below the threshold, in every run, and so never had it compiled.
 IPOPT_COMPILE_AFTER_S = 10.0
 
 #: gcc flags of the gait NLP's library (read at each build, and part of its cache key).
@@ -492,8 +495,11 @@ class GaitNLP:
         self.compiled, self._compile_tried, self._nlp_key = False, False, None
         #: whether this NLP's library is awaited from a detached build (see _maybe_compile)
         self._awaiting_build = False
-        #: Ipopt's wall time on this NLP so far [s] (the lazy-compile counter)
+        #: Ipopt's wall time on this NLP so far [s], in this process
         self.ipopt_seconds = 0.0
+        #: Ipopt's uncompiled wall time on this NLP over every run [s] (the lazy-compile
+        #: counter: the cache's tally, read at the first uncompiled solve)
+        self.tally_seconds = 0.0
         self._layout()
         clash = set(self.constraint_index) & set(self.index)
         if clash:
@@ -753,6 +759,8 @@ class GaitNLP:
         elapsed = time.perf_counter() - t
         st = solver.stats()
         self.ipopt_seconds += elapsed
+        if not self.compiled and self._nlp_key is not None and not self._compile_tried:
+            self.tally_seconds = compiled.add_uncompiled_time("gait_nlp", self._nlp_key, elapsed)
         return self._finish(NLPResult(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
                                       np.asarray(sol["lam_x"]).ravel(), bool(st["success"]),
                                       st["return_status"], int(st.get("iter_count", -1)), elapsed,
@@ -805,7 +813,7 @@ class GaitNLP:
 
         The NLP's library is loaded if cached; else compiled before the first Ipopt solve
         (``eager``) or, under ``auto``, once Ipopt has spent :data:`IPOPT_COMPILE_AFTER_S`
-        on this NLP in this process: then a detached, low-priority process compiles it
+        on this NLP uncompiled, in this run and earlier ones: then a detached, low-priority process compiles it
         (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for a full-stride NLP,
         which the run would otherwise wait for) and the solves go on uncompiled until the
         library is there, from the first solve after that (a file check per solve).  The
@@ -827,7 +835,7 @@ class GaitNLP:
             return
         if compiled.mode() == "eager":
             self.compile()
-        elif self.ipopt_seconds >= IPOPT_COMPILE_AFTER_S:
+        elif self.tally_seconds >= IPOPT_COMPILE_AFTER_S:
             # Started here, or already running in another process: either way the library
             # appears in the cache (a failed build leaves none, and the solves stay as
             # they are).
