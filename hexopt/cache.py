@@ -10,7 +10,8 @@ The cache (:func:`hexopt.compiled.cache_dir`) holds four kinds of entries:
   (:func:`hexopt.compiled.add_uncompiled_time`), which decide when it is compiled; pruned
   and cleared like the libraries.
 - build markers, ``NAME_KEY.building``: a build under way, or one abandoned (older than
-  :data:`~hexopt.compiled.BUILD_STALE_S`: a killed machine).
+  :data:`~hexopt.compiled.BUILD_STALE_S` and the build process it names gone: a killed
+  process or machine).
 - build folders, ``NAME_XXXXXXXX/``: the C and the serialized functions of a build.  A killed
   build leaves its folder (up to 100 MB) behind.
 

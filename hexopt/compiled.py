@@ -38,6 +38,7 @@ import re
 import shlex
 import shutil
 import signal
+import socket
 import subprocess
 import tempfile
 import threading
@@ -483,8 +484,14 @@ def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = Non
     return fn if ext is None else ext
 
 
-#: Seconds after which another process's build marker counts as abandoned.
+#: Seconds after which another process's build marker counts as abandoned, unless it names
+#: a live process of this machine: a detached build is at the lowest priority, so beside a
+#: busy run its gcc can take far longer than this (a 4 MB C file: 13 minutes' wall time
+#: for 1.5 minutes of CPU, seen beside a `hexopt reproduce`).
 BUILD_STALE_S = 600.0
+#: ... and after which even a marker whose process is alive counts as abandoned (its pid
+#: may be another process's by then, after a reboot).
+BUILD_ABANDONED_S = 6 * 3600.0
 
 
 #: Detached builds at once in one cache: gcc takes 0.3-4 GB a build, and a cold
@@ -508,26 +515,59 @@ def builds_running(name: str | None = None, cache: Path | None = None) -> int:
 
 
 def _fresh(marker: Path) -> bool:
-    """Whether build marker ``marker`` is there and younger than :data:`BUILD_STALE_S`
-    (a build under way; an older one was abandoned)."""
+    """Whether build marker ``marker`` stands for a build under way: it is there and
+    younger than :data:`BUILD_STALE_S`, or younger than :data:`BUILD_ABANDONED_S` and the
+    process it names (:func:`_set_owner`) is alive on this machine.  Otherwise the build
+    was abandoned (a killed process or machine)."""
     age = _age(marker)
-    return age is not None and age < BUILD_STALE_S
+    if age is None:
+        return False
+    return age < BUILD_STALE_S or (age < BUILD_ABANDONED_S and _owner_alive(marker))
+
+
+def _set_owner(marker: Path, pid: int) -> None:
+    """Write into ``marker`` the build process ``pid`` and this machine's name, if the
+    marker is still there (the build may have finished and removed it already)."""
+    try:
+        fd = os.open(marker, os.O_WRONLY | os.O_TRUNC)  # no O_CREAT: never bring one back
+    except FileNotFoundError:
+        return
+    with os.fdopen(fd, "w") as fh:
+        fh.write(f"{pid} {socket.gethostname()}\n")
+
+
+def _owner_alive(marker: Path) -> bool:
+    """Whether the process ``marker`` names is alive on this machine (False for a marker
+    without an owner, or another machine's: a cache shared between machines)."""
+    try:
+        pid, host = marker.read_text().split()
+        pid = int(pid)
+    except (OSError, ValueError):  # gone, empty, or being written
+        return False
+    if host != socket.gethostname() or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
 
 
 def _claim(marker: Path) -> bool:
     """Create the build marker ``marker``; False if another process's fresh one is there.
 
-    A marker older than :data:`BUILD_STALE_S` is an abandoned build (a killed machine):
-    it is taken over.
+    A marker that is no longer :func:`_fresh` is an abandoned build (a killed process or
+    machine): it is taken over, emptied of its old owner.
     """
     try:
         os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
         return True
     except FileExistsError:
-        age = _age(marker)
-        if age is None or age < BUILD_STALE_S:  # running, or it just finished
+        if _age(marker) is None or _fresh(marker):  # it just finished, or is running
             return False
-        marker.touch()
+        marker.write_bytes(b"")
         return True
 
 
@@ -578,6 +618,10 @@ class BackgroundBuild:
         tmpdir = tempfile.mkdtemp(prefix=f"{self.name}_", dir=cache_dir())
         c_file, out = Path(tmpdir) / f"{self.name}.c", Path(tmpdir) / f"{self.name}.so"
         c_file.write_text(generate_c([fn], f"{self.name}_gen"))
+        # the folder's owner, as a detached job's: `hexopt cache` leaves it while the
+        # marker is fresh (gcc writes nothing in it for minutes)
+        _write_job(Path(tmpdir), {"kind": "function", "libraries": [
+            {"name": self.name, "lib": str(self.lib), "marker": str(marker), "claimed": True}]})
         STATS.codegen_s += time.perf_counter() - t
         compile_cmd = shlex.join(_cc_command(cc, flags, c_file, out))
         script = (f"{compile_cmd} && mv -f {shlex.quote(str(out))} {shlex.quote(str(self.lib))}; "
@@ -586,6 +630,7 @@ class BackgroundBuild:
         self.proc = subprocess.Popen([*_nice(), "sh", "-c", script], stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                      start_new_session=True)
+        _set_owner(marker, self.proc.pid)  # _nice() execs: this pid runs the script to its end
 
     def done(self) -> bool:
         return self.proc.poll() is not None
@@ -865,7 +910,6 @@ def _detach(job: dict, functions, flags) -> bool:
     """Start ``python -m hexopt.compiled`` on a job directory holding ``job`` and the
     serialized ``functions`` (one per library, in order).  Claimed markers are released
     if the process cannot start."""
-    import json
     import sys
     stem = job["libraries"][0]["name"]
     tmpdir = Path(tempfile.mkdtemp(prefix=f"{stem}_", dir=cache_dir()))
@@ -873,11 +917,12 @@ def _detach(job: dict, functions, flags) -> bool:
         (tmpdir / f"function{i}.casadi").write_text(fn.serialize())
         entry["command"] = _cc_command(compiler(), flags, tmpdir / f"{entry['name']}.c",
                                        tmpdir / f"{entry['name']}.so")
-    (tmpdir / "job.json").write_text(json.dumps(job))
+    _write_job(tmpdir, job)
     try:
-        subprocess.Popen([*_nice(), sys.executable, "-m", "hexopt.compiled", str(tmpdir)],
-                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen([*_nice(), sys.executable, "-m", "hexopt.compiled",
+                                 str(tmpdir)], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)
     except OSError as exc:
         shutil.rmtree(tmpdir, ignore_errors=True)
         for entry in job["libraries"]:
@@ -885,7 +930,17 @@ def _detach(job: dict, functions, flags) -> bool:
                 Path(entry["marker"]).unlink(missing_ok=True)
         _warn_once(("detached", stem), f"hexopt: background compile of {stem} not started ({exc})")
         return False
+    for entry in job["libraries"]:
+        if entry["claimed"]:
+            _set_owner(Path(entry["marker"]), proc.pid)
     return True
+
+
+def _write_job(folder: Path, job: dict) -> None:
+    """A build folder's ``job.json``: what it builds, and the markers that say whether it
+    is under way (read by the detached build and by :mod:`hexopt.cache`)."""
+    import json
+    (folder / "job.json").write_text(json.dumps(job))
 
 
 def _nlp_build_running(name: str) -> bool:
@@ -928,6 +983,7 @@ def _build_detached(tmpdir: Path) -> int:
             if not entry["claimed"]:
                 if Path(entry["lib"]).exists() or not _claim(marker):
                     continue  # built already, or being built by another process
+                _set_owner(marker, os.getpid())
             try:
                 fn = ca.Function.deserialize((tmpdir / f"function{i}.casadi").read_text())
                 functions = nlp_functions(ca.nlpsol(entry["name"], "ipopt", fn, job["opts"])) \

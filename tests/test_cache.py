@@ -177,3 +177,72 @@ def test_a_tally_adds_the_uncompiled_time_of_every_run(tmp_path, monkeypatch):
     (tmp_path / "gait_nlp_k1.cost").write_text("garbage")
     assert compiled.add_uncompiled_time("gait_nlp", "k1", 2.0) == 2.0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gait_nlp_k1.cost", "gait_nlp_k2.cost"]
+
+
+def _owned(path, pid, host=None, age=0.0):
+    """A build marker naming process ``pid`` on ``host`` (default: this machine)."""
+    import socket
+    path.write_text(f"{pid} {host or socket.gethostname()}\n")
+    _age(path, age)
+    return path
+
+
+def test_a_marker_past_its_age_stays_fresh_while_the_build_it_names_is_alive(tmp_path):
+    """Age alone says abandoned after BUILD_STALE_S; a marker naming a live process of this
+    machine stays a build under way (up to BUILD_ABANDONED_S), one naming a process that
+    has ended, or another machine's, does not."""
+    import subprocess
+    import sys
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                           capture_output=True, text=True, check=True)
+    dead_pid = int(ended.stdout)
+    live = _owned(tmp_path / "live_aaaa.building", os.getpid(), age=2 * STALE)
+    dead = _owned(tmp_path / "dead_bbbb.building", dead_pid, age=2 * STALE)
+    elsewhere = _owned(tmp_path / "away_cccc.building", os.getpid(), host="another-host",
+                       age=2 * STALE)
+    too_old = _owned(tmp_path / "old_dddd.building", os.getpid(),
+                     age=compiled.BUILD_ABANDONED_S + 60)
+    recent_dead = _owned(tmp_path / "new_eeee.building", dead_pid, age=10)
+    _folder(tmp_path, "live_f1g2h3j4", 2 * STALE, job={"libraries": [{"marker": str(live)}]})
+    _folder(tmp_path, "dead_k5m6n7p8", 2 * STALE, job={"libraries": [{"marker": str(dead)}]})
+    assert {m.name for m in tmp_path.glob("*.building") if compiled._fresh(m)} == \
+        {"live_aaaa.building", "new_eeee.building"}
+    assert compiled.builds_running(cache=tmp_path) == 2
+    states = {e.path.name: e.state.value for e in cache.survey(tmp_path).entries}
+    assert states == {"live_aaaa.building": "building", "dead_bbbb.building": "abandoned",
+                      "away_cccc.building": "abandoned", "old_dddd.building": "abandoned",
+                      "new_eeee.building": "building", "live_f1g2h3j4": "building",
+                      "dead_k5m6n7p8": "abandoned"}
+    assert not compiled._claim(live)          # a running build is not taken over
+    assert compiled._claim(dead)              # an abandoned one is, without its old owner
+    assert dead.read_text() == "" and compiled._fresh(dead)  # just claimed: fresh by age
+
+
+@pytest.mark.skipif(compiled.compiler() is None, reason="no C compiler")
+def test_a_background_build_names_its_process_in_its_marker(tmp_path, monkeypatch):
+    """A build whose compiler runs past BUILD_STALE_S is still under way while its process
+    lives, and abandoned once it is killed."""
+    import signal
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    slow_cc = tmp_path / "slow_cc"
+    slow_cc.write_text("#!/bin/sh\nsleep 60\nexit 1\n")   # a compiler that takes its time
+    slow_cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(slow_cc))
+    x = ca.SX.sym("x")
+    build = compiled.BackgroundBuild(ca.Function("slow_probe", [x], [x * 2]), (), "k1")
+    try:
+        marker = build.lib.with_suffix(".building")
+        _age(marker, 2 * STALE)
+        assert compiled._fresh(marker) and compiled.builds_running() == 1
+        folder = next(p for p in tmp_path.iterdir() if p.is_dir())
+        assert json.loads((folder / "job.json").read_text())["libraries"][0]["marker"] == \
+            str(marker)
+        for path in folder.rglob("*"):
+            _age(path, 2 * STALE)
+        _age(folder, 2 * STALE)
+        assert cache.prune(cache.survey(tmp_path), unused_days=None) == ()  # left alone
+    finally:
+        os.killpg(build.proc.pid, signal.SIGKILL)
+        build.wait()
+    assert marker.exists() and not compiled._fresh(marker)   # killed: its script never ended
+    assert compiled.builds_running() == 0
