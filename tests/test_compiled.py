@@ -437,18 +437,22 @@ def test_no_build_starts_while_the_cap_of_builds_runs(tmp_path, monkeypatch):
         compiled.configure()
 
 
-def test_a_many_stance_newton_function_is_compiled_at_O0():
+def test_many_stance_functions_are_compiled_at_O0():
     """A 20-stance orbit's Newton function (1600 intervals, 15 MB of C that gcc -O2 did
-    not finish in 45 minutes) compiles at -O0; a one-stride gait's at the default -O2.
-    Neither function is built to decide (the flags follow from the grids)."""
-    from hexopt.transcription.periodic import LARGE_NEWTON_STEPS, newton_function
+    not finish in 45 minutes) and its 20-stance map compile at -O0; a one-stride gait's
+    at the default -O2.  No function is built to decide (the flags follow from the grids)."""
+    from hexopt.maps.poincare import map_numeric
+    from hexopt.transcription.periodic import newton_function
+    from hexopt.transcription.shooting import LARGE_STEPS
     mdl = model(P)
     gait = (StanceGrid(80, True), StanceGrid(80, True))
     orbit = tuple(StanceGrid(80, False) for _ in range(20))
-    assert sum(g.n_intervals for g in gait) <= LARGE_NEWTON_STEPS < 1600
+    assert sum(g.n_intervals for g in gait) <= LARGE_STEPS < 1600
     small, big = newton_function(mdl, "full", gait), newton_function(mdl, "full", orbit)
-    assert small.flags == compiled.DEFAULT_FLAGS == ("-O2",) and big.flags == ("-O0",)
-    assert small._function is None and big._function is None
+    small_map, big_map = map_numeric(mdl, gait), map_numeric(mdl, orbit)
+    assert small.flags == small_map.flags == compiled.DEFAULT_FLAGS == ("-O2",)
+    assert big.flags == big_map.flags == ("-O0",)
+    assert all(f._function is None for f in (small, big, small_map, big_map))
 
 
 def _package(root, files):

@@ -49,8 +49,8 @@ import numpy as np
 
 from hexopt.compiled import LazyFunction, lazy_function
 from hexopt.model.dynamics import Model, recipe_of
-from hexopt.transcription.shooting import (MappedCall, StanceGrid, interval_function,
-                                            propagate_stance)
+from hexopt.transcription.shooting import (MappedCall, StanceGrid, compile_flags,
+                                            interval_function, propagate_stance)
 
 #: The reflection S of a straight gait in section coordinates (v, delta, theta, omega).
 REFLECT = np.diag([1.0, -1.0, -1.0, -1.0])
@@ -200,11 +200,13 @@ def map_function(mdl: Model, grids: tuple, reflect: bool = False) -> ca.Function
 
 @functools.lru_cache(maxsize=None)
 def map_numeric(mdl: Model, grids: tuple, reflect: bool = False) -> LazyFunction:
-    """:func:`map_function` for numeric use, compiled to C when worthwhile."""
+    """:func:`map_function` for numeric use, compiled to C when worthwhile (-O0 for many
+    stances, :func:`~hexopt.transcription.shooting.compile_flags`)."""
     grids = tuple(grids)
     return lazy_function(lambda: map_function(mdl, grids, reflect),
                          _map_name(len(grids), reflect),
-                         recipe_of(mdl, repr(grids), repr(bool(reflect))))
+                         recipe_of(mdl, repr(grids), repr(bool(reflect))),
+                         flags=compile_flags(grids))
 
 
 def _map_name(n: int, reflect: bool) -> str:

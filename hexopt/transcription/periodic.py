@@ -111,7 +111,8 @@ from hexopt.compiled import LazyFunction
 from hexopt.interrupt import interruptible
 from hexopt.model.dynamics import Model, recipe_of
 from hexopt.numerics.newton import Damping, newton
-from hexopt.transcription.shooting import StanceGrid, shoot_forward, shoot_stance
+from hexopt.transcription.shooting import (StanceGrid, compile_flags, shoot_forward,
+                                          shoot_stance)
 from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap, Outputs,
                                         build_term, entry_names, p_read, p_slot,
                                         shoot_controlled)
@@ -232,23 +233,15 @@ def condensed_function(mdl: Model, formulation: str, grids: tuple) -> ca.Functio
                        ["z", "p", "e"], ["r", "J", "nodes", "F"])
 
 
-#: Shooting steps (all stances) above which a condensed Newton function is compiled at
-#: -O0: its C grows with them, and on the 15 MB of a 20-stance orbit of the circling search
-#: (1600 intervals) gcc -O2 was still running after 45 minutes and -O1 after 20, while -O0
-#: took 63 s and 2.2 GB; that code runs at 44 ms a call against 83 ms uncompiled.  A
-#: one-stride gait has at most a few hundred steps.
-LARGE_NEWTON_STEPS = 480
-
-
 @functools.lru_cache(maxsize=None)
 def newton_function(mdl: Model, formulation: str, grids: tuple) -> LazyFunction:
     """:func:`condensed_function` for numeric use, compiled to C when worthwhile (one per
-    structure and process, so its call count decides when to compile)."""
-    steps = sum(g.n_intervals * g.substeps for g in grids)
-    flags = ("-O0",) if steps > LARGE_NEWTON_STEPS else compiled.DEFAULT_FLAGS
+    structure and process, so its call count decides when to compile; -O0 for many
+    stances, :func:`~hexopt.transcription.shooting.compile_flags`)."""
     return compiled.lazy_function(lambda: condensed_function(mdl, formulation, grids),
                                   f"gait_newton_{formulation}",
-                                  recipe_of(mdl, formulation, repr(tuple(grids))), flags=flags)
+                                  recipe_of(mdl, formulation, repr(tuple(grids))),
+                                  flags=compile_flags(grids))
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,23 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from hexopt import compiled
 from hexopt.model.dynamics import Model
+
+#: Shooting steps (all stances) above which a compiled function of many stances is built
+#: at -O0: its C grows with them.  On the 15 MB of C of a 20-stance orbit's Newton function
+#: (the circling search, 1600 intervals) gcc -O2 was still running after 45 minutes and
+#: -O1 after 20, while -O0 took 63 s and 2.2 GB, and that code runs at 44 ms a call
+#: against 83 ms uncompiled; the same orbit's 20-stance map (21 MB of C) had gcc -O2
+#: running for 25+ minutes of CPU.  A one-stride gait has at most a few hundred steps.
+LARGE_STEPS = 480
+
+
+def compile_flags(grids) -> tuple[str, ...]:
+    """The compiler flags of a function over the stances ``grids`` (StanceGrid): -O0 past
+    :data:`LARGE_STEPS` shooting steps in all, else :data:`hexopt.compiled.DEFAULT_FLAGS`."""
+    steps = sum(g.n_intervals * g.substeps for g in grids)
+    return ("-O0",) if steps > LARGE_STEPS else compiled.DEFAULT_FLAGS
 
 
 def rk4_steps(f, force, s, tau0, h, substeps: int):
