@@ -551,7 +551,7 @@ def _owner_alive(marker: Path) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:  # alive, another user's
-        return True
+        pass
     return True
 
 

@@ -43,16 +43,33 @@ def layer_of(module: str) -> int | None:
     raise AssertionError(f"{module}: not in any layer of docs/design.md; add it there and here")
 
 
-def imports(path: Path):
-    tree = ast.parse(path.read_text(), str(path))
+def import_statements(path: Path):
+    """``(line, module, names)`` of every import statement of ``path``, also those inside
+    functions: ``names`` are what a ``from module import ...`` imports (empty for a plain
+    ``import module``).  A relative import is resolved against the package of ``path``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
-            # "from hexopt import compiled" names a module; "from hexopt.x import f" a function.
-            yield node.lineno, names[1] if node.module == "hexopt" else node.module
+        if isinstance(node, ast.ImportFrom):
+            module = node.module or ""
+            if node.level:
+                here = module_name(path).split(".")
+                package = here if path.name == "__init__.py" else here[:-1]
+                module = ".".join(package[:len(package) - node.level + 1] +
+                                  ([node.module] if node.module else []))
+            yield node.lineno, module, [a.name for a in node.names]
         elif isinstance(node, ast.Import):
             for a in node.names:
-                yield node.lineno, a.name
+                yield node.lineno, a.name, []
+
+
+def imports(path: Path):
+    """``(line, module)`` of every module or package ``path`` imports: "from hexopt import
+    a, b" names hexopt.a and hexopt.b, "from hexopt.x import f" names hexopt.x."""
+    for line, module, names in import_statements(path):
+        if module == "hexopt" and names:
+            yield from ((line, f"hexopt.{n}") for n in names)
+        else:
+            yield line, module
 
 
 def module_name(path: Path) -> str:

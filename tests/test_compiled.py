@@ -500,12 +500,14 @@ def test_a_recipe_follows_the_sources_its_builder_imports(tmp_path):
 
 def test_every_source_closure_holds_what_an_ast_reading_of_the_imports_finds():
     """Independent of the closure's regular expression: for every module of the installed
-    package, the hexopt modules it imports transitively, read with the ast module (every
-    import node, also inside functions; relative imports resolved), and the packages on the
-    way, are all in its :func:`compiled.source_closure`.  A form of import the expression
-    missed would leave a library's key unchanged after an edit of code that builds it."""
-    import ast
+    package, the hexopt modules it imports transitively, read with the ast module (the
+    architecture test's :func:`~tests.test_architecture.import_statements`: every import,
+    also inside functions, relative ones resolved), and the packages on the way, are all in
+    its :func:`compiled.source_closure`.  A form of import the expression missed would
+    leave a library's key unchanged after an edit of code that builds it."""
     import functools
+
+    from tests.test_architecture import MODULES, import_statements, module_name
     real = Path(compiled.__file__).resolve().parent
 
     def path_of(name):
@@ -514,21 +516,9 @@ def test_every_source_closure_holds_what_an_ast_reading_of_the_imports_finds():
             p.with_suffix(".py") if p.with_suffix(".py").is_file() else None
 
     @functools.lru_cache(maxsize=None)
-    def imported(name, path):
-        return list(_ast_imports(name, path))
-
-    def _ast_imports(name, path):
-        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.Import):
-                yield from (a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom):
-                base = node.module or ""
-                if node.level:
-                    up = package.split(".")[:len(package.split(".")) - (node.level - 1)]
-                    base = ".".join(up + ([node.module] if node.module else []))
-                yield base
-                yield from (f"{base}.{a.name}" for a in node.names)
+    def imported(path):
+        return [name for _, module, names in import_statements(path)
+                for name in [module, *(f"{module}.{n}" for n in names)]]
 
     def closure(module):
         seen, todo = set(), [module]
@@ -540,12 +530,11 @@ def test_every_source_closure_holds_what_an_ast_reading_of_the_imports_finds():
                 if path is None or path in seen:
                     continue
                 seen.add(path)
-                todo += imported(name, path)
+                todo += imported(path)
         return seen
 
-    modules = [".".join(("hexopt",) + p.relative_to(real).with_suffix("").parts)
-               .removesuffix(".__init__") for p in real.rglob("*.py")]
-    assert len(modules) > 50
-    for module in modules:
+    assert len(MODULES) > 50
+    for path in MODULES:
+        module = module_name(path)
         missed = closure(module) - set(compiled.source_closure(real, module))
         assert not missed, (module, sorted(str(p.relative_to(real)) for p in missed))

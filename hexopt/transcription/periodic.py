@@ -491,7 +491,7 @@ class GaitNLP:
         #: Ipopt's wall time on this NLP so far [s], in this process
         self.ipopt_seconds = 0.0
         #: Ipopt's uncompiled wall time on this NLP over every run [s] (the lazy-compile
-        #: counter: the cache's tally, read at the first uncompiled solve)
+        #: counter: the cache's tally, added to at each uncompiled solve)
         self.tally_seconds = 0.0
         self._layout()
         clash = set(self.constraint_index) & set(self.index)
@@ -806,12 +806,12 @@ class GaitNLP:
 
         The NLP's library is loaded if cached; else compiled before the first Ipopt solve
         (``eager``) or, under ``auto``, once Ipopt has spent :data:`IPOPT_COMPILE_AFTER_S`
-        on this NLP uncompiled, in this run and earlier ones: then a detached, low-priority process compiles it
-        (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for a full-stride NLP,
-        which the run would otherwise wait for) and the solves go on uncompiled until the
-        library is there, from the first solve after that (a file check per solve).  The
-        library does the oracle's operations in their order, so the iterates are the same
-        either way.
+        on this NLP uncompiled, in this run and earlier ones: then a detached, low-priority
+        process compiles it (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for
+        a full-stride NLP, which the run would otherwise wait for) and the solves go on
+        uncompiled until the library is there, from the first solve after that (a file
+        check per solve).  The library does the oracle's operations in their order, so the
+        iterates are the same either way.
         """
         if self.compiled or not compiled.enabled():
             return
