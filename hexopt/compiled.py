@@ -31,6 +31,7 @@ detached builds run at once per cache (gcc's memory); later ones wait their turn
 from __future__ import annotations
 
 import contextlib
+import enum
 import functools
 import hashlib
 import os
@@ -863,10 +864,33 @@ def cached_nlp(name: str, key: str, opts: dict, solver_name: str | None = None):
     return ca.nlpsol(solver_name or name, "ipopt", str(_library_path(name, key)), opts)
 
 
+class BuildRequest(enum.Enum):
+    """What came of asking :func:`start_nlp_build` for a library."""
+
+    #: A detached build of it was started by this call.
+    STARTED = "started"
+    #: Another process is building it (a fresh ``.building`` marker).
+    UNDER_WAY = "under_way"
+    #: It is in the cache already.
+    CACHED = "cached"
+    #: Another NLP build, or :data:`MAX_BACKGROUND_BUILDS` builds of any kind, run: ask
+    #: again later.
+    SLOT_BUSY = "slot_busy"
+    #: Compilation is off (no compiler, or ``HEXOPT_COMPILE=off``).
+    DISABLED = "disabled"
+    #: The detached process could not start (warned once).
+    FAILED = "failed"
+
+    @property
+    def coming(self) -> bool:
+        """Whether the library is in the cache or will be, without another request."""
+        return self in (BuildRequest.STARTED, BuildRequest.UNDER_WAY, BuildRequest.CACHED)
+
+
 def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
-                    flags=NLP_FLAGS) -> bool:
-    """Compile the NLP of ``oracle`` in a detached, low-priority process; return whether
-    one was started.
+                    flags=NLP_FLAGS) -> BuildRequest:
+    """Compile the NLP of ``oracle`` in a detached, low-priority process; return what came
+    of the request (a :class:`BuildRequest`).
 
     Generating the C code takes seconds for a large NLP, so it is done by the detached
     process too (``python -m hexopt.compiled``): it rebuilds the nlpsol from the oracle's
@@ -877,15 +901,21 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
     :data:`MAX_BACKGROUND_BUILDS` builds of any kind run.
     """
     if not enabled():
-        return False
+        return BuildRequest.DISABLED
     lib = _library_path(name, key)
     marker = lib.with_suffix(".building")
-    if lib.exists() or _nlp_build_running(name) or builds_running() >= MAX_BACKGROUND_BUILDS \
-            or not _claim(marker):
-        return False
-    return _detach({"kind": "nlp", "opts": opts, "libraries": [
+    if lib.exists():
+        return BuildRequest.CACHED
+    if is_building(name, key):
+        return BuildRequest.UNDER_WAY
+    if _nlp_build_running(name) or builds_running() >= MAX_BACKGROUND_BUILDS:
+        return BuildRequest.SLOT_BUSY
+    if not _claim(marker):  # another process claimed it since the look above
+        return BuildRequest.UNDER_WAY
+    started = _detach({"kind": "nlp", "opts": opts, "libraries": [
         {"name": name, "lib": str(lib), "marker": str(marker), "claimed": True}]},
         [oracle], flags)
+    return BuildRequest.STARTED if started else BuildRequest.FAILED
 
 
 def start_function_builds(functions, flags=NLP_FLAGS) -> bool:
@@ -901,8 +931,8 @@ def start_function_builds(functions, flags=NLP_FLAGS) -> bool:
     """
     if not enabled():
         return False
-    todo = [(fn, key) for fn, key in functions if not is_cached(fn.name(), key)
-            and not _fresh(_library_path(fn.name(), key).with_suffix(".building"))]
+    todo = [(fn, key) for fn, key in functions
+            if not is_cached(fn.name(), key) and not is_building(fn.name(), key)]
     if not todo or builds_running() >= MAX_BACKGROUND_BUILDS:
         return False
     return _detach({"kind": "functions", "libraries": [

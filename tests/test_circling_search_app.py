@@ -99,7 +99,8 @@ def test_the_uncompiled_time_of_earlier_runs_counts_towards_the_build(tmp_path, 
     monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
     started = []
     monkeypatch.setattr(compiled, "start_nlp_build",
-                        lambda oracle, opts, name, key, flags: started.append(key) or True)
+                        lambda oracle, opts, name, key, flags: started.append(key)
+                        or compiled.BuildRequest.STARTED)
     compiled.configure("auto")
     try:
         P, d = Params(), Design(0.25, 10.0)
@@ -127,13 +128,15 @@ def _four_interval_nlp():
 
 @needs_cc
 def test_a_refused_nlp_build_is_asked_for_again_in_the_same_run(tmp_path, monkeypatch):
-    """While another build holds the slot (start_nlp_build refuses), the NLP asks again
-    once BUILD_RETRY_S has passed, not only in the next run; a build it started, or one
-    under way in another process, is not asked for twice.  No compiler runs here: the
-    build request is recorded, not carried out."""
+    """While another build holds the slot (start_nlp_build answers SLOT_BUSY), the NLP
+    asks again once BUILD_RETRY_S has passed, not only in the next run; a build it
+    started, or one under way in another process, is not asked for twice, and neither is
+    one that could not start.  No compiler runs here: the build request is recorded, not
+    carried out."""
     monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
     monkeypatch.setattr(periodic, "IPOPT_COMPILE_AFTER_S", 1e-9)  # any solve is enough
-    answers, asked = [False, False, True], []
+    request = compiled.BuildRequest
+    answers, asked = [request.SLOT_BUSY, request.SLOT_BUSY, request.STARTED], []
 
     def start(oracle, opts, name, key, flags):
         asked.append(key)
@@ -156,14 +159,20 @@ def test_a_refused_nlp_build_is_asked_for_again_in_the_same_run(tmp_path, monkey
         nlp._retry_build_at = 0.0
         nlp.solve(p, [2], w0)  # under way: waits for the library, asks no more
         assert len(asked) == 3 and not nlp.compiled
-        # refused, but another process is building this very library: wait for it
+        # another process is building this very library: wait for it
         other = _four_interval_nlp()[0]
         other.solve(p, [2], w0)
-        marker = compiled._library_path("gait_nlp", other._key()).with_suffix(".building")
-        marker.write_text("")
-        answers.append(False)
+        answers.append(request.UNDER_WAY)
         other.solve(p, [2], w0)
         assert len(asked) == 4 and other._awaiting_build
+        # no process could start: nothing to wait for, and no new request
+        third = _four_interval_nlp()[0]
+        third.solve(p, [2], w0)
+        answers.append(request.FAILED)
+        third.solve(p, [2], w0)
+        third._retry_build_at = 0.0
+        third.solve(p, [2], w0)
+        assert len(asked) == 5 and not third._awaiting_build and not third.compiled
     finally:
         compiled.configure()
 

@@ -4,6 +4,7 @@ Each fast path is checked against the slow one it replaces, computed independent
 the uncompiled CasADi function, Ipopt on the full NLP, scipy's solve_ivp.
 """
 
+import functools
 import math
 import os
 import signal
@@ -333,15 +334,17 @@ def test_a_stack_nlp_compiled_in_the_background_gives_the_uncompiled_iterates(tm
     slow, x0 = _small_stack()
     ref = slow.solve(x0)  # uncompiled (policy auto, not cached; 2 s not reached)
     assert ref.success and not slow.compiled
-    assert compiled.start_nlp_build(slow._oracle, slow._oracle_opts, "stack_nlp", slow._nlp_key)
-    assert not compiled.start_nlp_build(slow._oracle, slow._oracle_opts, "stack_nlp",
-                                        slow._nlp_key)  # the marker: already building
-    assert not compiled.start_nlp_build(slow._oracle, {**slow._oracle_opts, "ipopt.tol": 1e-9},
-                                        "stack_nlp", "another")  # one NLP build at a time
+    request = compiled.BuildRequest
+    start = functools.partial(compiled.start_nlp_build, slow._oracle, slow._oracle_opts,
+                              "stack_nlp")
+    assert start(slow._nlp_key) is request.STARTED
+    assert start(slow._nlp_key) is request.UNDER_WAY  # the marker: already building
+    assert start("another") is request.SLOT_BUSY  # one NLP build at a time
     deadline = time.time() + 240
     while time.time() < deadline and list(tmp_path.glob("*.building")):
         time.sleep(0.5)
     assert list(tmp_path.glob("stack_nlp_*.so"))
+    assert start(slow._nlp_key) is request.CACHED
     assert not [p for p in tmp_path.iterdir() if p.is_dir()]  # the build folder is gone
     fast, _ = _small_stack()
     res = fast.solve(x0)
@@ -430,7 +433,8 @@ def test_no_build_starts_while_the_cap_of_builds_runs(tmp_path, monkeypatch):
             lazy(0.3)
         assert not lazy.building and not list(tmp_path.glob("hx_test_capped_*"))
         oracle = ca.Function("nlp", [x, ca.SX.sym("p", 0)], [x ** 2, x])
-        assert not compiled.start_nlp_build(oracle, {}, "stack_nlp", "capped")
+        assert compiled.start_nlp_build(oracle, {}, "stack_nlp", "capped") \
+            is compiled.BuildRequest.SLOT_BUSY
         for m in markers:
             m.unlink()
         lazy(0.3)  # the retry: a build starts now

@@ -123,12 +123,13 @@ from hexopt.transcription.terms import (INF, Constraint, ControlHook, DesignMap,
 #: 7 s on one NLP, below the threshold, in every run, and so never had it compiled.
 IPOPT_COMPILE_AFTER_S = 10.0
 
-#: Seconds after which an NLP whose detached build was refused (another gait NLP was being
-#: built, or :data:`~hexopt.compiled.MAX_BACKGROUND_BUILDS` builds ran) asks again.  Asked
-#: once per process, as before, the builds after a change of the model's code came one
-#: per run: three ``hexopt reproduce`` runs left 10 NLPs with 10-75 s of uncompiled Ipopt
-#: each and no library.
-BUILD_RETRY_S = 30.0
+#: Seconds after which an NLP whose detached build found the slot busy (another gait NLP
+#: was being built, or :data:`~hexopt.compiled.MAX_BACKGROUND_BUILDS` builds ran) asks
+#: again.  Asked only once per process, the builds after a change of the model's code came
+#: one per run (three ``hexopt reproduce`` runs left 10 NLPs with 10-75 s of uncompiled
+#: Ipopt each and no library); asked every 30 s, an NLP whose solves all fall within 25 s
+#: (the circling gap's seeded search) still missed its turn.  A request costs 0.6 ms.
+BUILD_RETRY_S = 5.0
 
 #: gcc flags of the gait NLP's library (read at each build, and part of its cache key).
 GAIT_NLP_FLAGS = compiled.DEFAULT_FLAGS
@@ -819,7 +820,8 @@ class GaitNLP:
         process compiles it (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for
         a full-stride NLP, which the run would otherwise wait for) and the solves go on
         uncompiled until the library is there, from the first solve after that (a file
-        check per solve).  While another build holds the slot, the NLP asks again every
+        check per solve).  While another build holds the slot
+        (:attr:`~hexopt.compiled.BuildRequest.SLOT_BUSY`), the NLP asks again every
         :data:`BUILD_RETRY_S`.  The library does the oracle's operations in their order,
         so the iterates are the same either way.
         """
@@ -840,17 +842,15 @@ class GaitNLP:
             self.compile()
         elif self.tally_seconds >= IPOPT_COMPILE_AFTER_S and \
                 time.monotonic() >= self._retry_build_at:
-            key = self._nlp_key
-            if compiled.start_nlp_build(self._uncompiled.oracle(), self._opts, "gait_nlp",
-                                        key, GAIT_NLP_FLAGS) \
-                    or compiled.is_cached("gait_nlp", key) \
-                    or compiled.is_building("gait_nlp", key):
-                # Started here, or under way in another process: either way the library
-                # appears in the cache (a failed build leaves none, and the solves stay
-                # as they are).
-                self._compile_tried = self._awaiting_build = True
-            else:  # another build holds the slot: ask again later in this run
+            outcome = compiled.start_nlp_build(self._uncompiled.oracle(), self._opts,
+                                               "gait_nlp", self._nlp_key, GAIT_NLP_FLAGS)
+            if outcome is compiled.BuildRequest.SLOT_BUSY:  # ask again later in this run
                 self._retry_build_at = time.monotonic() + BUILD_RETRY_S
+            else:
+                # Started here, under way elsewhere or cached: the library appears in the
+                # cache (a failed build leaves none, and the solves stay as they are).
+                # Compilation off, or no process could start: nothing to wait for.
+                self._compile_tried, self._awaiting_build = True, outcome.coming
 
     # -- Newton on the condensed equations --------------------------------------------------
     def _z_index(self):

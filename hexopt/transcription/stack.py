@@ -153,7 +153,7 @@ class GaitStack:
         #: Whether Ipopt evaluates compiled code (a cached library of this NLP, or, for
         #: an NLP with ``calls``, of every per-interval derivative function)
         self.compiled = False
-        self._nlp_key, self._build_started = None, False
+        self._nlp_key, self._build_asked = None, False
         # the derivative pieces (with calls), the jobs started for them, whether the
         # solver was rebuilt on their libraries
         self._pieces, self._jobs, self._switched = None, 0, False
@@ -231,11 +231,12 @@ class GaitStack:
                 # pieces); a bounded number, should gcc fail on one
                 self._jobs += compiled.start_function_builds(self._pieces.uncompiled, FLAGS)
             return
-        if self._nlp_key is None or self._build_started:
+        if self._nlp_key is None or self._build_asked:
             return
-        if elapsed >= COMPILE_AFTER_S:
-            self._build_started = compiled.start_nlp_build(self._oracle, self._oracle_opts,
-                                                           "stack_nlp", self._nlp_key)
+        if elapsed >= COMPILE_AFTER_S:  # a busy slot: ask again at the next slow solve
+            self._build_asked = compiled.start_nlp_build(
+                self._oracle, self._oracle_opts, "stack_nlp",
+                self._nlp_key) is not compiled.BuildRequest.SLOT_BUSY
 
     def _assembled_derivatives(self, xs, D) -> dict:
         """nlpsol's ``hess_lag`` and ``jac_g`` from :mod:`~hexopt.transcription.derivatives`,
