@@ -65,6 +65,8 @@ COMMANDS = {
                       ["-m", "hexopt.cli", "solve", "problems/oc_max_margin.yaml"], None, None),
     "preferred": ("hexopt solve problems/preferred.yaml (one gait)",
                   ["-m", "hexopt.cli", "solve", "problems/preferred.yaml"], None, None),
+    "imports": ("floor: python -c 'import numpy, casadi' (what any hexopt process imports "
+                "before its own code)", ["-c", "import numpy, casadi"], None, None),
     "help": ("hexopt --help", ["-m", "hexopt.cli", "--help"], None, None),
     "validate": ("hexopt validate problems/protocol4.yaml",
                  ["-m", "hexopt.cli", "validate", "problems/protocol4.yaml"], None, None),
@@ -102,7 +104,10 @@ WHY = {
     "p1_26_gaits": "Start-up is a fixed cost (Python, CasADi, numpy, pydantic, writing "
                    "solution.json, the schedules and the .mat file: the 1-speed run), next "
                    "to which the 26 gaits add little (the CLI time per gait below). 50x would "
-                   "need the whole process in about a third of a second.",
+                   "need the whole process in a fiftieth of the baseline's time (0.16 s "
+                   "against 7.9 s). Python with only numpy and CasADi imported (the floor "
+                   "row) and the 26 gaits on the CLI's own clock already add up to more, "
+                   "before pydantic, the problem file and the written files.",
     "max_margin": "The imports of this process (about 0.35 s: pydantic and the problem "
                   "models) and Ipopt on the one-speed design "
                   "NLP (about 0.55 s compiled, its Hessian 15 ms a call; the first run on a "
