@@ -8,7 +8,8 @@ The cache (:func:`hexopt.compiled.cache_dir`) holds four kinds of entries:
   gives) can be told from one in use.
 - tallies, ``NAME_KEY.cost``: the seconds runs have spent on a function uncompiled
   (:func:`hexopt.compiled.add_uncompiled_time`), which decide when it is compiled; pruned
-  and cleared like the libraries.
+  and cleared like the libraries.  A tally past its threshold with no library beside it
+  is a function waiting for its background build (:meth:`CacheReport.waiting`).
 - build markers, ``NAME_KEY.building``: a build under way, or one abandoned (older than
   :data:`~hexopt.compiled.BUILD_STALE_S` and the build process it names gone: a killed
   process or machine).
@@ -70,6 +71,8 @@ class Entry:
         Bytes on disk (a folder's files summed).
     idle_s : float
         Seconds since it was last loaded (a library) or written (a marker or folder).
+    seconds : float or None
+        For a tally, the uncompiled time it holds [s] (None if unreadable, or not a tally).
     """
 
     path: Path
@@ -77,6 +80,7 @@ class Entry:
     state: EntryState
     size_bytes: int
     idle_s: float
+    seconds: float | None = None
 
 
 @dataclass(frozen=True)
@@ -95,12 +99,28 @@ class CacheReport:
         """Libraries not loaded for ``days`` days or more."""
         return tuple(e for e in self.of(EntryState.CACHED) if e.idle_s >= days * DAY_S)
 
-    def to_dict(self) -> dict:
-        """JSON data: the root, the problem, and per state the count and bytes [B]."""
-        return {"root": str(self.root), "problem": self.problem,
-                **{s.value: {"entries": len(self.of(s)),
-                             "bytes": sum(e.size_bytes for e in self.of(s))}
-                   for s in EntryState}}
+    def waiting(self, after_s: float) -> tuple[Entry, ...]:
+        """Tallies of ``after_s`` [s] or more with no library beside them: functions past
+        their compile threshold whose background build has not been started, or not
+        finished (e.g. refused while other builds held the slots)."""
+        libraries = {e.path for e in self.entries if e.kind is EntryKind.LIBRARY}
+        return tuple(e for e in self.entries if e.kind is EntryKind.TALLY
+                     and e.seconds is not None and e.seconds >= after_s
+                     and e.path.with_suffix(".so") not in libraries)
+
+    def to_dict(self, waiting_after_s: float | None = None) -> dict:
+        """JSON data: the root, the problem, and per state the count and bytes [B]; with
+        ``waiting_after_s`` [s] also ``waiting``, the count of :meth:`waiting` and their
+        ``uncompiled_s`` [s] summed."""
+        doc = {"root": str(self.root), "problem": self.problem,
+               **{s.value: {"entries": len(self.of(s)),
+                            "bytes": sum(e.size_bytes for e in self.of(s))}
+                  for s in EntryState}}
+        if waiting_after_s is not None:
+            waiting = self.waiting(waiting_after_s)
+            doc["waiting"] = {"entries": len(waiting),
+                              "uncompiled_s": sum(e.seconds for e in waiting)}
+        return doc
 
 
 def survey(root: Path | None = None, now: float | None = None) -> CacheReport:
@@ -131,11 +151,20 @@ def _entry(path: Path, now: float) -> Entry | None:
     if path.suffix == ".so":
         return Entry(path, EntryKind.LIBRARY, EntryState.CACHED, st.st_size, idle)
     if path.suffix == compiled.TALLY_SUFFIX:  # pruned and cleared with the libraries
-        return Entry(path, EntryKind.TALLY, EntryState.CACHED, st.st_size, idle)
+        return Entry(path, EntryKind.TALLY, EntryState.CACHED, st.st_size, idle,
+                     _tally_seconds(path))
     if path.suffix == ".building":  # the builds' own test of a marker
         return Entry(path, EntryKind.MARKER, EntryState.BUILDING
                      if compiled._fresh(path) else EntryState.ABANDONED, 0, idle)
     return None  # not hexopt's
+
+
+def _tally_seconds(path: Path) -> float | None:
+    """The seconds a tally holds (:func:`hexopt.compiled.add_uncompiled_time`), or None."""
+    try:
+        return float(path.read_text(encoding="ascii"))
+    except (OSError, ValueError):  # removed meanwhile, or being replaced
+        return None
 
 
 def _folder_stats(folder: Path) -> tuple[int, float]:

@@ -245,6 +245,7 @@ def cmd_cache(args) -> int:
     if args.days is not None and args.action != "prune":
         raise ProblemError(f"--days is an option of 'hexopt cache prune', not of "
                            f"'hexopt cache {args.action}'")
+    from hexopt.transcription.periodic import IPOPT_COMPILE_AFTER_S as after_s
     report = cache.survey()
     if args.action != "info":
         days = 0.0 if args.action == "clear" else (
@@ -254,17 +255,25 @@ def cmd_cache(args) -> int:
             print(f"removed {len(removed)} entries, {_mb(removed)} from {report.root}")
         report = cache.survey()
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2))
+        print(json.dumps(report.to_dict(waiting_after_s=after_s), indent=2))
     elif not args.quiet or args.action == "info":
-        _print_cache(report, cache)
+        _print_cache(report, cache, after_s)
     return EXIT_OK
+
+
+def _ago(seconds: float) -> str:
+    """A duration [s] for people: "40 s", "25 min", "5 h" or "3 days"."""
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.0f} {unit}"
+    return f"{seconds:.0f} s"
 
 
 def _mb(entries) -> str:
     return f"{sum(e.size_bytes for e in entries) / 1e6:.1f} MB"
 
 
-def _print_cache(report, cache):
+def _print_cache(report, cache, after_s):
     libs = [e for e in report.of(cache.EntryState.CACHED) if e.kind is cache.EntryKind.LIBRARY]
     unused = [e for e in report.unused(cache.DEFAULT_UNUSED_DAYS)
               if e.kind is cache.EntryKind.LIBRARY]
@@ -277,6 +286,13 @@ def _print_cache(report, cache):
           f"loaded for {cache.DEFAULT_UNUSED_DAYS:g} days or more")
     print(f"  {len(building)} entries of builds under way, {_mb(building)}")
     print(f"  {len(left)} leftovers of stopped builds, {_mb(left)}")
+    waiting = report.waiting(after_s)
+    if waiting:  # after a change of hexopt's model code, until the rebuilds have landed
+        n = len(waiting)
+        print(f"  {n} gait NLP{'s' if n > 1 else ''} over {after_s:g} s of uncompiled Ipopt "
+              f"and no library yet ({sum(e.seconds for e in waiting):.0f} s in all, the "
+              f"latest tallied {_ago(min(e.idle_s for e in waiting))} ago): a run that "
+              f"solves one starts its build when no other build holds the slot")
     if left or unused:
         print("  'hexopt cache prune' removes the leftovers and the unused libraries")
 
@@ -506,7 +522,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame resolution (default 72: 300 x 300 pixels per panel)")
 
     p = _command(sub, "cache", cmd_cache, "show or prune the cache of compiled functions "
-                 "(info: what it holds; prune: the leftovers of stopped builds and the "
+                 "(info: what it holds, and the gait NLPs still waiting for their build; "
+                 "prune: the leftovers of stopped builds and the "
                  "libraries not loaded for --days; clear: every library, which later runs "
                  "compile again)",
                  "hexopt cache info\n  hexopt cache prune --days 7\n  hexopt cache clear",
