@@ -157,7 +157,7 @@ def test_a_refused_nlp_build_is_asked_for_again_in_the_same_run(tmp_path, monkey
         nlp.solve(p, [2], w0)  # started
         assert len(asked) == 3 and nlp._awaiting_build
         nlp._retry_build_at = 0.0
-        nlp.solve(p, [2], w0)  # under way: waits for the library, asks no more
+        nlp.solve(p, [2], w0)  # its own build under way: waits for the library, asks no more
         assert len(asked) == 3 and not nlp.compiled
         # another process is building this very library: wait for it
         other = _four_interval_nlp()[0]
