@@ -99,19 +99,21 @@ class CacheReport:
         """Libraries not loaded for ``days`` days or more."""
         return tuple(e for e in self.of(EntryState.CACHED) if e.idle_s >= days * DAY_S)
 
-    def waiting(self, after_s: float) -> tuple[Entry, ...]:
-        """Tallies of ``after_s`` [s] or more with no library beside them: functions past
-        their compile threshold whose background build has not been started, or not
-        finished (e.g. refused while other builds held the slots)."""
+    def waiting(self, after_s: float, name: str = "gait_nlp") -> tuple[Entry, ...]:
+        """Tallies of the libraries ``name`` (``NAME_KEY``) of ``after_s`` [s] or more with
+        no library beside them: functions past their compile threshold whose background
+        build has not been started, or not finished (e.g. refused while other builds held
+        the slots).  Each kind of function has its own threshold, hence one name."""
         libraries = {e.path for e in self.entries if e.kind is EntryKind.LIBRARY}
         return tuple(e for e in self.entries if e.kind is EntryKind.TALLY
+                     and e.path.name.startswith(f"{name}_")
                      and e.seconds is not None and e.seconds >= after_s
                      and e.path.with_suffix(".so") not in libraries)
 
     def to_dict(self, waiting_after_s: float | None = None) -> dict:
         """JSON data: the root, the problem, and per state the count and bytes [B]; with
-        ``waiting_after_s`` [s] also ``waiting``, the count of :meth:`waiting` and their
-        ``uncompiled_s`` [s] summed."""
+        ``waiting_after_s`` [s] also ``waiting``, the count of :meth:`waiting` (the gait
+        NLPs) and their ``uncompiled_s`` [s] summed."""
         doc = {"root": str(self.root), "problem": self.problem,
                **{s.value: {"entries": len(self.of(s)),
                             "bytes": sum(e.size_bytes for e in self.of(s))}

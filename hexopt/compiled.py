@@ -303,12 +303,16 @@ def mark_used(lib) -> None:
         os.utime(lib)
 
 
-def generate_c(functions, prefix="hexopt_gen") -> str:
+def generate_c(functions, prefix="hexopt_gen", avoid_stack=False) -> str:
     """C source of several CasADi functions in one translation unit.
 
     ``prefix`` names the unit's internal helper symbols (keep it unique per library).
+    ``avoid_stack`` keeps the intermediates in the work vector instead of local scalars:
+    the same operations, so the same numbers, but gcc's memory on a function of
+    hundreds of thousands of instructions stays bounded (``hess_rest`` of the
+    optimal-control NLP: 5.2 GB at -O1 with it; -O0 passed 12 GB in 28 s without).
     """
-    cg = ca.CodeGenerator(prefix, {"with_header": False})
+    cg = ca.CodeGenerator(prefix, {"with_header": False, "avoid_stack": bool(avoid_stack)})
     for fn in functions:
         cg.add(fn)
     return cg.dump()
@@ -470,20 +474,22 @@ def load_cached(name: str, key: str) -> ca.Function | None:
     return ext
 
 
-def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = None) -> ca.Function:
+def compile_function(fn: ca.Function, flags=DEFAULT_FLAGS, key: str | None = None,
+                     avoid_stack: bool = False) -> ca.Function:
     """The compiled equivalent of ``fn`` (same name, inputs, outputs), or ``fn`` itself.
 
     Returns ``fn`` unchanged when compilation is disabled, no compiler is found, or the
     compiler fails (a warning says why).  The result evaluates numerically (also inside
     other CasADi expressions) but has no derivatives: differentiate ``fn`` instead.
+    ``avoid_stack``: as :func:`generate_c`.
     """
     if not enabled():
         if compiler() is None:
             _warn_once("nocc", "hexopt: no C compiler found; using uncompiled CasADi functions")
         return fn
-    key = key or function_key([fn], flags)
+    key = key or function_key([fn], (*flags, "avoid_stack") if avoid_stack else flags)
     lib = compile_source(None, fn.name(), flags, key=key,
-                         make_source=lambda: generate_c([fn], f"{fn.name()}_gen"))
+                         make_source=lambda: generate_c([fn], f"{fn.name()}_gen", avoid_stack))
     if lib is None:
         return fn
     ext = _load(fn.name(), lib)
@@ -918,10 +924,10 @@ def start_nlp_build(oracle: ca.Function, opts: dict, name: str, key: str,
     return BuildRequest.STARTED if started else BuildRequest.FAILED
 
 
-def start_function_builds(functions, flags=NLP_FLAGS) -> bool:
+def start_function_builds(functions, flags=NLP_FLAGS, avoid_stack=False) -> bool:
     """Compile ``functions`` (``[(casadi.Function, key), ...]``), each into its own cached
     library, one after another in one detached, low-priority process; return whether it
-    was started.
+    was started.  ``avoid_stack``: as :func:`generate_c`, for all of them.
 
     As :func:`start_nlp_build`, the C is generated there, from the functions'
     serializations.  Each library's ``.building`` marker is claimed only when its turn
@@ -935,7 +941,7 @@ def start_function_builds(functions, flags=NLP_FLAGS) -> bool:
             if not is_cached(fn.name(), key) and not is_building(fn.name(), key)]
     if not todo or builds_running() >= MAX_BACKGROUND_BUILDS:
         return False
-    return _detach({"kind": "functions", "libraries": [
+    return _detach({"kind": "functions", "avoid_stack": bool(avoid_stack), "libraries": [
         {"name": fn.name(), "lib": str(_library_path(fn.name(), key)),
          "marker": str(_library_path(fn.name(), key).with_suffix(".building")),
          "claimed": False} for fn, key in todo]}, [fn for fn, _ in todo], flags)
@@ -1024,7 +1030,8 @@ def _build_detached(tmpdir: Path) -> int:
                 functions = nlp_functions(ca.nlpsol(entry["name"], "ipopt", fn, job["opts"])) \
                     if job["kind"] == "nlp" else [fn]
                 c_file, out = Path(entry["command"][-4]), Path(entry["command"][-2])
-                c_file.write_text(generate_c(functions, f"{entry['name']}_gen"))
+                c_file.write_text(generate_c(functions, f"{entry['name']}_gen",
+                                             job.get("avoid_stack", False)))
                 if _run_compiler(entry["command"]) == 0:
                     os.replace(out, entry["lib"])
                 c_file.unlink(missing_ok=True)

@@ -251,17 +251,20 @@ def test_a_background_build_names_its_process_in_its_marker(tmp_path, monkeypatc
 def test_gait_nlps_past_their_threshold_without_a_library_are_reported_waiting(tmp_path):
     """A tally of 10 s or more (the gait NLP's compile threshold) with no library beside it
     is an NLP waiting for its build; one below it, one with its library, and an unreadable
-    one are not.  The command says how many and how many seconds, and so does --json."""
+    one are not, nor another kind's tally (hess_rest has a threshold of its own).  The
+    command says how many and how many seconds, and so does --json."""
     from hexopt.transcription.periodic import IPOPT_COMPILE_AFTER_S
     assert IPOPT_COMPILE_AFTER_S == 10.0  # the figures below are laid out around it
     for name, text in [("gait_nlp_k1.cost", "12.5"), ("gait_nlp_k2.cost", "30"),
                        ("gait_nlp_k2.so", "lib"), ("gait_nlp_k3.cost", "3"),
-                       ("gait_nlp_k4.cost", "half-written"), ("gait_nlp_k5.cost", "10")]:
+                       ("gait_nlp_k4.cost", "half-written"), ("gait_nlp_k5.cost", "10"),
+                       ("hess_rest_k6.cost", "30")]:
         (tmp_path / name).write_text(text)
     _age(tmp_path / "gait_nlp_k5.cost", 3 * 3600)
     report = cache.survey(tmp_path)
     assert sorted(e.path.name for e in report.waiting(10.0)) == ["gait_nlp_k1.cost",
                                                                  "gait_nlp_k5.cost"]
+    assert [e.path.name for e in report.waiting(10.0, "hess_rest")] == ["hess_rest_k6.cost"]
     assert report.to_dict(waiting_after_s=10.0)["waiting"] == {"entries": 2,
                                                                "uncompiled_s": 22.5}
     info = hexopt("cache", env={"HEXOPT_CACHE": str(tmp_path)})

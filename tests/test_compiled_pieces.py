@@ -103,10 +103,11 @@ def test_compiled_pieces_give_the_virtual_machines_numbers_bit_for_bit(tmp_path,
     finally:
         compiled.configure()
     (H0, J0, p0), (H1, J1, p1), (H2, J2, p2) = out["off"], out["eager"], out["auto"]
-    names = sorted(fn.name() for fn, _ in p0.uncompiled)
-    assert (len(names) > 3) == split
-    assert sorted(p1.loaded) == names and not p1.uncompiled  # compiled now
-    assert sorted(p2.loaded) == names and not p2.uncompiled  # from the cache
+    assert [fn.name() for fn, _ in p0.deferred] == ["hess_rest"]
+    names = sorted(fn.name() for fn, _ in p0.uncompiled + p0.deferred)
+    assert (len(names) > 4) == split
+    assert sorted(p1.loaded) == names and not p1.uncompiled + p1.deferred  # compiled now
+    assert sorted(p2.loaded) == names and not p2.uncompiled + p2.deferred  # from the cache
     assert np.abs(H0).max() > 1.0
     for A, B in ((H0, H1), (H0, H2), (J0, J1), (J0, J2)):
         np.testing.assert_array_equal(A, B)
@@ -133,6 +134,39 @@ def test_a_detached_job_builds_every_piece_one_after_another(tmp_path, monkeypat
     assert not compiled.start_function_builds(pieces.uncompiled)  # nothing left to build
     H1, _, again = _evaluate(*_toy_nlp())
     assert not again.uncompiled and len(again.loaded) == len(pieces.uncompiled)
+    np.testing.assert_array_equal(H0, H1)
+
+
+@needs_cc
+def test_a_deferred_piece_is_built_once_its_tally_passes_its_threshold(tmp_path, monkeypatch):
+    """hess_rest (deferred) is not in the pieces' job; the time its SX function took to
+    build (once) and its estimated time in the virtual machine add up over calls until
+    DEFERRED_COMPILE_AFTER_S, then one detached build (avoid_stack) compiles it; the next
+    assembly loads it and gives the virtual machine's Hessian bit for bit, and its tally
+    no longer grows."""
+    monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
+    H0, _, pieces = _evaluate(*_toy_nlp())
+    (fn, key), = pieces.deferred
+    assert fn.name() == "hess_rest" and fn.name() not in [f.name() for f, _ in pieces.uncompiled]
+    tally = compiled._library_path(fn.name(), key).with_suffix(compiled.TALLY_SUFFIX)
+    one = 1000 * fn.n_instructions() * derivatives.VM_SECONDS_PER_INSTRUCTION
+    monkeypatch.setattr(derivatives, "DEFERRED_COMPILE_AFTER_S", 1e9)
+    assert not pieces.tally_deferred(0)     # no Hessian yet: the build's seconds only
+    built = float(tally.read_text())
+    assert 0.0 < built < 10.0
+    assert not pieces.tally_deferred(0) and float(tally.read_text()) == built  # counted once
+    monkeypatch.setattr(derivatives, "DEFERRED_COMPILE_AFTER_S", built + 1.5 * one)
+    assert not pieces.tally_deferred(1000)  # below the threshold: no build
+    assert float(tally.read_text()) == pytest.approx(built + one, rel=1e-12)
+    assert pieces.tally_deferred(1000)      # 2000 calls' worth: past it
+    deadline = time.time() + 120
+    while time.time() < deadline and not compiled.is_cached(fn.name(), key):
+        time.sleep(0.2)
+    assert compiled.is_cached(fn.name(), key)
+    assert not pieces.tally_deferred(1000)  # built: not counted, not built again
+    assert float(tally.read_text()) == pytest.approx(built + 2 * one, rel=1e-12)
+    H1, _, again = _evaluate(*_toy_nlp())
+    assert "hess_rest" in again.loaded and not again.deferred
     np.testing.assert_array_equal(H0, H1)
 
 
@@ -186,6 +220,15 @@ def test_a_stack_switches_to_its_compiled_pieces_with_the_same_iterates(tmp_path
     x0 = np.r_[g.nlp_result.w, 1.0]
     ref = st.solve(x0)  # uncompiled; starts the build
     assert ref.success and not st.compiled and st._pieces.uncompiled
+    # the deferred hess_rest: its build and its Hessians' estimated time tallied, far
+    # below its threshold
+    (rest, rest_key), = st._pieces.deferred
+    hessians = st.solver.stats()["n_call_nlp_hess_l"]
+    tally = compiled._library_path("hess_rest", rest_key).with_suffix(compiled.TALLY_SUFFIX)
+    assert hessians >= ref.iterations > 0
+    calls_s = hessians * rest.n_instructions() * derivatives.VM_SECONDS_PER_INSTRUCTION
+    assert calls_s < float(tally.read_text()) < calls_s + 10.0
+    assert not compiled.is_cached("hess_rest", rest_key)
     deadline = time.time() + 300
     while time.time() < deadline and not st._pieces.all_cached():
         time.sleep(0.5)

@@ -26,7 +26,9 @@ Every per-interval function, and the Jacobian of the graph without the calls, is
 (:class:`Pieces`): loaded from its cached library, else evaluated by CasADi's virtual
 machine while a detached process compiles it for the next solve
 (:func:`~hexopt.compiled.start_function_builds`), with the same numbers either way; the
-Hessian of that graph stays in the virtual machine (:meth:`AssembledDerivatives.hessian`).  Each map's intervals are shared among :data:`THREADS` threads.  The sensitivity
+Hessian of that graph, whose build takes minutes and gigabytes, is compiled only once it
+has cost :data:`DEFERRED_COMPILE_AFTER_S` uncompiled over the runs
+(:meth:`Pieces.tally_deferred`).  Each map's intervals are shared among :data:`THREADS` threads.  The sensitivity
 step's Hessian is 824 k instructions, 21 MB of C in one function, which gcc -O2 had not
 compiled after 10 minutes and -O0 had taken 20 GB of memory on after 2; a Hessian that
 large is built as blocks of its columns instead (:data:`SPLIT_INSTRUCTIONS`,
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import time
 
 import casadi as ca
 
@@ -65,10 +68,25 @@ FLAGS = compiled.NLP_FLAGS
 SPLIT_INSTRUCTIONS = 400_000
 BLOCK_INSTRUCTIONS = 150_000
 
+#: Seconds a deferred piece (:meth:`Pieces.function`: the Hessian of the graph without the
+#: calls, ``hess_rest``) may cost uncompiled, summed over every run, before it is compiled:
+#: building its SX function (which a cached library spares) and its calls in the virtual
+#: machine.  Its build is dear: on ``oc_max_margin.yaml`` it is 498 k instructions,
+#: 13 MB of C, and gcc -O1 took 4 min 56 s and 5.2 GB for a call of 0.62 ms instead of
+#: 1.27 ms.  The gait NLPs are compiled after 10 s of uncompiled Ipopt for a build of
+#: 30-60 s, a sixth to a third of its CPU; 60 s is a fifth of this one's.  A run of
+#: ``oc_max_margin.yaml`` tallies 0.86 s (0.84 s of it building); the optimal-control study
+#: of ``hexopt reproduce`` 22 s over five NLPs, 11 s for the largest (2026-12-24).
+DEFERRED_COMPILE_AFTER_S = 60.0
+#: Seconds of the virtual machine per SX instruction, to estimate a deferred piece's time
+#: from its calls (Ipopt's count of Hessians): ``hess_rest`` of ``oc_max_margin.yaml``,
+#: 1.27 ms for 498 k instructions, measured on 2026-12-24.
+VM_SECONDS_PER_INSTRUCTION = 2.6e-9
+
 
 class Pieces:
-    """The derivative functions of one NLP (per interval, and the Jacobian of the graph
-    without the calls), by name.
+    """The derivative functions of one NLP (per interval, and the Jacobian and Hessian of
+    the graph without the calls), by name.
 
     Each comes from its cached library (compiled C, ``casadi.external``) where there is
     one; else it is built in SX for CasADi's virtual machine and listed in
@@ -82,28 +100,62 @@ class Pieces:
     def __init__(self):
         #: ``[(casadi.Function, key)]`` built for the virtual machine, not compiled
         self.uncompiled = []
+        #: ``[(casadi.Function, key)]`` as ``uncompiled``, but compiled only once their
+        #: cost uncompiled passes :data:`DEFERRED_COMPILE_AFTER_S` (:meth:`tally_deferred`)
+        self.deferred = []
         #: names of those loaded from the cache
         self.loaded = []
+        #: seconds building each deferred piece took (by key), not yet tallied
+        self._build_s = {}
 
-    def function(self, name: str, recipe: tuple, build) -> ca.Function:
-        """The piece ``name`` (``build() -> casadi.Function`` named so, if not cached)."""
-        key = compiled.recipe_key(name, *recipe, flags=FLAGS, builder=__name__)
+    def function(self, name: str, recipe: tuple, build, deferred: bool = False) -> ca.Function:
+        """The piece ``name`` (``build() -> casadi.Function`` named so, if not cached).
+
+        ``deferred``: a piece whose build is dear (minutes of gcc, gigabytes), listed in
+        :attr:`deferred` rather than :attr:`uncompiled` and generated with ``avoid_stack``
+        (:func:`hexopt.compiled.generate_c`).  Under ``HEXOPT_COMPILE=eager`` it is
+        compiled now like any other.
+        """
+        key = compiled.recipe_key(name, *recipe, *(("avoid_stack",) if deferred else ()),
+                                  flags=FLAGS, builder=__name__)
         lib = compiled.load_cached(name, key)  # None when compilation is off
         if lib is not None:
             self.loaded.append(name)
             return lib
+        t = time.perf_counter()
         fn = build()
+        if deferred:  # a library would spare it: it counts towards the threshold
+            self._build_s[key] = time.perf_counter() - t
         if compiled.enabled() and compiled.mode() == "eager":
-            ext = compiled.compile_function(fn, FLAGS, key=key)
+            ext = compiled.compile_function(fn, FLAGS, key=key, avoid_stack=deferred)
             if ext is not fn:
                 self.loaded.append(name)
                 return ext
-        self.uncompiled.append((fn, key))
+        (self.deferred if deferred else self.uncompiled).append((fn, key))
         return fn
 
     def all_cached(self) -> bool:
-        """Whether every uncompiled piece has a library in the cache by now."""
+        """Whether every uncompiled piece (not the deferred ones) has a library in the
+        cache by now."""
         return all(compiled.is_cached(fn.name(), key) for fn, key in self.uncompiled)
+
+    def tally_deferred(self, calls: int) -> bool:
+        """Count the cost of each deferred piece without a library in its tally in the
+        cache (:func:`hexopt.compiled.add_uncompiled_time`): the seconds its SX function
+        took to build (once), which a library spares, and ``calls`` evaluations in the
+        virtual machine (estimated, :data:`VM_SECONDS_PER_INSTRUCTION`).  Start one
+        detached build of those whose tally has passed :data:`DEFERRED_COMPILE_AFTER_S`.
+        A library built is loaded by the next NLP built on these pieces (the next run).
+        Returns whether a build was started."""
+        due = []
+        for fn, key in self.deferred:
+            seconds = self._build_s.pop(key, 0.0) + \
+                max(calls, 0) * fn.n_instructions() * VM_SECONDS_PER_INSTRUCTION
+            if seconds <= 0 or compiled.is_cached(fn.name(), key):
+                continue
+            if compiled.add_uncompiled_time(fn.name(), key, seconds) >= DEFERRED_COMPILE_AFTER_S:
+                due.append((fn, key))
+        return bool(due) and compiled.start_function_builds(due, FLAGS, avoid_stack=True)
 
 
 def _digest(fn: ca.Function) -> str:
@@ -304,9 +356,9 @@ class AssembledDerivatives:
         outs, Z, (f_z, g_z) = _without_calls(x, p, [f, g], calls)
         lag = lam_f * f_z + ca.dot(lam_g, g_z)
         # the graph without the calls, in SX: its Hessian in x and the multipliers of Z
-        # (in the virtual machine: 498 k instructions and 13 MB of C on oc_max_margin.yaml,
-        # 1.3 ms a call, once per Hessian; compiled at -O1 0.6 ms after 5 min of gcc and
-        # 5 GB, so it is not compiled: docs/design.md)
+        # (498 k instructions and 13 MB of C on oc_max_margin.yaml, 1.3 ms a call in the
+        # virtual machine, once per Hessian; compiled at -O1 0.6 ms after 5 min of gcc and
+        # 5 GB: a deferred piece, compiled only once it has cost a minute uncompiled)
         rest = ca.Function("lagrangian_rest", [x, p, lam_f, lam_g, *Z], [lag]).expand()
         xs, ps, lfs, lgs, *Zs = _sx_like([x, p, lam_f, lam_g, *Z])
         lag_s = rest(xs, ps, lfs, lgs, *Zs)
@@ -314,8 +366,10 @@ class AssembledDerivatives:
         if ca.jacobian(ca.vertcat(*[ca.vec(m) for m in mus]),
                        ca.vertcat(xs, *[ca.vec(z) for z in Zs])).nnz():
             raise NotStructured("the Lagrangian is not affine in the mapped calls' outputs")
-        H_rest = ca.Function("hess_rest", [xs, ps, lfs, lgs, *Zs],
-                             [ca.hessian(lag_s, xs)[0], *mus])
+        H_rest = self.pieces.function(
+            "hess_rest", (_digest(rest),),
+            lambda: ca.Function("hess_rest", [xs, ps, lfs, lgs, *Zs],
+                                [ca.hessian(lag_s, xs)[0], *mus]), deferred=True)
         total, *mu = H_rest(x, p, lam_f, lam_g, *outs)
         j = 0
         for c, iv in zip(calls, self.intervals):

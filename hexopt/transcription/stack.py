@@ -214,13 +214,19 @@ class GaitStack:
         return compiled.compile_nlp(compiled.nlp_functions(sol), "stack_nlp", self._nlp_key,
                                     self._oracle_opts)
 
-    def _after_solve(self, elapsed: float):
+    def _after_solve(self, elapsed: float, hessians: int):
         """The lazy-compile policy for the stack's Ipopt functions: an NLP whose solve took
         :data:`COMPILE_AFTER_S` or more uncompiled is compiled in a detached process for
         the next run (policy ``auto``).  With ``calls``, that is its per-interval
         derivative functions, and once all of them are in the cache the next solve
-        rebuilds the nlpsol on them (the same numbers)."""
-        if self.compiled or compiled.mode() != "auto" or not compiled.enabled():
+        rebuilds the nlpsol on them (the same numbers); the solve's ``hessians``
+        evaluations count towards the deferred pieces' own threshold
+        (:meth:`~hexopt.transcription.derivatives.Pieces.tally_deferred`)."""
+        if compiled.mode() != "auto" or not compiled.enabled():
+            return
+        if self._pieces is not None and self._pieces.deferred:
+            self._pieces.tally_deferred(hessians)
+        if self.compiled:
             return
         if self._pieces is not None:
             if self._pieces.all_cached():
@@ -317,8 +323,8 @@ class GaitStack:
             sol = solver(x0=np.clip(np.asarray(x0, float), lbx, ubx) / D, p=pv, lbx=lbx / D,
                          ubx=ubx / D, lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - t
-        self._after_solve(elapsed)
         st = solver.stats()
+        self._after_solve(elapsed, int(st.get("n_call_nlp_hess_l", 0)))
         # back to x: x = D x_s; the bound multipliers of x are those of x_s over D
         res = NLPResult(np.asarray(sol["x"]).ravel() * D, np.asarray(sol["lam_g"]).ravel(),
                         np.asarray(sol["lam_x"]).ravel() / D, bool(st["success"]),
