@@ -93,9 +93,10 @@ def test_a_frozen_period_one_motion_seeds_no_solves(monkeypatch):
 
 
 def test_the_uncompiled_time_of_earlier_runs_counts_towards_the_build(tmp_path, monkeypatch):
-    """The threshold is on the tally over runs: an NLP whose earlier runs spent all but a
-    millisecond of it starts its build at its second solve in a new process, where one
-    without a tally (a few milliseconds in this process) does not."""
+    """The threshold is on the tally over runs: an NLP whose earlier runs passed it starts
+    its build at its first solve in a new process (a process that solves it once still
+    asks), one whose earlier runs spent all but a millisecond of it at its second solve,
+    and one without a tally (a few milliseconds in this process) not at all."""
     monkeypatch.setenv("HEXOPT_CACHE", str(tmp_path))
     started = []
     monkeypatch.setattr(compiled, "start_nlp_build",
@@ -105,14 +106,18 @@ def test_the_uncompiled_time_of_earlier_runs_counts_towards_the_build(tmp_path, 
     try:
         P, d = Params(), Design(0.25, 10.0)
         mdl, p = model(P), LAYOUT.pack(P, d)
-        for intervals, earlier in ((4, None), (5, periodic.IPOPT_COMPILE_AFTER_S - 1e-3)):
+        after = periodic.IPOPT_COMPILE_AFTER_S
+        for intervals, earlier, first in ((4, None, False), (5, after - 1e-3, False),
+                                          (6, after + 1.0, True)):
+            started.clear()
             nlp = GaitNLP(mdl, "symmetric", (StanceGrid(intervals, False),), newton=False)
             if earlier is not None:
                 compiled.add_uncompiled_time("gait_nlp", nlp._key(), earlier)
             w0 = _guess(nlp, mdl, design_touchdown_state(P, d), [0.95 * math.pi / d.omega], p)
             nlp.solve(p, [2], w0)
+            assert started == ([nlp._key()] if first else []), intervals
             nlp.solve(p, [2], w0)
-            assert nlp.ipopt_seconds < periodic.IPOPT_COMPILE_AFTER_S - 1e-3
+            assert nlp.ipopt_seconds < after - 1e-3
             assert started == ([] if earlier is None else [nlp._key()]), intervals
     finally:
         compiled.configure()
@@ -159,15 +164,16 @@ def test_a_refused_nlp_build_is_asked_for_again_in_the_same_run(tmp_path, monkey
         nlp._retry_build_at = 0.0
         nlp.solve(p, [2], w0)  # its own build under way: waits for the library, asks no more
         assert len(asked) == 3 and not nlp.compiled
-        # another process is building this very library: wait for it
+        # another process is building this very library: wait for it (a new NLP of the
+        # same key, past the threshold by the tally, asks at its first solve)
         other = _four_interval_nlp()[0]
-        other.solve(p, [2], w0)
         answers.append(request.UNDER_WAY)
         other.solve(p, [2], w0)
         assert len(asked) == 4 and other._awaiting_build
+        other.solve(p, [2], w0)
+        assert len(asked) == 4
         # no process could start: nothing to wait for, and no new request
         third = _four_interval_nlp()[0]
-        third.solve(p, [2], w0)
         answers.append(request.FAILED)
         third.solve(p, [2], w0)
         third._retry_build_at = 0.0

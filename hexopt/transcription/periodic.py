@@ -499,8 +499,10 @@ class GaitNLP:
         #: Ipopt's wall time on this NLP so far [s], in this process
         self.ipopt_seconds = 0.0
         #: Ipopt's uncompiled wall time on this NLP over every run [s] (the lazy-compile
-        #: counter: the cache's tally, added to at each uncompiled solve)
+        #: counter: the cache's tally, read before the first Ipopt solve and added to at
+        #: each uncompiled solve)
         self.tally_seconds = 0.0
+        self._tally_read = False
         #: time.monotonic() before which a refused detached build is not asked for again
         self._retry_build_at = 0.0
         self._layout()
@@ -816,8 +818,9 @@ class GaitNLP:
 
         The NLP's library is loaded if cached; else compiled before the first Ipopt solve
         (``eager``) or, under ``auto``, once Ipopt has spent :data:`IPOPT_COMPILE_AFTER_S`
-        on this NLP uncompiled, in this run and earlier ones: then a detached, low-priority
-        process compiles it (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for
+        on this NLP uncompiled, in this run and earlier ones (their tally is read before
+        the first Ipopt solve, so an NLP that a process solves once still asks): then a
+        detached, low-priority process compiles it (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for
         a full-stride NLP, which the run would otherwise wait for) and the solves go on
         uncompiled until the library is there, from the first solve after that (a file
         check per solve).  While another build holds the slot
@@ -840,7 +843,13 @@ class GaitNLP:
             return
         if compiled.mode() == "eager":
             self.compile()
-        elif self.tally_seconds >= IPOPT_COMPILE_AFTER_S and \
+            return
+        if not self._tally_read:
+            # the earlier runs' tally counts from this process's first solve (adding 0 s
+            # reads it): an NLP that each process solves once would otherwise never ask
+            self._tally_read = True
+            self.tally_seconds = compiled.add_uncompiled_time("gait_nlp", self._nlp_key, 0.0)
+        if self.tally_seconds >= IPOPT_COMPILE_AFTER_S and \
                 time.monotonic() >= self._retry_build_at:
             outcome = compiled.start_nlp_build(self._uncompiled.oracle(), self._opts,
                                                "gait_nlp", self._nlp_key, GAIT_NLP_FLAGS)
