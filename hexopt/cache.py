@@ -154,19 +154,11 @@ def _entry(path: Path, now: float) -> Entry | None:
         return Entry(path, EntryKind.LIBRARY, EntryState.CACHED, st.st_size, idle)
     if path.suffix == compiled.TALLY_SUFFIX:  # pruned and cleared with the libraries
         return Entry(path, EntryKind.TALLY, EntryState.CACHED, st.st_size, idle,
-                     _tally_seconds(path))
+                     compiled.read_tally(path))
     if path.suffix == ".building":  # the builds' own test of a marker
         return Entry(path, EntryKind.MARKER, EntryState.BUILDING
                      if compiled._fresh(path) else EntryState.ABANDONED, 0, idle)
     return None  # not hexopt's
-
-
-def _tally_seconds(path: Path) -> float | None:
-    """The seconds a tally holds (:func:`hexopt.compiled.add_uncompiled_time`), or None."""
-    try:
-        return float(path.read_text(encoding="ascii"))
-    except (OSError, ValueError):  # removed meanwhile, or being replaced
-        return None
 
 
 def _folder_stats(folder: Path) -> tuple[int, float]:

@@ -431,6 +431,21 @@ def _library_path(name, key) -> Path:
 TALLY_SUFFIX = ".cost"
 
 
+def read_tally(path: Path) -> float | None:
+    """The seconds [s] the tally file ``path`` holds; None if there is none or it cannot be
+    read (being replaced, or written by something else)."""
+    try:
+        return float(path.read_text(encoding="ascii"))
+    except (OSError, ValueError):
+        return None
+
+
+def uncompiled_time(name: str, key: str) -> float:
+    """The tally [s] of library (``name``, ``key``) over every run so far, without adding
+    to it: 0 if there is none (:func:`add_uncompiled_time`)."""
+    return read_tally(_library_path(name, key).with_suffix(TALLY_SUFFIX)) or 0.0
+
+
 def add_uncompiled_time(name: str, key: str, seconds: float) -> float:
     """Add ``seconds`` [s] spent uncompiled on the function of library (``name``, ``key``)
     to its tally in the cache; return the tally over every run so far, this one included.
@@ -440,10 +455,7 @@ def add_uncompiled_time(name: str, key: str, seconds: float) -> float:
     may lose one addition, which only delays a build.  Without a usable cache, ``seconds``.
     """
     path = _library_path(name, key).with_suffix(TALLY_SUFFIX)
-    try:
-        total = float(path.read_text(encoding="ascii")) + seconds
-    except (OSError, ValueError):  # none yet, or unreadable: start again
-        total = seconds
+    total = (read_tally(path) or 0.0) + seconds  # none yet, or unreadable: start again
     try:
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         tmp.write_text(repr(total), encoding="ascii")

@@ -820,7 +820,8 @@ class GaitNLP:
         (``eager``) or, under ``auto``, once Ipopt has spent :data:`IPOPT_COMPILE_AFTER_S`
         on this NLP uncompiled, in this run and earlier ones (their tally is read before
         the first Ipopt solve, so an NLP that a process solves once still asks): then a
-        detached, low-priority process compiles it (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for
+        detached, low-priority process compiles it
+        (:func:`hexopt.compiled.start_nlp_build`; gcc takes 30-60 s for
         a full-stride NLP, which the run would otherwise wait for) and the solves go on
         uncompiled until the library is there, from the first solve after that (a file
         check per solve).  While another build holds the slot
@@ -845,10 +846,10 @@ class GaitNLP:
             self.compile()
             return
         if not self._tally_read:
-            # the earlier runs' tally counts from this process's first solve (adding 0 s
-            # reads it): an NLP that each process solves once would otherwise never ask
+            # the earlier runs' tally counts from this process's first solve: an NLP that
+            # each process solves once would otherwise never ask
             self._tally_read = True
-            self.tally_seconds = compiled.add_uncompiled_time("gait_nlp", self._nlp_key, 0.0)
+            self.tally_seconds = compiled.uncompiled_time("gait_nlp", self._nlp_key)
         if self.tally_seconds >= IPOPT_COMPILE_AFTER_S and \
                 time.monotonic() >= self._retry_build_at:
             outcome = compiled.start_nlp_build(self._uncompiled.oracle(), self._opts,
